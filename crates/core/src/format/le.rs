@@ -1,0 +1,66 @@
+//! Little-endian views of unaligned arrays inside the model bytes. A flash image
+//! gives no alignment guarantee, so 32-bit values are assembled from bytes.
+
+/// Read a `u32` at byte offset `o` (caller guarantees `o + 4 <= b.len()`).
+pub(crate) fn u32_at(b: &[u8], o: usize) -> u32 {
+    match b.get(o..o + 4) {
+        Some(s) => u32::from_le_bytes([s[0], s[1], s[2], s[3]]),
+        None => 0,
+    }
+}
+
+/// Read an `i32` at byte offset `o`.
+pub(crate) fn i32_at(b: &[u8], o: usize) -> i32 {
+    u32_at(b, o) as i32
+}
+
+/// Read an `f32` at byte offset `o`.
+pub(crate) fn f32_at(b: &[u8], o: usize) -> f32 {
+    f32::from_bits(u32_at(b, o))
+}
+
+/// An unaligned little-endian `i32` array.
+#[derive(Debug, Clone, Copy)]
+pub struct LeI32s<'a>(&'a [u8]);
+
+impl<'a> LeI32s<'a> {
+    pub(crate) fn new(b: &'a [u8]) -> Self {
+        LeI32s(b)
+    }
+    /// Element `i` (0 past the end; validated models never read past it).
+    #[inline(always)]
+    pub fn get(&self, i: usize) -> i32 {
+        i32_at(self.0, i * 4)
+    }
+    /// Number of elements.
+    pub fn len(&self) -> usize {
+        self.0.len() / 4
+    }
+    /// Whether the array is empty.
+    pub fn is_empty(&self) -> bool {
+        self.0.len() < 4
+    }
+}
+
+/// An unaligned little-endian `f32` array.
+#[derive(Debug, Clone, Copy)]
+pub struct LeF32s<'a>(&'a [u8]);
+
+impl<'a> LeF32s<'a> {
+    pub(crate) fn new(b: &'a [u8]) -> Self {
+        LeF32s(b)
+    }
+    /// Element `i` (0.0 past the end).
+    #[inline(always)]
+    pub fn get(&self, i: usize) -> f32 {
+        f32_at(self.0, i * 4)
+    }
+    /// Number of elements.
+    pub fn len(&self) -> usize {
+        self.0.len() / 4
+    }
+    /// Whether the array is empty.
+    pub fn is_empty(&self) -> bool {
+        self.0.len() < 4
+    }
+}

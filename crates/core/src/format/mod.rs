@@ -1,0 +1,583 @@
+//! The `.milsd` model format: parsed zero-copy from a flash image and validated
+//! completely before use. See `docs/model-format.md` for the byte layout.
+//!
+//! After [`Model::parse`] succeeds, every offset, length, shape and quantization
+//! parameter has been checked, so the engine reads the file without further checks
+//! and without any possibility of an out-of-bounds access.
+
+mod le;
+
+pub use le::{LeF32s, LeI32s};
+
+use crate::error::ModelError;
+use crate::plan::Plan;
+use crate::quant::multiplier_is_valid;
+
+/// First eight bytes of every `.milsd` file (the CR LF catches text-mode mangling).
+pub const MAGIC: [u8; 8] = *b"MILSD\0\r\n";
+/// The format version this build reads and writes.
+pub const VERSION: u16 = 1;
+/// Size of the fixed header in bytes.
+pub const HEADER_LEN: usize = 64;
+/// Size of one layer record in bytes.
+pub const LAYER_LEN: usize = 48;
+/// Most layers a model may have (the MiLSD network has 7).
+pub const MAX_LAYERS: usize = 16;
+/// Largest height or width of any tensor.
+pub const MAX_DIM: usize = 1024;
+/// Largest channel count of any tensor.
+pub const MAX_CHANNELS: usize = 512;
+/// Zero point of the input frame: pixel `p` (u8) is stored as int8 `p − 128`.
+pub const INPUT_ZERO_POINT: i32 = -128;
+/// Scale of the input frame.
+pub const INPUT_SCALE: f32 = 1.0 / 255.0;
+/// Bytes of the trailing CRC-32.
+pub const CRC_LEN: usize = 4;
+
+/// Output representation of the head (the paper's v1, v2 and v6).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Representation {
+    /// v1: a per-pixel line heatmap (1 map) that a linker turns into segments.
+    Heatmap,
+    /// v2: center + two endpoint displacements (5 maps).
+    CenterDisplacement,
+    /// v6 F-Clip: center, length, cos 2θ, sin 2θ (4 maps). The default.
+    FClip,
+}
+
+impl Representation {
+    /// Code stored in the file.
+    pub fn code(self) -> u8 {
+        match self {
+            Representation::Heatmap => 1,
+            Representation::CenterDisplacement => 2,
+            Representation::FClip => 6,
+        }
+    }
+    /// Decode a stored code.
+    pub fn from_code(code: u8) -> Option<Self> {
+        match code {
+            1 => Some(Representation::Heatmap),
+            2 => Some(Representation::CenterDisplacement),
+            6 => Some(Representation::FClip),
+            _ => None,
+        }
+    }
+    /// Number of head maps.
+    pub fn maps(self) -> usize {
+        match self {
+            Representation::Heatmap => 1,
+            Representation::CenterDisplacement => 5,
+            Representation::FClip => 4,
+        }
+    }
+    /// Short name used in files and on the command line ("v1", "v2", "v6").
+    pub fn name(self) -> &'static str {
+        match self {
+            Representation::Heatmap => "v1",
+            Representation::CenterDisplacement => "v2",
+            Representation::FClip => "v6",
+        }
+    }
+}
+
+/// Operator of one layer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LayerKind {
+    /// 3x3 convolution, pad 1.
+    Conv3x3,
+    /// 1x1 convolution.
+    Conv1x1,
+}
+
+impl LayerKind {
+    /// Kernel side length.
+    pub fn kernel(self) -> usize {
+        match self {
+            LayerKind::Conv3x3 => 3,
+            LayerKind::Conv1x1 => 1,
+        }
+    }
+}
+
+/// One validated layer: shapes and the byte ranges of its parameters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Layer {
+    /// Operator.
+    pub kind: LayerKind,
+    /// 1 or 2.
+    pub stride: usize,
+    /// ReLU fused into the requantization clamp.
+    pub relu: bool,
+    /// The input is nearest-upsampled x2 before the convolution (fused, never stored).
+    pub upsample: bool,
+    /// Input channels.
+    pub in_c: usize,
+    /// Output channels.
+    pub out_c: usize,
+    /// Stored input height (before the fused upsample).
+    pub in_h: usize,
+    /// Stored input width (before the fused upsample).
+    pub in_w: usize,
+    /// Output height.
+    pub out_h: usize,
+    /// Output width.
+    pub out_w: usize,
+    /// Input zero point (the previous layer's output zero point, or the frame's).
+    pub in_zp: i32,
+    /// Input scale.
+    pub in_scale: f32,
+    weights: (usize, usize),
+    bias: usize,
+    mult: usize,
+    shift: usize,
+    wscale: usize,
+    outq: usize,
+}
+
+impl Layer {
+    /// Multiply-accumulates of this layer for one frame.
+    pub fn macs(&self) -> usize {
+        self.out_h * self.out_w * self.out_c * self.kind.kernel() * self.kind.kernel() * self.in_c
+    }
+    /// Bytes of the stored input tensor, `[in_h, in_w, in_c]` int8.
+    pub fn input_bytes(&self) -> usize {
+        self.in_h * self.in_w * self.in_c
+    }
+    /// Bytes of the output tensor, `[out_h, out_w, out_c]` int8.
+    pub fn output_bytes(&self) -> usize {
+        self.out_h * self.out_w * self.out_c
+    }
+    /// Weights per output channel (`k·k·in_c`).
+    pub fn weights_per_channel(&self) -> usize {
+        self.kind.kernel() * self.kind.kernel() * self.in_c
+    }
+}
+
+/// Parameters of one layer, borrowed from the model bytes.
+#[derive(Debug, Clone, Copy)]
+pub struct LayerParams<'a> {
+    /// Weights `[out_c][ky][kx][in_c]` (OHWI), int8 symmetric per output channel.
+    pub weights: &'a [i8],
+    /// Bias per output channel, int32 at scale `in_scale · weight_scale[c]`.
+    pub bias: LeI32s<'a>,
+    /// Q31 requantization multiplier per output channel.
+    pub multiplier: LeI32s<'a>,
+    /// Power-of-two exponent per output channel.
+    pub shift: LeI32s<'a>,
+    /// Weight scale per output channel (for the float reference).
+    pub weight_scale: LeF32s<'a>,
+    /// Output `(scale, zero point)` per output channel, interleaved as f32/i32 pairs.
+    out_q: &'a [u8],
+}
+
+impl<'a> LayerParams<'a> {
+    /// Output scale of channel `c`.
+    pub fn out_scale(&self, c: usize) -> f32 {
+        le::f32_at(self.out_q, c * 8)
+    }
+    /// Output zero point of channel `c`.
+    pub fn out_zp(&self, c: usize) -> i32 {
+        le::i32_at(self.out_q, c * 8 + 4)
+    }
+}
+
+/// A parsed, validated `.milsd` model. Borrows the file bytes; copies nothing large.
+#[derive(Debug, Clone)]
+pub struct Model<'a> {
+    bytes: &'a [u8],
+    representation: Representation,
+    width: u8,
+    name: [u8; 24],
+    input_h: usize,
+    input_w: usize,
+    input_scale: f32,
+    input_zp: i32,
+    recorded_arena: usize,
+    layers: [Option<Layer>; MAX_LAYERS],
+    n_layers: usize,
+}
+
+fn u16_at(b: &[u8], o: usize) -> usize {
+    u16::from_le_bytes([b[o], b[o + 1]]) as usize
+}
+
+impl<'a> Model<'a> {
+    /// Parse and validate a model file. Never panics; every failure is a [`ModelError`].
+    pub fn parse(bytes: &'a [u8]) -> Result<Self, ModelError> {
+        if bytes.len() < HEADER_LEN + CRC_LEN {
+            return Err(ModelError::Truncated { need: HEADER_LEN + CRC_LEN, have: bytes.len() });
+        }
+        if bytes[..8] != MAGIC {
+            return Err(ModelError::BadMagic);
+        }
+        let version = u16_at(bytes, 8) as u16;
+        if version != VERSION {
+            return Err(ModelError::UnsupportedVersion { found: version });
+        }
+        let declared = le::u32_at(bytes, 12) as usize;
+        if declared != bytes.len() {
+            if declared > bytes.len() {
+                return Err(ModelError::Truncated { need: declared, have: bytes.len() });
+            }
+            return Err(ModelError::LengthMismatch { declared, actual: bytes.len() });
+        }
+        let body = bytes.len() - CRC_LEN;
+        let stored = le::u32_at(bytes, body);
+        let computed = crc32(&bytes[..body]);
+        if stored != computed {
+            return Err(ModelError::ChecksumMismatch { stored, computed });
+        }
+        let representation = Representation::from_code(bytes[16])
+            .ok_or(ModelError::UnknownRepresentation { code: bytes[16] })?;
+        let width = bytes[17];
+        let n_layers = bytes[18] as usize;
+        if n_layers == 0 || n_layers > MAX_LAYERS {
+            return Err(ModelError::LayerCount { found: n_layers });
+        }
+        let table_end = HEADER_LEN + n_layers * LAYER_LEN;
+        if table_end > body {
+            return Err(ModelError::Truncated { need: table_end + CRC_LEN, have: bytes.len() });
+        }
+        let input_h = u16_at(bytes, 20);
+        let input_w = u16_at(bytes, 22);
+        let input_scale = le::f32_at(bytes, 24);
+        let input_zp = le::i32_at(bytes, 28);
+        let recorded_arena = le::u32_at(bytes, 32) as usize;
+        let mut name = [0u8; 24];
+        name.copy_from_slice(&bytes[40..64]);
+        // The frame convention is fixed: pixel p is stored as p − 128 (zero point −128).
+        if !scale_ok(input_scale) || input_zp != INPUT_ZERO_POINT {
+            return Err(ModelError::BadQuantization { layer: 0 });
+        }
+
+        let mut layers = [None; MAX_LAYERS];
+        let (mut h, mut w, mut c) = (input_h, input_w, 1usize);
+        let (mut zp, mut scale) = (input_zp, input_scale);
+        for (i, slot) in layers.iter_mut().enumerate().take(n_layers) {
+            let layer = parse_layer(bytes, body, i, (h, w, c), (zp, scale))?;
+            let p = layer_params_of(bytes, &layer);
+            let last = i + 1 == n_layers;
+            validate_quant(&layer, &p, i, last)?;
+            h = layer.out_h;
+            w = layer.out_w;
+            c = layer.out_c;
+            zp = p.out_zp(0);
+            scale = p.out_scale(0);
+            *slot = Some(layer);
+        }
+        if c != representation.maps() {
+            return Err(ModelError::HeadMismatch { expected: representation.maps(), found: c });
+        }
+        let model = Model {
+            bytes,
+            representation,
+            width,
+            name,
+            input_h,
+            input_w,
+            input_scale,
+            input_zp,
+            recorded_arena,
+            layers,
+            n_layers,
+        };
+        let planned = Plan::plain(&model).arena_bytes();
+        if planned != recorded_arena {
+            return Err(ModelError::ArenaMismatch { recorded: recorded_arena, planned });
+        }
+        Ok(model)
+    }
+
+    /// Output representation of the head.
+    pub fn representation(&self) -> Representation {
+        self.representation
+    }
+    /// Width multiplier W the network was built with.
+    pub fn width(&self) -> u8 {
+        self.width
+    }
+    /// Model name recorded in the file (UTF-8; empty if it is not valid UTF-8).
+    pub fn name(&self) -> &str {
+        let end = self.name.iter().position(|&b| b == 0).unwrap_or(self.name.len());
+        core::str::from_utf8(&self.name[..end]).unwrap_or("")
+    }
+    /// Input frame `(height, width)`; the frame is one grayscale channel.
+    pub fn input_size(&self) -> (usize, usize) {
+        (self.input_h, self.input_w)
+    }
+    /// Input `(scale, zero point)`: pixel `p` is stored as `p − 128` with scale 1/255.
+    pub fn input_quant(&self) -> (f32, i32) {
+        (self.input_scale, self.input_zp)
+    }
+    /// Arena bytes recorded in the file for the plain configuration.
+    pub fn recorded_arena_bytes(&self) -> usize {
+        self.recorded_arena
+    }
+    /// The validated layers, in execution order.
+    pub fn layers(&self) -> impl Iterator<Item = &Layer> + '_ {
+        self.layers.iter().take(self.n_layers).flatten()
+    }
+    /// Number of layers.
+    pub fn layer_count(&self) -> usize {
+        self.n_layers
+    }
+    /// Layer `i` (`None` past the end).
+    pub fn layer(&self, i: usize) -> Option<&Layer> {
+        self.layers.get(i).and_then(|l| l.as_ref())
+    }
+    /// Parameters of a layer of this model.
+    pub fn params(&self, layer: &Layer) -> LayerParams<'a> {
+        layer_params_of(self.bytes, layer)
+    }
+    /// The head layer (the last one).
+    pub fn head(&self) -> &Layer {
+        // n_layers ≥ 1 is validated, so the last slot is filled.
+        self.layers[..self.n_layers].iter().rev().flatten().next().unwrap_or_else(|| {
+            unreachable_layer()
+        })
+    }
+    /// Total multiply-accumulates per frame.
+    pub fn macs(&self) -> usize {
+        self.layers().map(Layer::macs).sum()
+    }
+    /// Number of weights and biases (the parameter count with BN folded).
+    pub fn parameters(&self) -> usize {
+        self.layers().map(|l| l.out_c * l.weights_per_channel() + l.out_c).sum()
+    }
+}
+
+#[cold]
+fn unreachable_layer() -> &'static Layer {
+    // Model::parse rejects models without layers; this is never reached. Returning a
+    // static instead of panicking keeps the "no panic on any input" promise provable.
+    static EMPTY: Layer = Layer {
+        kind: LayerKind::Conv1x1,
+        stride: 1,
+        relu: false,
+        upsample: false,
+        in_c: 0,
+        out_c: 0,
+        in_h: 0,
+        in_w: 0,
+        out_h: 0,
+        out_w: 0,
+        in_zp: 0,
+        in_scale: 1.0,
+        weights: (0, 0),
+        bias: 0,
+        mult: 0,
+        shift: 0,
+        wscale: 0,
+        outq: 0,
+    };
+    &EMPTY
+}
+
+/// CRC-32 (IEEE 802.3), as zlib computes it.
+pub fn crc32(bytes: &[u8]) -> u32 {
+    let mut h = crc32fast::Hasher::new();
+    h.update(bytes);
+    h.finalize()
+}
+
+fn scale_ok(s: f32) -> bool {
+    s.is_finite() && s > 0.0 && s < 1e30
+}
+
+fn zp_ok(zp: i32) -> bool {
+    (-128..=127).contains(&zp)
+}
+
+fn check_range(layer: usize, body: usize, offset: usize, len: usize) -> Result<usize, ModelError> {
+    let end = offset.checked_add(len);
+    match end {
+        Some(end) if offset >= HEADER_LEN && end <= body => Ok(offset),
+        _ => Err(ModelError::OutOfBounds { layer, offset, len }),
+    }
+}
+
+fn parse_layer(
+    b: &[u8],
+    body: usize,
+    i: usize,
+    (h, w, c): (usize, usize, usize),
+    (in_zp, in_scale): (i32, f32),
+) -> Result<Layer, ModelError> {
+    let r = HEADER_LEN + i * LAYER_LEN;
+    let kind = match b[r] {
+        0 => LayerKind::Conv3x3,
+        1 => LayerKind::Conv1x1,
+        code => return Err(ModelError::UnknownLayerKind { layer: i, code }),
+    };
+    let stride = b[r + 1] as usize;
+    let flags = b[r + 2];
+    let relu = flags & 1 != 0;
+    let upsample = flags & 2 != 0;
+    let in_c = u16_at(b, r + 4);
+    let out_c = u16_at(b, r + 6);
+    let in_h = u16_at(b, r + 8);
+    let in_w = u16_at(b, r + 10);
+    let out_h = u16_at(b, r + 12);
+    let out_w = u16_at(b, r + 14);
+    let bad = ModelError::BadShape { layer: i };
+    if flags & !3 != 0 || b[r + 3] != 0 || b[r + 40..r + 48].iter().any(|&x| x != 0) {
+        return Err(bad);
+    }
+    if !(1..=2).contains(&stride) || (kind == LayerKind::Conv1x1 && (stride != 1 || upsample)) {
+        return Err(bad);
+    }
+    let dims_ok = |v: usize, max: usize| (1..=max).contains(&v);
+    if !dims_ok(in_c, MAX_CHANNELS)
+        || !dims_ok(out_c, MAX_CHANNELS)
+        || !dims_ok(in_h, MAX_DIM)
+        || !dims_ok(in_w, MAX_DIM)
+    {
+        return Err(bad);
+    }
+    let up = if upsample { 2 } else { 1 };
+    // pad 1 for 3x3 and 0 for 1x1: out = ceil(in_eff / stride) in both cases.
+    let (eh, ew) = (in_h * up, in_w * up);
+    if out_h != eh.div_ceil(stride) || out_w != ew.div_ceil(stride) || out_h > MAX_DIM || out_w > MAX_DIM {
+        return Err(bad);
+    }
+    if (in_h, in_w, in_c) != (h, w, c) {
+        return Err(ModelError::ShapeChain { layer: i });
+    }
+    let k = kind.kernel();
+    let n_w = out_c * k * k * in_c;
+    let at = |o: usize| le::u32_at(b, r + o) as usize;
+    let weights = check_range(i, body, at(16), n_w)?;
+    let bias = check_range(i, body, at(20), out_c * 4)?;
+    let mult = check_range(i, body, at(24), out_c * 4)?;
+    let shift = check_range(i, body, at(28), out_c * 4)?;
+    let wscale = check_range(i, body, at(32), out_c * 4)?;
+    let outq = check_range(i, body, at(36), out_c * 8)?;
+    Ok(Layer {
+        kind,
+        stride,
+        relu,
+        upsample,
+        in_c,
+        out_c,
+        in_h,
+        in_w,
+        out_h,
+        out_w,
+        in_zp,
+        in_scale,
+        weights: (weights, n_w),
+        bias,
+        mult,
+        shift,
+        wscale,
+        outq,
+    })
+}
+
+fn layer_params_of<'a>(b: &'a [u8], l: &Layer) -> LayerParams<'a> {
+    let n = l.out_c * 4;
+    // Ranges were checked against the file length in `parse_layer`; `get` keeps this
+    // function panic-free even if called with a layer of another model.
+    let slice = |o: usize, len: usize| b.get(o..o + len).unwrap_or(&[]);
+    LayerParams {
+        weights: bytemuck::cast_slice(slice(l.weights.0, l.weights.1)),
+        bias: LeI32s::new(slice(l.bias, n)),
+        multiplier: LeI32s::new(slice(l.mult, n)),
+        shift: LeI32s::new(slice(l.shift, n)),
+        weight_scale: LeF32s::new(slice(l.wscale, n)),
+        out_q: slice(l.outq, l.out_c * 8),
+    }
+}
+
+fn validate_quant(l: &Layer, p: &LayerParams<'_>, i: usize, last: bool) -> Result<(), ModelError> {
+    let (zp0, s0) = (p.out_zp(0), p.out_scale(0));
+    for c in 0..l.out_c {
+        let (m, s) = (p.multiplier.get(c), p.shift.get(c));
+        if !multiplier_is_valid(m, s) {
+            return Err(ModelError::BadMultiplier { layer: i, channel: c });
+        }
+        let ws = p.weight_scale.get(c);
+        if !scale_ok(ws) || !scale_ok(p.out_scale(c)) || !zp_ok(p.out_zp(c)) {
+            return Err(ModelError::BadQuantization { layer: i });
+        }
+        if !last && (p.out_zp(c) != zp0 || p.out_scale(c).to_bits() != s0.to_bits()) {
+            return Err(ModelError::NonUniformActivation { layer: i });
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+pub(crate) mod testing {
+    //! Build a single layer over an owned byte blob, for kernel tests.
+    use super::*;
+    use std::vec::Vec;
+
+    /// A layer and the bytes its parameters live in.
+    pub struct OwnedLayer {
+        pub layer: Layer,
+        pub blob: Vec<u8>,
+    }
+
+    impl OwnedLayer {
+        #[allow(clippy::too_many_arguments)]
+        pub fn new(
+            kind: LayerKind,
+            stride: usize,
+            relu: bool,
+            upsample: bool,
+            (in_h, in_w, in_c): (usize, usize, usize),
+            out_c: usize,
+            in_zp: i32,
+            weights: &[i8],
+            bias: &[i32],
+            mult: &[i32],
+            shift: &[i32],
+            out_zp: &[i32],
+        ) -> Self {
+            let up = if upsample { 2 } else { 1 };
+            let mut blob = Vec::new();
+            let mut push = |bytes: &[u8]| {
+                let at = blob.len();
+                blob.extend_from_slice(bytes);
+                at
+            };
+            let w_off = push(bytemuck::cast_slice(weights));
+            let le = |v: &[i32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+            let b_off = push(&le(bias));
+            let m_off = push(&le(mult));
+            let s_off = push(&le(shift));
+            let ws: Vec<u8> = (0..out_c).flat_map(|_| 0.01f32.to_le_bytes()).collect();
+            let ws_off = push(&ws);
+            let oq: Vec<u8> =
+                out_zp.iter().flat_map(|z| 0.1f32.to_le_bytes().into_iter().chain(z.to_le_bytes())).collect();
+            let q_off = push(&oq);
+            let layer = Layer {
+                kind,
+                stride,
+                relu,
+                upsample,
+                in_c,
+                out_c,
+                in_h,
+                in_w,
+                out_h: (in_h * up).div_ceil(stride),
+                out_w: (in_w * up).div_ceil(stride),
+                in_zp,
+                in_scale: 0.01,
+                weights: (w_off, weights.len()),
+                bias: b_off,
+                mult: m_off,
+                shift: s_off,
+                wscale: ws_off,
+                outq: q_off,
+            };
+            OwnedLayer { layer, blob }
+        }
+
+        pub fn params(&self) -> LayerParams<'_> {
+            layer_params_of(&self.blob, &self.layer)
+        }
+    }
+}

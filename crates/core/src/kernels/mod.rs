@@ -1,0 +1,64 @@
+//! Int8 kernels. `reference/` holds plain, deliberately unoptimised versions that
+//! define the arithmetic; `optimized/` holds versions that must agree with them bit
+//! for bit (checked by the conformance tests on random shapes and values).
+//!
+//! Layouts: activations `[H, W, C]` int8, weights `[out_c][ky][kx][in_c]` int8.
+//! Padding is with the input zero point, i.e. real zero, as in TFLite.
+
+pub mod optimized;
+pub mod reference;
+
+#[cfg(test)]
+mod conformance;
+
+use crate::format::{Layer, LayerKind, LayerParams};
+use crate::quant::requantize;
+
+/// Which implementation the engine runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum KernelSet {
+    /// Plain reference kernels (slow, the definition of the arithmetic).
+    Reference,
+    /// Optimised kernels (the default).
+    #[default]
+    Optimized,
+}
+
+/// Scratch elements (i16) the optimised kernel for `layer` needs: one im2col patch.
+pub fn scratch_len(layer: &Layer) -> usize {
+    layer.weights_per_channel()
+}
+
+/// Run one layer: `input` is `[in_h, in_w, in_c]`, `output` is `[out_h, out_w, out_c]`.
+/// Shapes were validated when the model was parsed; the engine sizes the slices.
+pub fn run_layer(
+    set: KernelSet,
+    layer: &Layer,
+    params: &LayerParams<'_>,
+    input: &[i8],
+    output: &mut [i8],
+    scratch: &mut [i16],
+) {
+    match (set, layer.kind) {
+        (KernelSet::Reference, LayerKind::Conv3x3) => {
+            reference::conv2d_3x3_s8(layer, params, input, output)
+        }
+        (KernelSet::Reference, LayerKind::Conv1x1) => {
+            reference::conv2d_1x1_s8(layer, params, input, output)
+        }
+        (KernelSet::Optimized, LayerKind::Conv3x3) => {
+            optimized::conv2d_3x3_s8(layer, params, input, output, scratch)
+        }
+        (KernelSet::Optimized, LayerKind::Conv1x1) => {
+            optimized::conv2d_1x1_s8(layer, params, input, output, scratch)
+        }
+    }
+}
+
+/// Requantize the accumulator of output channel `c` (bias already added).
+#[inline(always)]
+pub(crate) fn requant_channel(layer: &Layer, p: &LayerParams<'_>, c: usize, acc: i32) -> i8 {
+    let zp = p.out_zp(c);
+    let act_min = if layer.relu { zp.max(-128) } else { -128 };
+    requantize(acc, p.multiplier.get(c), p.shift.get(c), zp, act_min)
+}

@@ -1,0 +1,19 @@
+use super::{channels_from_patch, widen_minus_zp};
+use crate::format::{Layer, LayerParams};
+
+/// Optimised 1x1 convolution (stride 1), fused ReLU. `scratch` holds at least `in_c`.
+pub fn conv2d_1x1_s8(
+    layer: &Layer,
+    p: &LayerParams<'_>,
+    input: &[i8],
+    output: &mut [i8],
+    scratch: &mut [i16],
+) {
+    let c = layer.in_c;
+    let Some(patch) = scratch.get_mut(..c) else { return };
+    let zp = layer.in_zp as i16;
+    for (src, out) in input.chunks_exact(c).zip(output.chunks_exact_mut(layer.out_c)) {
+        widen_minus_zp(patch, src, zp);
+        channels_from_patch(layer, p, patch, out);
+    }
+}

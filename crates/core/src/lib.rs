@@ -1,0 +1,36 @@
+//! # milsd-core
+//!
+//! The on-device half of MiLSD, a learned line-segment detector for microcontrollers:
+//! the `.milsd` model format (parsed zero-copy from flash), int8 kernels (a plain
+//! reference and an optimised version of each, bit-identical), a static arena
+//! planner and the engine that runs a model in a caller-provided arena.
+//!
+//! `#![no_std]`, no `alloc`, and no panics on any input: every fallible step returns
+//! a typed error. The same code runs on the host and on a Cortex-M7.
+//!
+//! ```text
+//! bytes ──► Model::parse ──► Plan::plain ──► Engine::new(&model, &mut arena)
+//!       ──► load_frame(256² u8) ──► run() ──► HeadMaps (128² × 4 int8)
+//! ```
+//!
+//! # Optional features
+//! - `std`: host conveniences only; never enabled for firmware.
+#![no_std]
+#![deny(unsafe_code)]
+#![deny(missing_docs)]
+
+#[cfg(any(test, feature = "std"))]
+extern crate std;
+
+pub mod engine;
+pub mod error;
+pub mod format;
+pub mod kernels;
+pub mod plan;
+pub mod quant;
+
+pub use engine::{Arena, Engine, HeadMaps};
+pub use error::{EngineError, ModelError};
+pub use format::{Layer, LayerKind, Model, Representation};
+pub use kernels::KernelSet;
+pub use plan::Plan;

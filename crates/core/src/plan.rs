@@ -1,0 +1,89 @@
+//! Static arena planning. The plan is computed once from the model and gives the
+//! exact byte count the engine needs (KB = 1024) and where every buffer lives.
+//!
+//! Plain (ping-pong) plan: layer `i` reads buffer `i` and writes buffer `i + 1`
+//! (buffer 0 is the input frame, the last one the head maps). Even buffers sit at
+//! the bottom of the activation region, odd ones at its top, so a layer's input and
+//! output never overlap; the region is `max_i (in_i + out_i)` bytes. The kernels'
+//! i16 im2col patch follows, 4-byte aligned.
+
+use crate::format::{MAX_LAYERS, Model};
+use crate::kernels::scratch_len;
+
+/// A byte range inside the arena.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Span {
+    /// Offset from the arena start.
+    pub offset: usize,
+    /// Length in bytes.
+    pub len: usize,
+}
+
+impl Span {
+    /// One past the last byte.
+    pub fn end(&self) -> usize {
+        self.offset + self.len
+    }
+}
+
+/// Where every buffer of one execution lives, and the total arena size.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Plan {
+    buffers: [Span; MAX_LAYERS + 1],
+    n_buffers: usize,
+    activations: usize,
+    scratch: Span,
+}
+
+impl Plan {
+    /// The plain ping-pong plan of a model (the figure recorded in the file).
+    pub fn plain(model: &Model<'_>) -> Plan {
+        let (h, w) = model.input_size();
+        Plan::from_sizes(h * w, model.layers().map(|l| (l.output_bytes(), scratch_len(l))))
+    }
+
+    /// The plain plan from the input frame bytes and, per layer, its output bytes and
+    /// kernel scratch elements (i16). The exporter uses this to record the figure
+    /// before a [`Model`] exists. Layers past [`MAX_LAYERS`] are ignored (the parser
+    /// rejects such models).
+    pub fn from_sizes(input_bytes: usize, layers: impl Iterator<Item = (usize, usize)>) -> Plan {
+        let mut sizes = [0usize; MAX_LAYERS + 1];
+        sizes[0] = input_bytes;
+        let mut n = 1;
+        let mut scratch_elems = 0;
+        for (out_bytes, scratch) in layers.take(MAX_LAYERS) {
+            sizes[n] = out_bytes;
+            n += 1;
+            scratch_elems = scratch_elems.max(scratch);
+        }
+        let activations = sizes[..n].windows(2).map(|p| p[0] + p[1]).max().unwrap_or(sizes[0]);
+        let mut buffers = [Span::default(); MAX_LAYERS + 1];
+        for (i, (b, &len)) in buffers.iter_mut().zip(&sizes[..n]).enumerate() {
+            let offset = if i % 2 == 0 { 0 } else { activations - len };
+            *b = Span { offset, len };
+        }
+        let scratch = Span { offset: activations.next_multiple_of(4), len: scratch_elems * 2 };
+        Plan { buffers, n_buffers: n, activations, scratch }
+    }
+
+    /// Total arena bytes.
+    pub fn arena_bytes(&self) -> usize {
+        if self.scratch.len == 0 { self.activations } else { self.scratch.end() }
+    }
+    /// Bytes of the activation region (input frame, intermediate tensors, head maps).
+    pub fn activation_bytes(&self) -> usize {
+        self.activations
+    }
+    /// Buffer `i`: 0 is the input frame, `i` the output of layer `i − 1`.
+    pub fn buffer(&self, i: usize) -> Span {
+        self.buffers.get(i).copied().unwrap_or_default()
+    }
+    /// Number of buffers (layers + 1).
+    pub fn buffer_count(&self) -> usize {
+        self.n_buffers
+    }
+    /// The kernels' scratch area.
+    pub fn scratch(&self) -> Span {
+        self.scratch
+    }
+}

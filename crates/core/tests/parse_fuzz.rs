@@ -1,0 +1,96 @@
+//! The parser never panics: mutated, truncated and extended model files are either
+//! rejected with a `ModelError` or run without panicking. Mutations are tried both
+//! raw (the CRC catches them) and with the CRC and length re-sealed, so that the
+//! structural validation behind the checksum is exercised too.
+
+use milsd_core::format::{CRC_LEN, crc32};
+use milsd_core::{Engine, Model, Plan, Representation};
+use milsd_export::{FloatNetwork, quantize, write_model};
+use proptest::prelude::*;
+use std::sync::OnceLock;
+
+fn valid() -> &'static [u8] {
+    static BYTES: OnceLock<Vec<u8>> = OnceLock::new();
+    BYTES.get_or_init(|| {
+        // A small network keeps each accepted run fast: 32x32 input, W=1.
+        let mut net = FloatNetwork::milsd_random(1, Representation::FClip, 3);
+        net.input = (32, 32);
+        let frame: Vec<u8> = (0..32 * 32).map(|i| (i * 7 % 256) as u8).collect();
+        write_model(&quantize(&net, &[frame], "fuzz").unwrap()).unwrap()
+    })
+}
+
+/// Recompute the length field and the CRC so that only structural checks remain.
+fn reseal(mut b: Vec<u8>) -> Vec<u8> {
+    if b.len() < 16 + CRC_LEN {
+        return b;
+    }
+    let len = b.len() as u32;
+    b[12..16].copy_from_slice(&len.to_le_bytes());
+    let body = b.len() - CRC_LEN;
+    let crc = crc32(&b[..body]);
+    b[body..].copy_from_slice(&crc.to_le_bytes());
+    b
+}
+
+fn parse_and_maybe_run(bytes: &[u8]) {
+    if let Ok(model) = Model::parse(bytes) {
+        let need = Plan::plain(&model).arena_bytes();
+        if need > 64 << 20 {
+            return; // a legal but huge model: parsing it is the point, not running it
+        }
+        let mut arena = vec![0u32; need.div_ceil(4)];
+        let mut engine = Engine::new(&model, bytemuck::cast_slice_mut(&mut arena)).unwrap();
+        let (h, w) = model.input_size();
+        engine.load_frame(&vec![77u8; h * w]).unwrap();
+        let maps = engine.run();
+        assert_eq!(maps.data.len(), maps.height * maps.width * maps.maps);
+    }
+}
+
+#[test]
+fn valid_file_parses_and_every_truncation_is_rejected() {
+    let b = valid();
+    assert!(Model::parse(b).is_ok());
+    for n in 0..b.len() {
+        assert!(Model::parse(&b[..n]).is_err(), "truncated to {n} bytes was accepted");
+    }
+}
+
+#[test]
+fn a_flipped_byte_is_caught_by_the_checksum() {
+    let mut b = valid().to_vec();
+    b[200] ^= 0x10;
+    assert!(matches!(Model::parse(&b), Err(milsd_core::ModelError::ChecksumMismatch { .. })));
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(3000))]
+
+    #[test]
+    fn mutated_files_never_panic(edits in proptest::collection::vec((any::<prop::sample::Index>(), any::<u8>()), 1..6), sealed in any::<bool>()) {
+        let mut b = valid().to_vec();
+        for (i, v) in edits {
+            let i = i.index(b.len());
+            b[i] = v;
+        }
+        let b = if sealed { reseal(b) } else { b };
+        parse_and_maybe_run(&b);
+    }
+
+    #[test]
+    fn header_and_table_mutations_never_panic(at in 0usize..(64 + 7 * 48), v in any::<u8>()) {
+        let mut b = valid().to_vec();
+        b[at] = v;
+        parse_and_maybe_run(&reseal(b));
+    }
+
+    #[test]
+    fn truncated_or_extended_files_never_panic(cut in 0usize..4000, extra in proptest::collection::vec(any::<u8>(), 0..64), sealed in any::<bool>()) {
+        let mut b = valid().to_vec();
+        b.truncate(cut.min(b.len()));
+        b.extend(extra);
+        let b = if sealed { reseal(b) } else { b };
+        parse_and_maybe_run(&b);
+    }
+}

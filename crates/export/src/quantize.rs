@@ -1,0 +1,152 @@
+//! Post-training calibration and int8 quantization in the deployed scheme:
+//! weights symmetric per output channel (`s_w = max|w| / 127`), activations
+//! asymmetric per tensor from the calibrated range (always containing 0; after a
+//! ReLU the zero point is −128 so all 256 levels cover `[0, max]`), and the head
+//! with a separate `(scale, zero point)` per map — one shared head scale ruins the
+//! angle maps (DESIGN.md, Quantization).
+
+use crate::{ExportError, FloatNetwork};
+use milsd_core::format::INPUT_SCALE;
+use milsd_core::quant::quantize_multiplier;
+use milsd_core::{LayerKind, Representation};
+
+/// One quantized layer, ready to be written.
+#[derive(Debug, Clone, PartialEq)]
+pub struct QuantLayer {
+    /// Operator.
+    pub kind: LayerKind,
+    /// 1 or 2.
+    pub stride: usize,
+    /// Fused ReLU.
+    pub relu: bool,
+    /// Fused nearest x2 upsampling of the input.
+    pub upsample: bool,
+    /// Input channels.
+    pub in_c: usize,
+    /// Output channels.
+    pub out_c: usize,
+    /// Stored input `(h, w)`.
+    pub in_hw: (usize, usize),
+    /// Output `(h, w)`.
+    pub out_hw: (usize, usize),
+    /// `[out_c][ky][kx][in_c]` int8.
+    pub weights: Vec<i8>,
+    /// int32 at scale `s_in · s_w[c]`.
+    pub bias: Vec<i32>,
+    /// Q31 multipliers.
+    pub multiplier: Vec<i32>,
+    /// Exponents.
+    pub shift: Vec<i32>,
+    /// Weight scales.
+    pub weight_scale: Vec<f32>,
+    /// Output `(scale, zero point)` per channel (all equal except in the head).
+    pub out_q: Vec<(f32, i32)>,
+}
+
+/// A quantized network.
+#[derive(Debug, Clone, PartialEq)]
+pub struct QuantizedModel {
+    /// Name recorded in the file (at most 23 bytes are kept).
+    pub name: String,
+    /// Width multiplier.
+    pub width: u8,
+    /// Head representation.
+    pub representation: Representation,
+    /// Input `(h, w)`.
+    pub input: (usize, usize),
+    /// Layers.
+    pub layers: Vec<QuantLayer>,
+}
+
+/// Asymmetric int8 `(scale, zero point)` for a real range (widened to contain 0).
+pub fn asymmetric(min: f32, max: f32) -> (f32, i32) {
+    let (lo, hi) = (min.min(0.0), max.max(0.0));
+    let scale = if hi - lo > 1e-8 { (hi - lo) / 255.0 } else { 1e-8 };
+    let zp = (-128.0 - lo / scale).round().clamp(-128.0, 127.0) as i32;
+    (scale, zp)
+}
+
+/// Quantize `net` with activation ranges measured on `calibration` (u8 frames of
+/// the network's input size).
+pub fn quantize(net: &FloatNetwork, calibration: &[Vec<u8>], name: &str) -> Result<QuantizedModel, ExportError> {
+    let (h, w) = net.input;
+    let frames: Vec<&Vec<u8>> = calibration.iter().filter(|f| f.len() == h * w).collect();
+    if frames.is_empty() {
+        return Err(ExportError::NoCalibration { h, w });
+    }
+    for (i, l) in net.layers.iter().enumerate() {
+        if l.weights.iter().chain(&l.bias).any(|v| !v.is_finite()) {
+            return Err(ExportError::NonFinite { layer: i, what: "weights" });
+        }
+    }
+    let n = net.layers.len();
+    // Per layer, per channel (min, max) over all calibration frames.
+    let mut ranges: Vec<Vec<(f32, f32)>> =
+        net.layers.iter().map(|l| vec![(f32::MAX, f32::MIN); l.out_c]).collect();
+    let mut shapes = vec![(0, 0); n];
+    for f in &frames {
+        for (i, (y, oh, ow)) in net.forward_all(&FloatNetwork::frame_to_real(f)).into_iter().enumerate() {
+            shapes[i] = (oh, ow);
+            let c = net.layers[i].out_c;
+            for (k, v) in y.iter().enumerate() {
+                if !v.is_finite() {
+                    return Err(ExportError::NonFinite { layer: i, what: "activations" });
+                }
+                let r = &mut ranges[i][k % c];
+                r.0 = r.0.min(*v);
+                r.1 = r.1.max(*v);
+            }
+        }
+    }
+    let mut layers = Vec::with_capacity(n);
+    let (mut in_scale, mut in_hw) = (INPUT_SCALE, net.input);
+    for (i, l) in net.layers.iter().enumerate() {
+        let out_q: Vec<(f32, i32)> = if i + 1 == n {
+            ranges[i].iter().map(|&(lo, hi)| asymmetric(lo, hi)).collect()
+        } else {
+            let lo = ranges[i].iter().map(|r| r.0).fold(f32::MAX, f32::min);
+            let hi = ranges[i].iter().map(|r| r.1).fold(f32::MIN, f32::max);
+            vec![asymmetric(if l.relu { 0.0 } else { lo }, hi); l.out_c]
+        };
+        let per = l.weights.len() / l.out_c.max(1);
+        let mut weights = Vec::with_capacity(l.weights.len());
+        let (mut bias, mut multiplier, mut shift, mut weight_scale) = (vec![], vec![], vec![], vec![]);
+        for oc in 0..l.out_c {
+            let ws_f = &l.weights[oc * per..(oc + 1) * per];
+            let max_abs = ws_f.iter().fold(0f32, |m, v| m.max(v.abs()));
+            let s_w = if max_abs > 0.0 { max_abs / 127.0 } else { 1.0 };
+            weights.extend(ws_f.iter().map(|v| (v / s_w).round().clamp(-127.0, 127.0) as i8));
+            let b = (l.bias[oc] as f64 / (in_scale as f64 * s_w as f64)).round();
+            bias.push(b.clamp(i32::MIN as f64, i32::MAX as f64) as i32);
+            let (m, s) = quantize_multiplier(in_scale as f64 * s_w as f64 / out_q[oc].0 as f64);
+            multiplier.push(m);
+            shift.push(s);
+            weight_scale.push(s_w);
+        }
+        layers.push(QuantLayer {
+            kind: l.kind,
+            stride: l.stride,
+            relu: l.relu,
+            upsample: l.upsample,
+            in_c: l.in_c,
+            out_c: l.out_c,
+            in_hw,
+            out_hw: shapes[i],
+            weights,
+            bias,
+            multiplier,
+            shift,
+            weight_scale,
+            out_q: out_q.clone(),
+        });
+        in_scale = out_q[0].0;
+        in_hw = shapes[i];
+    }
+    Ok(QuantizedModel {
+        name: name.to_string(),
+        width: net.width,
+        representation: net.representation,
+        input: net.input,
+        layers,
+    })
+}
