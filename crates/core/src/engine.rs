@@ -44,7 +44,10 @@ impl HeadMaps<'_> {
     /// Map `m` at cell `(y, x)` as stored (int8).
     #[inline(always)]
     pub fn q(&self, y: usize, x: usize, m: usize) -> i8 {
-        self.data.get((y * self.width + x) * self.maps + m).copied().unwrap_or(i8::MIN)
+        self.data
+            .get((y * self.width + x) * self.maps + m)
+            .copied()
+            .unwrap_or(i8::MIN)
     }
     /// Map `m` at cell `(y, x)` dequantized.
     #[inline(always)]
@@ -69,12 +72,20 @@ impl<'m, 'a> Engine<'m, 'a> {
         let plan = Plan::plain(model);
         let need = plan.arena_bytes();
         if arena.len() < need {
-            return Err(EngineError::ArenaTooSmall { need, have: arena.len() });
+            return Err(EngineError::ArenaTooSmall {
+                need,
+                have: arena.len(),
+            });
         }
-        if (arena.as_ptr() as usize) % 4 != 0 {
+        if !(arena.as_ptr() as usize).is_multiple_of(4) {
             return Err(EngineError::ArenaMisaligned);
         }
-        Ok(Engine { model, arena, plan, kernels: KernelSet::Optimized })
+        Ok(Engine {
+            model,
+            arena,
+            plan,
+            kernels: KernelSet::Optimized,
+        })
     }
 
     /// Choose the kernel implementation (reference kernels exist for verification).
@@ -92,7 +103,10 @@ impl<'m, 'a> Engine<'m, 'a> {
     pub fn load_frame(&mut self, pixels: &[u8]) -> Result<(), EngineError> {
         let span = self.plan.buffer(0);
         if pixels.len() != span.len {
-            return Err(EngineError::InputSize { expected: span.len, found: pixels.len() });
+            return Err(EngineError::InputSize {
+                expected: span.len,
+                found: pixels.len(),
+            });
         }
         // p − 128 as an int8 bit pattern is p with its top bit flipped.
         for (d, &p) in self.arena[span.offset..span.end()].iter_mut().zip(pixels) {
@@ -114,7 +128,14 @@ impl<'m, 'a> Engine<'m, 'a> {
             let (inp, out) = (self.plan.buffer(i), self.plan.buffer(i + 1));
             let (input, output) = split_disjoint(acts, inp.offset, inp.len, out.offset, out.len);
             let params = self.model.params(layer);
-            run_layer(self.kernels, layer, &params, bytemuck::cast_slice(input), bytemuck::cast_slice_mut(output), scratch);
+            run_layer(
+                self.kernels,
+                layer,
+                &params,
+                bytemuck::cast_slice(input),
+                bytemuck::cast_slice_mut(output),
+                scratch,
+            );
         }
         self.head_maps()
     }

@@ -15,7 +15,7 @@ fn put_u32(b: &mut [u8], o: usize, v: u32) {
 
 /// Append `data` 4-byte aligned and return its offset.
 fn append(out: &mut Vec<u8>, data: &[u8]) -> usize {
-    while out.len() % 4 != 0 {
+    while !out.len().is_multiple_of(4) {
         out.push(0);
     }
     let at = out.len();
@@ -75,8 +75,11 @@ pub fn write_model(q: &QuantizedModel) -> Result<Vec<u8>, ExportError> {
         let m = append(&mut out, &le_bytes(&l.multiplier, i32::to_le_bytes));
         let s = append(&mut out, &le_bytes(&l.shift, i32::to_le_bytes));
         let ws = append(&mut out, &le_bytes(&l.weight_scale, f32::to_le_bytes));
-        let oq: Vec<u8> =
-            l.out_q.iter().flat_map(|&(s, z)| s.to_le_bytes().into_iter().chain(z.to_le_bytes())).collect();
+        let oq: Vec<u8> = l
+            .out_q
+            .iter()
+            .flat_map(|&(s, z)| s.to_le_bytes().into_iter().chain(z.to_le_bytes()))
+            .collect();
         let q = append(&mut out, &oq);
         for (k, off) in [w, b, m, s, ws, q].into_iter().enumerate() {
             put_u32(&mut out, r + 16 + 4 * k, off as u32);

@@ -36,8 +36,11 @@ fn case() -> impl Strategy<Value = Case> {
         -128i32..=127,
     )
         .prop_flat_map(|(kind, stride, relu, upsample, (h, w, c), out_c, in_zp)| {
-            let (stride, upsample) =
-                if kind == LayerKind::Conv1x1 { (1, false) } else { (stride, upsample) };
+            let (stride, upsample) = if kind == LayerKind::Conv1x1 {
+                (1, false)
+            } else {
+                (stride, upsample)
+            };
             let k = kind.kernel();
             (
                 proptest::collection::vec(any::<i8>(), h * w * c),
@@ -115,7 +118,18 @@ fn conv3x3_golden_by_hand() {
     // multiplier 0.5 (shift 0): the centre sees 9 ones → 4.5 → 5 (ties up),
     // a corner sees 4 → 2, an edge 6 → 3.
     let l = OwnedLayer::new(
-        LayerKind::Conv3x3, 1, false, false, (3, 3, 1), 1, 0, &[1; 9], &[0], &[1 << 30], &[0], &[0],
+        LayerKind::Conv3x3,
+        1,
+        false,
+        false,
+        (3, 3, 1),
+        1,
+        0,
+        &[1; 9],
+        &[0],
+        &[1 << 30],
+        &[0],
+        &[0],
     );
     let expect = [2, 3, 2, 3, 5, 3, 2, 3, 2];
     assert_eq!(run(KernelSet::Reference, &l, &[1; 9]), expect);

@@ -10,9 +10,14 @@ pub fn conv2d_1x1_s8(
     scratch: &mut [i16],
 ) {
     let c = layer.in_c;
-    let Some(patch) = scratch.get_mut(..c) else { return };
+    let Some(patch) = scratch.get_mut(..c) else {
+        return;
+    };
     let zp = layer.in_zp as i16;
-    for (src, out) in input.chunks_exact(c).zip(output.chunks_exact_mut(layer.out_c)) {
+    for (src, out) in input
+        .chunks_exact(c)
+        .zip(output.chunks_exact_mut(layer.out_c))
+    {
         widen_minus_zp(patch, src, zp);
         channels_from_patch(layer, p, patch, out);
     }

@@ -12,7 +12,9 @@ pub fn conv2d_3x3_s8(
 ) {
     let c = layer.in_c;
     let kc = 9 * c;
-    let Some(patch) = scratch.get_mut(..kc) else { return };
+    let Some(patch) = scratch.get_mut(..kc) else {
+        return;
+    };
     let shift = layer.upsample as usize;
     let (vh, vw) = (layer.in_h << shift, layer.in_w << shift);
     let zp = layer.in_zp as i16;
