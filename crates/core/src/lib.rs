@@ -14,7 +14,8 @@
 //! ```
 //!
 //! # Optional features
-//! - `std`: host conveniences only; never enabled for firmware.
+//! - `std`: run-time selection of the x86 ISA level (SSE4.1/AVX2) for the optimised
+//!   kernels (the same arithmetic, bit-identical results); never enabled for firmware.
 #![no_std]
 #![deny(unsafe_code)]
 #![deny(missing_docs)]

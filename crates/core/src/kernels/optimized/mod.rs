@@ -15,19 +15,11 @@ use crate::kernels::requant_channel;
 /// Sum of `patch[i] · w[i]` in i32. Both slices have the same length.
 #[inline(always)]
 fn dot(patch: &[i16], w: &[i8]) -> i32 {
-    // Four independent accumulators let the compiler keep several vector lanes busy.
-    let mut acc = [0i32; 4];
-    let chunks = patch.len() / 4;
-    for i in 0..chunks {
-        for k in 0..4 {
-            acc[k] += patch[i * 4 + k] as i32 * w[i * 4 + k] as i32;
-        }
-    }
-    let mut tail = 0;
-    for i in chunks * 4..patch.len() {
-        tail += patch[i] as i32 * w[i] as i32;
-    }
-    acc[0] + acc[1] + acc[2] + acc[3] + tail
+    patch
+        .iter()
+        .zip(w)
+        .map(|(&a, &b)| a as i32 * b as i32)
+        .sum()
 }
 
 /// Compute every output channel of one pixel from its patch.
