@@ -1,16 +1,18 @@
 use super::{channels_from_patch, widen_minus_zp};
 use crate::format::{Layer, LayerParams};
-use multiversion::multiversion;
 
 /// Optimised 1x1 convolution (stride 1), fused ReLU. `scratch` holds at least `in_c`.
 // Same code compiled per ISA level; the dispatcher the macro generates is the only
 // `unsafe` here (calling a `target_feature` function after detecting the feature).
-#[allow(unsafe_code)]
-#[multiversion(targets(
-    "x86_64+avx512f+avx512bw+avx512vl+avx2+fma",
-    "x86_64+avx2+fma",
-    "x86_64+sse4.1"
-))]
+#[cfg_attr(feature = "std", allow(unsafe_code))]
+#[cfg_attr(
+    feature = "std",
+    multiversion::multiversion(targets(
+        "x86_64+avx512f+avx512bw+avx512vl+avx2+fma",
+        "x86_64+avx2+fma",
+        "x86_64+sse4.1"
+    ))
+)]
 pub fn conv2d_1x1_s8<'a>(
     layer: &Layer,
     p: &LayerParams<'a>,

@@ -1,17 +1,19 @@
 use super::{channels_from_patch, widen_minus_zp};
 use crate::format::{Layer, LayerParams};
-use multiversion::multiversion;
 
 /// Optimised 3x3 convolution, pad 1, stride 1/2, fused ReLU and fused nearest x2
 /// upsampling of the input. `scratch` holds at least `9 · in_c` elements.
 // Same code compiled per ISA level; the dispatcher the macro generates is the only
 // `unsafe` here (calling a `target_feature` function after detecting the feature).
-#[allow(unsafe_code)]
-#[multiversion(targets(
-    "x86_64+avx512f+avx512bw+avx512vl+avx2+fma",
-    "x86_64+avx2+fma",
-    "x86_64+sse4.1"
-))]
+#[cfg_attr(feature = "std", allow(unsafe_code))]
+#[cfg_attr(
+    feature = "std",
+    multiversion::multiversion(targets(
+        "x86_64+avx512f+avx512bw+avx512vl+avx2+fma",
+        "x86_64+avx2+fma",
+        "x86_64+sse4.1"
+    ))
+)]
 pub fn conv2d_3x3_s8<'a>(
     layer: &Layer,
     p: &LayerParams<'a>,
