@@ -8,9 +8,7 @@ use milsd_export::{FloatNetwork, quantize, write_model};
 use std::time::{Duration, Instant};
 
 fn frame() -> Vec<u8> {
-    (0..256 * 256)
-        .map(|i| ((i % 256 + i / 256) / 2 % 256) as u8)
-        .collect()
+    (0..256 * 256).map(|i| ((i % 256 + i / 256) / 2 % 256) as u8).collect()
 }
 
 fn model_bytes(width: u8) -> Vec<u8> {
@@ -37,9 +35,8 @@ fn bench(c: &mut Criterion) {
         let macs = model.macs() as f64;
         let mut arena = vec![0u32; Plan::plain(&model).arena_bytes().div_ceil(4)];
         let mut run = |set: KernelSet| {
-            let mut engine = Engine::new(&model, bytemuck::cast_slice_mut(&mut arena))
-                .unwrap()
-                .with_kernels(set);
+            let mut engine =
+                Engine::new(&model, bytemuck::cast_slice_mut(&mut arena)).unwrap().with_kernels(set);
             engine.load_frame(&pixels).unwrap();
             std::hint::black_box(engine.run().data[0]);
         };

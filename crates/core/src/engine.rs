@@ -1,6 +1,7 @@
 //! The inference engine: runs a validated model over a caller-provided arena.
 //! It allocates nothing; all buffers are the spans of the [`Plan`].
 
+use crate::decode::View;
 use crate::error::EngineError;
 use crate::format::{Model, Representation};
 use crate::kernels::{KernelSet, run_layer};
@@ -44,10 +45,7 @@ impl HeadMaps<'_> {
     /// Map `m` at cell `(y, x)` as stored (int8).
     #[inline(always)]
     pub fn q(&self, y: usize, x: usize, m: usize) -> i8 {
-        self.data
-            .get((y * self.width + x) * self.maps + m)
-            .copied()
-            .unwrap_or(i8::MIN)
+        self.data.get((y * self.width + x) * self.maps + m).copied().unwrap_or(i8::MIN)
     }
     /// Map `m` at cell `(y, x)` dequantized.
     #[inline(always)]
@@ -72,20 +70,12 @@ impl<'m, 'a> Engine<'m, 'a> {
         let plan = Plan::plain(model);
         let need = plan.arena_bytes();
         if arena.len() < need {
-            return Err(EngineError::ArenaTooSmall {
-                need,
-                have: arena.len(),
-            });
+            return Err(EngineError::ArenaTooSmall { need, have: arena.len() });
         }
         if !(arena.as_ptr() as usize).is_multiple_of(4) {
             return Err(EngineError::ArenaMisaligned);
         }
-        Ok(Engine {
-            model,
-            arena,
-            plan,
-            kernels: KernelSet::Optimized,
-        })
+        Ok(Engine { model, arena, plan, kernels: KernelSet::Optimized })
     }
 
     /// Choose the kernel implementation (reference kernels exist for verification).
@@ -101,16 +91,23 @@ impl<'m, 'a> Engine<'m, 'a> {
 
     /// Load a grayscale frame of `input_h · input_w` pixels: pixel `p` becomes `p − 128`.
     pub fn load_frame(&mut self, pixels: &[u8]) -> Result<(), EngineError> {
+        self.load_frame_view(pixels, View::Original)
+    }
+
+    /// Load a flipped view of the frame (for TTA) without a second frame buffer.
+    pub fn load_frame_view(&mut self, pixels: &[u8], view: View) -> Result<(), EngineError> {
         let span = self.plan.buffer(0);
         if pixels.len() != span.len {
-            return Err(EngineError::InputSize {
-                expected: span.len,
-                found: pixels.len(),
-            });
+            return Err(EngineError::InputSize { expected: span.len, found: pixels.len() });
         }
-        // p − 128 as an int8 bit pattern is p with its top bit flipped.
-        for (d, &p) in self.arena[span.offset..span.end()].iter_mut().zip(pixels) {
-            *d = p ^ 0x80;
+        let (h, w) = self.model.input_size();
+        let dst = &mut self.arena[span.offset..span.end()];
+        for y in 0..h {
+            for x in 0..w {
+                let (sy, sx) = view.source(y, x, h, w);
+                // p − 128 as an int8 bit pattern is p with its top bit flipped.
+                dst[y * w + x] = pixels[sy * w + sx] ^ 0x80;
+            }
         }
         Ok(())
     }

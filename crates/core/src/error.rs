@@ -29,11 +29,7 @@ pub enum ModelError {
     /// A layer's input shape does not equal the previous layer's output shape.
     ShapeChain { layer: usize },
     /// A data array lies (partly) outside the file's data region.
-    OutOfBounds {
-        layer: usize,
-        offset: usize,
-        len: usize,
-    },
+    OutOfBounds { layer: usize, offset: usize, len: usize },
     /// A scale is not finite and positive, or a zero point is outside the int8 range.
     BadQuantization { layer: usize },
     /// A requantization multiplier or shift is outside the range TFLite produces.
@@ -56,15 +52,11 @@ impl fmt::Display for ModelError {
             BadMagic => write!(f, "not a .milsd model file (bad magic bytes)"),
             UnsupportedVersion { found } => write!(f, "unsupported .milsd format version {found}"),
             LengthMismatch { declared, actual } => {
-                write!(
-                    f,
-                    "model file length {actual} differs from the declared {declared}"
-                )
+                write!(f, "model file length {actual} differs from the declared {declared}")
             }
-            ChecksumMismatch { stored, computed } => write!(
-                f,
-                "model file corrupt: CRC-32 {computed:08x} does not match stored {stored:08x}"
-            ),
+            ChecksumMismatch { stored, computed } => {
+                write!(f, "model file corrupt: CRC-32 {computed:08x} does not match stored {stored:08x}")
+            }
             UnknownRepresentation { code } => {
                 write!(f, "unknown output representation code {code}")
             }
@@ -72,36 +64,24 @@ impl fmt::Display for ModelError {
             UnknownLayerKind { layer, code } => write!(f, "layer {layer}: unknown kind {code}"),
             BadShape { layer } => write!(f, "layer {layer}: invalid shape or stride"),
             ShapeChain { layer } => {
-                write!(
-                    f,
-                    "layer {layer}: input shape differs from the previous layer's output"
-                )
+                write!(f, "layer {layer}: input shape differs from the previous layer's output")
             }
-            OutOfBounds { layer, offset, len } => write!(
-                f,
-                "layer {layer}: data at offset {offset} (+{len} bytes) lies outside the file"
-            ),
+            OutOfBounds { layer, offset, len } => {
+                write!(f, "layer {layer}: data at offset {offset} (+{len} bytes) lies outside the file")
+            }
             BadQuantization { layer } => write!(f, "layer {layer}: invalid scale or zero point"),
             BadMultiplier { layer, channel } => {
-                write!(
-                    f,
-                    "layer {layer} channel {channel}: invalid requantization multiplier"
-                )
+                write!(f, "layer {layer} channel {channel}: invalid requantization multiplier")
             }
             NonUniformActivation { layer } => {
-                write!(
-                    f,
-                    "layer {layer}: per-channel activation parameters on an inner layer"
-                )
+                write!(f, "layer {layer}: per-channel activation parameters on an inner layer")
             }
-            HeadMismatch { expected, found } => write!(
-                f,
-                "head has {found} maps but the representation needs {expected}"
-            ),
-            ArenaMismatch { recorded, planned } => write!(
-                f,
-                "recorded arena size {recorded} differs from the planned {planned} bytes"
-            ),
+            HeadMismatch { expected, found } => {
+                write!(f, "head has {found} maps but the representation needs {expected}")
+            }
+            ArenaMismatch { recorded, planned } => {
+                write!(f, "recorded arena size {recorded} differs from the planned {planned} bytes")
+            }
         }
     }
 }
@@ -133,10 +113,7 @@ impl fmt::Display for EngineError {
                 write!(f, "arena must start at a 4-byte aligned address")
             }
             EngineError::InputSize { expected, found } => {
-                write!(
-                    f,
-                    "input frame has {found} pixels, the model needs {expected}"
-                )
+                write!(f, "input frame has {found} pixels, the model needs {expected}")
             }
         }
     }

@@ -23,6 +23,7 @@
 #[cfg(any(test, feature = "std"))]
 extern crate std;
 
+pub mod decode;
 pub mod engine;
 pub mod error;
 pub mod format;
@@ -30,6 +31,7 @@ pub mod kernels;
 pub mod plan;
 pub mod quant;
 
+pub use decode::{DecodeOptions, Segment, decode};
 pub use engine::{Arena, Engine, HeadMaps};
 pub use error::{EngineError, ModelError};
 pub use format::{Layer, LayerKind, Model, Representation};

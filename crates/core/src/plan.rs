@@ -39,10 +39,7 @@ impl Plan {
     /// The plain ping-pong plan of a model (the figure recorded in the file).
     pub fn plain(model: &Model<'_>) -> Plan {
         let (h, w) = model.input_size();
-        Plan::from_sizes(
-            h * w,
-            model.layers().map(|l| (l.output_bytes(), scratch_len(l))),
-        )
+        Plan::from_sizes(h * w, model.layers().map(|l| (l.output_bytes(), scratch_len(l))))
     }
 
     /// The plain plan from the input frame bytes and, per layer, its output bytes and
@@ -59,35 +56,19 @@ impl Plan {
             n += 1;
             scratch_elems = scratch_elems.max(scratch);
         }
-        let activations = sizes[..n]
-            .windows(2)
-            .map(|p| p[0] + p[1])
-            .max()
-            .unwrap_or(sizes[0]);
+        let activations = sizes[..n].windows(2).map(|p| p[0] + p[1]).max().unwrap_or(sizes[0]);
         let mut buffers = [Span::default(); MAX_LAYERS + 1];
         for (i, (b, &len)) in buffers.iter_mut().zip(&sizes[..n]).enumerate() {
             let offset = if i % 2 == 0 { 0 } else { activations - len };
             *b = Span { offset, len };
         }
-        let scratch = Span {
-            offset: activations.next_multiple_of(4),
-            len: scratch_elems * 2,
-        };
-        Plan {
-            buffers,
-            n_buffers: n,
-            activations,
-            scratch,
-        }
+        let scratch = Span { offset: activations.next_multiple_of(4), len: scratch_elems * 2 };
+        Plan { buffers, n_buffers: n, activations, scratch }
     }
 
     /// Total arena bytes.
     pub fn arena_bytes(&self) -> usize {
-        if self.scratch.len == 0 {
-            self.activations
-        } else {
-            self.scratch.end()
-        }
+        if self.scratch.len == 0 { self.activations } else { self.scratch.end() }
     }
     /// Bytes of the activation region (input frame, intermediate tensors, head maps).
     pub fn activation_bytes(&self) -> usize {

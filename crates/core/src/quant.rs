@@ -91,16 +91,8 @@ mod tests {
         // High multiply of the doubled product: gemmlowp rounds half up for
         // non-negative products and half toward zero for negative ones.
         let p = xs * m as i64;
-        let high = if p >= 0 {
-            (p + (1 << 30)) >> 31
-        } else {
-            -((-p + (1 << 30) - 1) >> 31)
-        };
-        let high = if x == i32::MIN && m == i32::MIN {
-            i32::MAX as i64
-        } else {
-            high
-        };
+        let high = if p >= 0 { (p + (1 << 30)) >> 31 } else { -((-p + (1 << 30) - 1) >> 31) };
+        let high = if x == i32::MIN && m == i32::MIN { i32::MAX as i64 } else { high };
         if right == 0 {
             return high as i32;
         }
@@ -129,10 +121,7 @@ mod tests {
         // 7 · 0.75 · 2^1 = 10.5: 14 · 0.75 = 10.5 → 11.
         assert_eq!(multiply_by_quantized_multiplier(7, 3 << 29, 1), 11);
         // The saturating corner case.
-        assert_eq!(
-            saturating_rounding_doubling_high_mul(i32::MIN, i32::MIN),
-            i32::MAX
-        );
+        assert_eq!(saturating_rounding_doubling_high_mul(i32::MIN, i32::MIN), i32::MAX);
         // rounding_divide_by_pot: −5 / 2 = −2.5 → −3 (away from zero); 5 / 2 → 3; 3 / 4 → 1.
         assert_eq!(rounding_divide_by_pot(-5, 1), -3);
         assert_eq!(rounding_divide_by_pot(5, 1), 3);

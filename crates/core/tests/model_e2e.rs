@@ -9,11 +9,7 @@ fn frame(seed: u32) -> Vec<u8> {
     (0..256 * 256)
         .map(|i| {
             let (y, x) = ((i / 256) as u32, (i % 256) as u32);
-            let boxv = if (60..180).contains(&x) && (80..200).contains(&y) {
-                90
-            } else {
-                0
-            };
+            let boxv = if (60..180).contains(&x) && (80..200).contains(&y) { 90 } else { 0 };
             let line = if (x + 2 * y + seed) % 97 < 3 { 120 } else { 0 };
             ((x + y + seed * 13) / 4 + boxv + line).min(255) as u8
         })
@@ -29,9 +25,8 @@ fn w1_model() -> Vec<u8> {
 fn run(bytes: &[u8], pixels: &[u8], set: KernelSet) -> Vec<i8> {
     let model = Model::parse(bytes).expect("parse");
     let mut arena = vec![0u32; Plan::plain(&model).arena_bytes().div_ceil(4)];
-    let mut engine = Engine::new(&model, bytemuck::cast_slice_mut(&mut arena))
-        .expect("engine")
-        .with_kernels(set);
+    let mut engine =
+        Engine::new(&model, bytemuck::cast_slice_mut(&mut arena)).expect("engine").with_kernels(set);
     engine.load_frame(pixels).expect("frame");
     engine.run().data.to_vec()
 }
@@ -59,11 +54,7 @@ fn planned_arena_equals_hand_count_w4() {
     // L1 out 128²·32 = 524288 with frame 65536 → 589824; L2 in 524288 + out 64²·64 = 262144
     // → 786432; L4/L5 64²·128 in + out = 1048576 (the largest). Patch 9·128·2 = 2304.
     assert_eq!(Plan::plain(&model).arena_bytes(), 1_048_576 + 2_304);
-    assert!(
-        model.parameters() > 380_000 && model.parameters() < 400_000,
-        "{}",
-        model.parameters()
-    );
+    assert!(model.parameters() > 380_000 && model.parameters() < 400_000, "{}", model.parameters());
 }
 
 #[test]
@@ -71,16 +62,8 @@ fn engine_refuses_small_arena_saying_how_much() {
     let bytes = w1_model();
     let model = Model::parse(&bytes).unwrap();
     let mut arena = vec![0u32; 1000];
-    let err = Engine::new(&model, bytemuck::cast_slice_mut(&mut arena))
-        .err()
-        .unwrap();
-    assert_eq!(
-        err,
-        milsd_core::EngineError::ArenaTooSmall {
-            need: 262_720,
-            have: 4000
-        }
-    );
+    let err = Engine::new(&model, bytemuck::cast_slice_mut(&mut arena)).err().unwrap();
+    assert_eq!(err, milsd_core::EngineError::ArenaTooSmall { need: 262_720, have: 4000 });
     assert!(err.to_string().contains("262720"));
 }
 
@@ -115,14 +98,8 @@ fn int8_engine_tracks_float_reference() {
         // Stated tolerance, relative to the map's float range: every value within 8%,
         // the mean within 1% (seven layers of int8 rounding on an untrained network;
         // measured max 3.5-5.9%, see the printed figures).
-        assert!(
-            max_err <= 0.08 * range,
-            "map {m}: max error {max_err} over range {range}"
-        );
-        assert!(
-            mean_err <= 0.01 * range,
-            "map {m}: mean error {mean_err} over range {range}"
-        );
+        assert!(max_err <= 0.08 * range, "map {m}: max error {max_err} over range {range}");
+        assert!(mean_err <= 0.01 * range, "map {m}: mean error {mean_err} over range {range}");
     }
 }
 
@@ -130,8 +107,5 @@ fn int8_engine_tracks_float_reference() {
 fn reference_and_optimized_engines_agree_on_whole_network() {
     let bytes = w1_model();
     let pixels = frame(9);
-    assert_eq!(
-        run(&bytes, &pixels, KernelSet::Reference),
-        run(&bytes, &pixels, KernelSet::Optimized)
-    );
+    assert_eq!(run(&bytes, &pixels, KernelSet::Reference), run(&bytes, &pixels, KernelSet::Optimized));
 }

@@ -53,10 +53,7 @@ fn valid_file_parses_and_every_truncation_is_rejected() {
     let b = valid();
     assert!(Model::parse(b).is_ok());
     for n in 0..b.len() {
-        assert!(
-            Model::parse(&b[..n]).is_err(),
-            "truncated to {n} bytes was accepted"
-        );
+        assert!(Model::parse(&b[..n]).is_err(), "truncated to {n} bytes was accepted");
     }
 }
 
@@ -64,10 +61,7 @@ fn valid_file_parses_and_every_truncation_is_rejected() {
 fn a_flipped_byte_is_caught_by_the_checksum() {
     let mut b = valid().to_vec();
     b[200] ^= 0x10;
-    assert!(matches!(
-        Model::parse(&b),
-        Err(milsd_core::ModelError::ChecksumMismatch { .. })
-    ));
+    assert!(matches!(Model::parse(&b), Err(milsd_core::ModelError::ChecksumMismatch { .. })));
 }
 
 proptest! {

@@ -39,10 +39,7 @@ pub struct FloatNetwork {
 }
 
 /// Channel plan of the MiLSD network for width `w`: `(kind, stride, relu, upsample, in, out)`.
-pub fn milsd_topology(
-    w: usize,
-    repr: Representation,
-) -> Vec<(LayerKind, usize, bool, bool, usize, usize)> {
+pub fn milsd_topology(w: usize, repr: Representation) -> Vec<(LayerKind, usize, bool, bool, usize, usize)> {
     use LayerKind::*;
     let reduce = (8 * w).max(8);
     vec![
@@ -65,28 +62,12 @@ impl FloatNetwork {
             .map(|(kind, stride, relu, upsample, in_c, out_c)| {
                 let fan_in = kind.kernel() * kind.kernel() * in_c;
                 let bound = (6.0 / fan_in as f32).sqrt();
-                let weights = (0..out_c * fan_in)
-                    .map(|_| rng.random_range(-bound..bound))
-                    .collect();
+                let weights = (0..out_c * fan_in).map(|_| rng.random_range(-bound..bound)).collect();
                 let bias = (0..out_c).map(|_| rng.random_range(-0.1..0.1)).collect();
-                FloatLayer {
-                    kind,
-                    stride,
-                    relu,
-                    upsample,
-                    in_c,
-                    out_c,
-                    weights,
-                    bias,
-                }
+                FloatLayer { kind, stride, relu, upsample, in_c, out_c, weights, bias }
             })
             .collect();
-        FloatNetwork {
-            input: (256, 256),
-            width,
-            representation,
-            layers,
-        }
+        FloatNetwork { input: (256, 256), width, representation, layers }
     }
 
     /// The float network a `.milsd` model stands for: dequantized weights
@@ -103,9 +84,8 @@ impl FloatNetwork {
                     .enumerate()
                     .map(|(i, &q)| q as f32 * p.weight_scale.get(i / per))
                     .collect();
-                let bias = (0..l.out_c)
-                    .map(|c| p.bias.get(c) as f32 * l.in_scale * p.weight_scale.get(c))
-                    .collect();
+                let bias =
+                    (0..l.out_c).map(|c| p.bias.get(c) as f32 * l.in_scale * p.weight_scale.get(c)).collect();
                 FloatLayer {
                     kind: l.kind,
                     stride: l.stride,
@@ -128,10 +108,7 @@ impl FloatNetwork {
 
     /// The real value of the input frame: pixel `p` → `(p − 128 − Z) / 255 = p / 255`.
     pub fn frame_to_real(pixels: &[u8]) -> Vec<f32> {
-        pixels
-            .iter()
-            .map(|&p| (p as i32 - 128 - INPUT_ZERO_POINT) as f32 / 255.0)
-            .collect()
+        pixels.iter().map(|&p| (p as i32 - 128 - INPUT_ZERO_POINT) as f32 / 255.0).collect()
     }
 
     /// Forward pass; returns every layer's output `[H, W, C]` with its `(H, W)`.
@@ -151,10 +128,7 @@ impl FloatNetwork {
 
     /// Head maps `[H, W, maps]` for a u8 frame.
     pub fn forward_frame(&self, pixels: &[u8]) -> Vec<f32> {
-        self.forward_all(&Self::frame_to_real(pixels))
-            .pop()
-            .map(|o| o.0)
-            .unwrap_or_default()
+        self.forward_all(&Self::frame_to_real(pixels)).pop().map(|o| o.0).unwrap_or_default()
     }
 
     /// Multiply-accumulates per frame.

@@ -61,11 +61,7 @@ pub struct QuantizedModel {
 /// Asymmetric int8 `(scale, zero point)` for a real range (widened to contain 0).
 pub fn asymmetric(min: f32, max: f32) -> (f32, i32) {
     let (lo, hi) = (min.min(0.0), max.max(0.0));
-    let scale = if hi - lo > 1e-8 {
-        (hi - lo) / 255.0
-    } else {
-        1e-8
-    };
+    let scale = if hi - lo > 1e-8 { (hi - lo) / 255.0 } else { 1e-8 };
     let zp = (-128.0 - lo / scale).round().clamp(-128.0, 127.0) as i32;
     (scale, zp)
 }
@@ -84,34 +80,21 @@ pub fn quantize(
     }
     for (i, l) in net.layers.iter().enumerate() {
         if l.weights.iter().chain(&l.bias).any(|v| !v.is_finite()) {
-            return Err(ExportError::NonFinite {
-                layer: i,
-                what: "weights",
-            });
+            return Err(ExportError::NonFinite { layer: i, what: "weights" });
         }
     }
     let n = net.layers.len();
     // Per layer, per channel (min, max) over all calibration frames.
-    let mut ranges: Vec<Vec<(f32, f32)>> = net
-        .layers
-        .iter()
-        .map(|l| vec![(f32::MAX, f32::MIN); l.out_c])
-        .collect();
+    let mut ranges: Vec<Vec<(f32, f32)>> =
+        net.layers.iter().map(|l| vec![(f32::MAX, f32::MIN); l.out_c]).collect();
     let mut shapes = vec![(0, 0); n];
     for f in &frames {
-        for (i, (y, oh, ow)) in net
-            .forward_all(&FloatNetwork::frame_to_real(f))
-            .into_iter()
-            .enumerate()
-        {
+        for (i, (y, oh, ow)) in net.forward_all(&FloatNetwork::frame_to_real(f)).into_iter().enumerate() {
             shapes[i] = (oh, ow);
             let c = net.layers[i].out_c;
             for (k, v) in y.iter().enumerate() {
                 if !v.is_finite() {
-                    return Err(ExportError::NonFinite {
-                        layer: i,
-                        what: "activations",
-                    });
+                    return Err(ExportError::NonFinite { layer: i, what: "activations" });
                 }
                 let r = &mut ranges[i][k % c];
                 r.0 = r.0.min(*v);
@@ -123,10 +106,7 @@ pub fn quantize(
     let (mut in_scale, mut in_hw) = (INPUT_SCALE, net.input);
     for (i, l) in net.layers.iter().enumerate() {
         let out_q: Vec<(f32, i32)> = if i + 1 == n {
-            ranges[i]
-                .iter()
-                .map(|&(lo, hi)| asymmetric(lo, hi))
-                .collect()
+            ranges[i].iter().map(|&(lo, hi)| asymmetric(lo, hi)).collect()
         } else {
             let lo = ranges[i].iter().map(|r| r.0).fold(f32::MAX, f32::min);
             let hi = ranges[i].iter().map(|r| r.1).fold(f32::MIN, f32::max);
@@ -134,17 +114,11 @@ pub fn quantize(
         };
         let per = l.weights.len() / l.out_c.max(1);
         let mut weights = Vec::with_capacity(l.weights.len());
-        let (mut bias, mut multiplier, mut shift, mut weight_scale) =
-            (vec![], vec![], vec![], vec![]);
-        for ((ws_f, &b_f), &(out_s, _)) in
-            l.weights.chunks_exact(per.max(1)).zip(&l.bias).zip(&out_q)
-        {
+        let (mut bias, mut multiplier, mut shift, mut weight_scale) = (vec![], vec![], vec![], vec![]);
+        for ((ws_f, &b_f), &(out_s, _)) in l.weights.chunks_exact(per.max(1)).zip(&l.bias).zip(&out_q) {
             let max_abs = ws_f.iter().fold(0f32, |m, v| m.max(v.abs()));
             let s_w = if max_abs > 0.0 { max_abs / 127.0 } else { 1.0 };
-            weights.extend(
-                ws_f.iter()
-                    .map(|v| (v / s_w).round().clamp(-127.0, 127.0) as i8),
-            );
+            weights.extend(ws_f.iter().map(|v| (v / s_w).round().clamp(-127.0, 127.0) as i8));
             let b = (b_f as f64 / (in_scale as f64 * s_w as f64)).round();
             bias.push(b.clamp(i32::MIN as f64, i32::MAX as f64) as i32);
             let (m, s) = quantize_multiplier(in_scale as f64 * s_w as f64 / out_s as f64);

@@ -75,11 +75,8 @@ pub fn write_model(q: &QuantizedModel) -> Result<Vec<u8>, ExportError> {
         let m = append(&mut out, &le_bytes(&l.multiplier, i32::to_le_bytes));
         let s = append(&mut out, &le_bytes(&l.shift, i32::to_le_bytes));
         let ws = append(&mut out, &le_bytes(&l.weight_scale, f32::to_le_bytes));
-        let oq: Vec<u8> = l
-            .out_q
-            .iter()
-            .flat_map(|&(s, z)| s.to_le_bytes().into_iter().chain(z.to_le_bytes()))
-            .collect();
+        let oq: Vec<u8> =
+            l.out_q.iter().flat_map(|&(s, z)| s.to_le_bytes().into_iter().chain(z.to_le_bytes())).collect();
         let q = append(&mut out, &oq);
         for (k, off) in [w, b, m, s, ws, q].into_iter().enumerate() {
             put_u32(&mut out, r + 16 + 4 * k, off as u32);

@@ -206,10 +206,7 @@ impl<'a> Model<'a> {
     /// Parse and validate a model file. Never panics; every failure is a [`ModelError`].
     pub fn parse(bytes: &'a [u8]) -> Result<Self, ModelError> {
         if bytes.len() < HEADER_LEN + CRC_LEN {
-            return Err(ModelError::Truncated {
-                need: HEADER_LEN + CRC_LEN,
-                have: bytes.len(),
-            });
+            return Err(ModelError::Truncated { need: HEADER_LEN + CRC_LEN, have: bytes.len() });
         }
         if bytes[..8] != MAGIC {
             return Err(ModelError::BadMagic);
@@ -221,15 +218,9 @@ impl<'a> Model<'a> {
         let declared = le::u32_at(bytes, 12) as usize;
         if declared != bytes.len() {
             if declared > bytes.len() {
-                return Err(ModelError::Truncated {
-                    need: declared,
-                    have: bytes.len(),
-                });
+                return Err(ModelError::Truncated { need: declared, have: bytes.len() });
             }
-            return Err(ModelError::LengthMismatch {
-                declared,
-                actual: bytes.len(),
-            });
+            return Err(ModelError::LengthMismatch { declared, actual: bytes.len() });
         }
         let body = bytes.len() - CRC_LEN;
         let stored = le::u32_at(bytes, body);
@@ -246,10 +237,7 @@ impl<'a> Model<'a> {
         }
         let table_end = HEADER_LEN + n_layers * LAYER_LEN;
         if table_end > body {
-            return Err(ModelError::Truncated {
-                need: table_end + CRC_LEN,
-                have: bytes.len(),
-            });
+            return Err(ModelError::Truncated { need: table_end + CRC_LEN, have: bytes.len() });
         }
         let input_h = u16_at(bytes, 20);
         let input_w = u16_at(bytes, 22);
@@ -279,10 +267,7 @@ impl<'a> Model<'a> {
             *slot = Some(layer);
         }
         if c != representation.maps() {
-            return Err(ModelError::HeadMismatch {
-                expected: representation.maps(),
-                found: c,
-            });
+            return Err(ModelError::HeadMismatch { expected: representation.maps(), found: c });
         }
         let model = Model {
             bytes,
@@ -299,10 +284,7 @@ impl<'a> Model<'a> {
         };
         let planned = Plan::plain(&model).arena_bytes();
         if planned != recorded_arena {
-            return Err(ModelError::ArenaMismatch {
-                recorded: recorded_arena,
-                planned,
-            });
+            return Err(ModelError::ArenaMismatch { recorded: recorded_arena, planned });
         }
         Ok(model)
     }
@@ -317,11 +299,7 @@ impl<'a> Model<'a> {
     }
     /// Model name recorded in the file (UTF-8; empty if it is not valid UTF-8).
     pub fn name(&self) -> &str {
-        let end = self
-            .name
-            .iter()
-            .position(|&b| b == 0)
-            .unwrap_or(self.name.len());
+        let end = self.name.iter().position(|&b| b == 0).unwrap_or(self.name.len());
         core::str::from_utf8(&self.name[..end]).unwrap_or("")
     }
     /// Input frame `(height, width)`; the frame is one grayscale channel.
@@ -355,12 +333,7 @@ impl<'a> Model<'a> {
     /// The head layer (the last one).
     pub fn head(&self) -> &Layer {
         // n_layers ≥ 1 is validated, so the last slot is filled.
-        self.layers[..self.n_layers]
-            .iter()
-            .rev()
-            .flatten()
-            .next()
-            .unwrap_or_else(|| unreachable_layer())
+        self.layers[..self.n_layers].iter().rev().flatten().next().unwrap_or_else(|| unreachable_layer())
     }
     /// Total multiply-accumulates per frame.
     pub fn macs(&self) -> usize {
@@ -368,9 +341,7 @@ impl<'a> Model<'a> {
     }
     /// Number of weights and biases (the parameter count with BN folded).
     pub fn parameters(&self) -> usize {
-        self.layers()
-            .map(|l| l.out_c * l.weights_per_channel() + l.out_c)
-            .sum()
+        self.layers().map(|l| l.out_c * l.weights_per_channel() + l.out_c).sum()
     }
 }
 
@@ -465,11 +436,7 @@ fn parse_layer(
     let up = if upsample { 2 } else { 1 };
     // pad 1 for 3x3 and 0 for 1x1: out = ceil(in_eff / stride) in both cases.
     let (eh, ew) = (in_h * up, in_w * up);
-    if out_h != eh.div_ceil(stride)
-        || out_w != ew.div_ceil(stride)
-        || out_h > MAX_DIM
-        || out_w > MAX_DIM
-    {
+    if out_h != eh.div_ceil(stride) || out_w != ew.div_ceil(stride) || out_h > MAX_DIM || out_w > MAX_DIM {
         return Err(bad);
     }
     if (in_h, in_w, in_c) != (h, w, c) {
@@ -526,10 +493,7 @@ fn validate_quant(l: &Layer, p: &LayerParams<'_>, i: usize, last: bool) -> Resul
     for c in 0..l.out_c {
         let (m, s) = (p.multiplier.get(c), p.shift.get(c));
         if !multiplier_is_valid(m, s) {
-            return Err(ModelError::BadMultiplier {
-                layer: i,
-                channel: c,
-            });
+            return Err(ModelError::BadMultiplier { layer: i, channel: c });
         }
         let ws = p.weight_scale.get(c);
         if !scale_ok(ws) || !scale_ok(p.out_scale(c)) || !zp_ok(p.out_zp(c)) {
@@ -584,10 +548,8 @@ pub(crate) mod testing {
             let s_off = push(&le(shift));
             let ws: Vec<u8> = (0..out_c).flat_map(|_| 0.01f32.to_le_bytes()).collect();
             let ws_off = push(&ws);
-            let oq: Vec<u8> = out_zp
-                .iter()
-                .flat_map(|z| 0.1f32.to_le_bytes().into_iter().chain(z.to_le_bytes()))
-                .collect();
+            let oq: Vec<u8> =
+                out_zp.iter().flat_map(|z| 0.1f32.to_le_bytes().into_iter().chain(z.to_le_bytes())).collect();
             let q_off = push(&oq);
             let layer = Layer {
                 kind,

@@ -36,11 +36,7 @@ fn case() -> impl Strategy<Value = Case> {
         -128i32..=127,
     )
         .prop_flat_map(|(kind, stride, relu, upsample, (h, w, c), out_c, in_zp)| {
-            let (stride, upsample) = if kind == LayerKind::Conv1x1 {
-                (1, false)
-            } else {
-                (stride, upsample)
-            };
+            let (stride, upsample) = if kind == LayerKind::Conv1x1 { (1, false) } else { (stride, upsample) };
             let k = kind.kernel();
             (
                 proptest::collection::vec(any::<i8>(), h * w * c),
@@ -70,8 +66,8 @@ fn case() -> impl Strategy<Value = Case> {
 
 fn owned(c: &Case, upsample: bool, shape: (usize, usize, usize)) -> OwnedLayer {
     OwnedLayer::new(
-        c.kind, c.stride, c.relu, upsample, shape, c.out_c, c.in_zp, &c.weights, &c.bias, &c.mult,
-        &c.shift, &c.out_zp,
+        c.kind, c.stride, c.relu, upsample, shape, c.out_c, c.in_zp, &c.weights, &c.bias, &c.mult, &c.shift,
+        &c.out_zp,
     )
 }
 

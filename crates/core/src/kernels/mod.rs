@@ -40,12 +40,8 @@ pub fn run_layer(
     scratch: &mut [i16],
 ) {
     match (set, layer.kind) {
-        (KernelSet::Reference, LayerKind::Conv3x3) => {
-            reference::conv2d_3x3_s8(layer, params, input, output)
-        }
-        (KernelSet::Reference, LayerKind::Conv1x1) => {
-            reference::conv2d_1x1_s8(layer, params, input, output)
-        }
+        (KernelSet::Reference, LayerKind::Conv3x3) => reference::conv2d_3x3_s8(layer, params, input, output),
+        (KernelSet::Reference, LayerKind::Conv1x1) => reference::conv2d_1x1_s8(layer, params, input, output),
         (KernelSet::Optimized, LayerKind::Conv3x3) => {
             optimized::conv2d_3x3_s8(layer, params, input, output, scratch)
         }

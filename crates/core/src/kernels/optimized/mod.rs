@@ -15,11 +15,7 @@ use crate::kernels::requant_channel;
 /// Sum of `patch[i] · w[i]` in i32. Both slices have the same length.
 #[inline(always)]
 fn dot(patch: &[i16], w: &[i8]) -> i32 {
-    patch
-        .iter()
-        .zip(w)
-        .map(|(&a, &b)| a as i32 * b as i32)
-        .sum()
+    patch.iter().zip(w).map(|(&a, &b)| a as i32 * b as i32).sum()
 }
 
 /// Compute every output channel of one pixel from its patch.

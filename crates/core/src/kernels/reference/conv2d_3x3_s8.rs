@@ -26,8 +26,7 @@ pub fn conv2d_3x3_s8(layer: &Layer, p: &LayerParams<'_>, input: &[i8], output: &
                         }
                     }
                 }
-                output[(oy * layer.out_w + ox) * layer.out_c + oc] =
-                    requant_channel(layer, p, oc, acc);
+                output[(oy * layer.out_w + ox) * layer.out_c + oc] = requant_channel(layer, p, oc, acc);
             }
         }
     }

@@ -1,0 +1,136 @@
+//! Decoding head maps into line segments, on any target, without allocation:
+//! tie-safe 3x3 peak NMS on the integer maps, threshold and top-K, parabolic
+//! sub-pixel refinement, the three representations, the TTA merge and an optional
+//! segment-level NMS. Coordinates are in the continuous grid space `[0, W) × [0, H)`
+//! of the head (128² for MiLSD): cell `(i, j)` covers `[j, j+1) × [i, i+1)`.
+//!
+//! All float math goes through `libm` so that the host and the MCU decode the same
+//! maps into bit-identical segments.
+
+mod displacement;
+mod fclip;
+mod heatmap;
+mod nms;
+mod peaks;
+mod tta;
+
+pub use heatmap::decode_heatmap;
+pub use nms::suppress_duplicates;
+pub use tta::{TtaAccumulator, View};
+
+use crate::engine::HeadMaps;
+use crate::format::Representation;
+
+/// A line segment in grid coordinates with its score (a probability in `[0, 1]`).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Segment {
+    /// First endpoint x.
+    pub x1: f32,
+    /// First endpoint y.
+    pub y1: f32,
+    /// Second endpoint x.
+    pub x2: f32,
+    /// Second endpoint y.
+    pub y2: f32,
+    /// Confidence.
+    pub score: f32,
+}
+
+/// Decoder settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DecodeOptions {
+    /// Minimum center probability of a peak (0.06 in the public MiLSD code).
+    pub threshold: f32,
+    /// Most segments returned (also bounded by the output buffer).
+    pub top_k: usize,
+    /// Parabolic sub-pixel refinement of the peak position (v6).
+    pub subpixel: bool,
+    /// Segment NMS: drop a segment whose endpoints are both within this squared
+    /// distance of a higher-scored one. `None` (off) for sAP evaluation.
+    pub segment_nms: Option<f32>,
+}
+
+impl Default for DecodeOptions {
+    fn default() -> Self {
+        DecodeOptions { threshold: 0.06, top_k: 300, subpixel: true, segment_nms: None }
+    }
+}
+
+/// Integer-valued head maps with per-map dequantization `real = scale · (v − zp)`.
+/// Implemented by the engine's int8 maps and by the TTA accumulator, so one decoder
+/// serves both.
+pub trait MapSource {
+    /// Grid height.
+    fn height(&self) -> usize;
+    /// Grid width.
+    fn width(&self) -> usize;
+    /// Number of maps.
+    fn maps(&self) -> usize;
+    /// What the maps mean.
+    fn representation(&self) -> Representation;
+    /// Stored integer value of map `m` at cell `(y, x)`.
+    fn value(&self, y: usize, x: usize, m: usize) -> i32;
+    /// `(scale, zero point)` of map `m`.
+    fn quant(&self, m: usize) -> (f32, i32);
+    /// Real value of map `m` at `(y, x)`.
+    #[inline(always)]
+    fn real(&self, y: usize, x: usize, m: usize) -> f32 {
+        let (s, zp) = self.quant(m);
+        s * (self.value(y, x, m) - zp) as f32
+    }
+}
+
+impl MapSource for HeadMaps<'_> {
+    fn height(&self) -> usize {
+        self.height
+    }
+    fn width(&self) -> usize {
+        self.width
+    }
+    fn maps(&self) -> usize {
+        self.maps
+    }
+    fn representation(&self) -> Representation {
+        self.representation
+    }
+    #[inline(always)]
+    fn value(&self, y: usize, x: usize, m: usize) -> i32 {
+        self.q(y, x, m) as i32
+    }
+    fn quant(&self, m: usize) -> (f32, i32) {
+        self.quant.get(m).copied().unwrap_or((1.0, 0))
+    }
+}
+
+/// Logistic sigmoid through `libm`.
+#[inline]
+pub fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + libm::expf(-x))
+}
+
+/// Decode v6 (F-Clip) or v2 (center + displacement) maps into `out`; returns how many
+/// segments were written, best first (ties in raster order of their peaks). v1
+/// heatmaps need a scratch buffer: use [`decode_heatmap`]; here they yield 0.
+pub fn decode<M: MapSource>(maps: &M, opts: &DecodeOptions, out: &mut [Segment]) -> usize {
+    let repr = maps.representation();
+    if repr == Representation::Heatmap || maps.maps() < repr.maps() {
+        return 0;
+    }
+    let cap = out.len().min(opts.top_k);
+    let out = &mut out[..cap];
+    let n = peaks::top_peaks(maps, opts.threshold, out);
+    for seg in out[..n].iter_mut() {
+        let peak = peaks::Peak::unpack(seg);
+        *seg = match repr {
+            Representation::FClip => fclip::segment(maps, peak, opts.subpixel),
+            _ => displacement::segment(maps, peak),
+        };
+    }
+    match opts.segment_nms {
+        Some(d2) => suppress_duplicates(&mut out[..n], d2),
+        None => n,
+    }
+}
+
+#[cfg(test)]
+mod tests;

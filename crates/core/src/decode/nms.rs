@@ -1,0 +1,25 @@
+//! Segment-level NMS: removes near-duplicates that users do not want to see twice.
+
+use super::Segment;
+
+fn endpoint_distance(a: &Segment, b: &Segment) -> f32 {
+    let d = |ax: f32, ay: f32, bx: f32, by: f32| (ax - bx) * (ax - bx) + (ay - by) * (ay - by);
+    let same = d(a.x1, a.y1, b.x1, b.y1) + d(a.x2, a.y2, b.x2, b.y2);
+    let swapped = d(a.x1, a.y1, b.x2, b.y2) + d(a.x2, a.y2, b.x1, b.y1);
+    same.min(swapped)
+}
+
+/// Keep, in order, each segment whose summed squared endpoint distance (smaller over
+/// both endpoint orderings) to every kept, earlier (higher-scored) segment is at
+/// least `d2`. Compacts in place; returns the new length.
+pub fn suppress_duplicates(segs: &mut [Segment], d2: f32) -> usize {
+    let mut kept = 0;
+    for i in 0..segs.len() {
+        let s = segs[i];
+        if segs[..kept].iter().all(|k| endpoint_distance(k, &s) >= d2) {
+            segs[kept] = s;
+            kept += 1;
+        }
+    }
+    kept
+}

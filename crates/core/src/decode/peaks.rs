@@ -1,0 +1,104 @@
+//! Peak finding on the center map: tie-safe 3x3 NMS in the integer domain,
+//! threshold, and a bounded best-first list (the top K).
+
+use super::{MapSource, Segment, sigmoid};
+
+/// A center peak: its cell and stored integer value.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Peak {
+    pub y: usize,
+    pub x: usize,
+    pub value: i32,
+}
+
+impl Peak {
+    /// Peaks are kept in the caller's segment buffer before decoding (no extra memory):
+    /// `x1`, `y1` hold the cell and `score` the value (exact in f32: |v| < 2^24).
+    fn pack(self) -> Segment {
+        Segment { x1: self.x as f32, y1: self.y as f32, x2: 0.0, y2: 0.0, score: self.value as f32 }
+    }
+    pub fn unpack(s: &Segment) -> Peak {
+        Peak { y: s.y1 as usize, x: s.x1 as usize, value: s.score as i32 }
+    }
+}
+
+/// Smallest stored value whose probability reaches `threshold` on map 0.
+/// Evaluated with the same float expression as the scores, so the integer compare
+/// agrees exactly with `sigmoid(real) >= threshold`.
+fn min_value<M: MapSource>(maps: &M, threshold: f32, lo: i32, hi: i32) -> i32 {
+    let (s, zp) = maps.quant(0);
+    // Binary search: probability is monotone in the stored value.
+    let (mut a, mut b) = (lo, hi + 1);
+    while a < b {
+        let mid = a + (b - a) / 2;
+        if sigmoid(s * (mid - zp) as f32) >= threshold { b = mid } else { a = mid + 1 }
+    }
+    a
+}
+
+/// Whether `(y, x)` is a peak: ≥ all 8 neighbours and > those earlier in raster
+/// order, so that a plateau of equal int8 values yields exactly one peak.
+#[inline]
+pub(crate) fn is_peak<M: MapSource>(maps: &M, y: usize, x: usize, v: i32) -> bool {
+    let (h, w) = (maps.height(), maps.width());
+    for dy in 0..3usize {
+        for dx in 0..3usize {
+            if dy == 1 && dx == 1 {
+                continue;
+            }
+            let (ny, nx) = ((y + dy).wrapping_sub(1), (x + dx).wrapping_sub(1));
+            if ny >= h || nx >= w {
+                continue;
+            }
+            let n = maps.value(ny, nx, 0);
+            let earlier = dy == 0 || (dy == 1 && dx == 0);
+            if n > v || (earlier && n == v) {
+                return false;
+            }
+        }
+    }
+    true
+}
+
+/// Fill `out` with the best peaks (value descending, raster order among equals) and
+/// return their count.
+pub(crate) fn top_peaks<M: MapSource>(maps: &M, threshold: f32, out: &mut [Segment]) -> usize {
+    if out.is_empty() {
+        return 0;
+    }
+    let vmin = min_value(maps, threshold, -(1 << 20), 1 << 20);
+    let mut n = 0;
+    for y in 0..maps.height() {
+        for x in 0..maps.width() {
+            let v = maps.value(y, x, 0);
+            if v < vmin || !is_peak(maps, y, x, v) {
+                continue;
+            }
+            let peak = Peak { y, x, value: v }.pack();
+            if n == out.len() {
+                // Full: only a strictly better value displaces the last one.
+                if v as f32 <= out[n - 1].score {
+                    continue;
+                }
+                n -= 1;
+            }
+            // Insert after every entry with value ≥ v (keeps raster order among ties).
+            let at = out[..n].partition_point(|s| s.score >= v as f32);
+            out.copy_within(at..n, at + 1);
+            out[at] = peak;
+            n += 1;
+        }
+    }
+    n
+}
+
+/// Parabolic sub-pixel offset from three samples: `0.5·(c₊−c₋)/(2c−c₊−c₋)`,
+/// clipped to ±1, 0 when the parabola is not a maximum.
+#[inline]
+pub(crate) fn parabolic(minus: f32, c: f32, plus: f32) -> f32 {
+    let den = 2.0 * c - plus - minus;
+    if den <= 0.0 {
+        return 0.0;
+    }
+    (0.5 * (plus - minus) / den).clamp(-1.0, 1.0)
+}

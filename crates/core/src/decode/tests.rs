@@ -1,0 +1,156 @@
+use super::*;
+use crate::engine::HeadMaps;
+use std::vec;
+use std::vec::Vec;
+
+const H: usize = 16;
+const W: usize = 16;
+
+/// v6 maps with every value at its zero point (real 0) except the center map at −128.
+fn blank(repr: Representation) -> Vec<i8> {
+    let c = repr.maps();
+    let mut v = vec![0i8; H * W * c];
+    for px in 0..H * W {
+        v[px * c] = -128;
+    }
+    v
+}
+
+fn maps(data: &[i8], repr: Representation) -> HeadMaps<'_> {
+    let mut quant = [(0.05f32, 0i32); 8];
+    quant[0] = (0.1, 0); // center logits in [−12.8, 12.7]
+    HeadMaps { data, height: H, width: W, maps: repr.maps(), quant, representation: repr }
+}
+
+fn set(d: &mut [i8], repr: Representation, y: usize, x: usize, m: usize, v: i8) {
+    d[(y * W + x) * repr.maps() + m] = v;
+}
+
+#[test]
+fn plateau_of_equal_values_gives_one_peak() {
+    let r = Representation::FClip;
+    let mut d = blank(r);
+    for (y, x) in [(5, 5), (5, 6), (6, 5), (6, 6)] {
+        set(&mut d, r, y, x, 0, 30);
+    }
+    let mut out = [Segment::default(); 10];
+    let n = decode(&maps(&d, r), &DecodeOptions { subpixel: false, ..Default::default() }, &mut out);
+    assert_eq!(n, 1);
+    // The first cell in raster order wins: (5, 5), centre (5.5, 5.5), zero length.
+    assert_eq!((out[0].x1, out[0].y1), (5.5, 5.5));
+    assert_eq!(out[0].score, sigmoid(3.0));
+}
+
+#[test]
+fn fclip_geometry_and_threshold() {
+    let r = Representation::FClip;
+    let mut d = blank(r);
+    // Peak at (8, 4): logit 2.0 → p 0.88; length 0.25·16 = 4 cells; cos 2θ = 0, sin 2θ = 1
+    // → θ = 45°: endpoints (4.5, 8.5) ± 2·(0.7071, 0.7071).
+    set(&mut d, r, 8, 4, 0, 20);
+    set(&mut d, r, 8, 4, 1, 5); // 5 · 0.05 = 0.25
+    set(&mut d, r, 8, 4, 3, 20); // 20 · 0.05 = 1.0
+    // A weak peak (p = sigmoid(−3) = 0.047) below the 0.06 threshold.
+    set(&mut d, r, 2, 12, 0, -30);
+    let mut out = [Segment::default(); 10];
+    let n = decode(&maps(&d, r), &DecodeOptions { subpixel: false, ..Default::default() }, &mut out);
+    assert_eq!(n, 1);
+    let s = out[0];
+    let h = 2.0 * libm::cosf(core::f32::consts::FRAC_PI_4);
+    assert!((s.x1 - (4.5 - h)).abs() < 1e-5 && (s.y1 - (8.5 - h)).abs() < 1e-5, "{s:?}");
+    assert!((s.x2 - (4.5 + h)).abs() < 1e-5 && (s.y2 - (8.5 + h)).abs() < 1e-5, "{s:?}");
+    // Lower the threshold: the weak peak appears second.
+    let n = decode(&maps(&d, r), &DecodeOptions { threshold: 0.04, ..Default::default() }, &mut out);
+    assert_eq!(n, 2);
+    assert!(out[0].score > out[1].score);
+}
+
+#[test]
+fn top_k_keeps_the_best_and_raster_order_among_ties() {
+    let r = Representation::FClip;
+    let mut d = blank(r);
+    // Isolated peaks: values 10, 40, 40, 20 in raster order.
+    for (y, x, v) in [(1, 1, 10), (1, 8, 40), (6, 3, 40), (12, 12, 20)] {
+        set(&mut d, r, y, x, 0, v);
+    }
+    let mut out = [Segment::default(); 3];
+    let n = decode(&maps(&d, r), &DecodeOptions { subpixel: false, ..Default::default() }, &mut out);
+    assert_eq!(n, 3);
+    let centres: Vec<(f32, f32)> = out.iter().map(|s| (s.x1, s.y1)).collect();
+    assert_eq!(centres, vec![(8.5, 1.5), (3.5, 6.5), (12.5, 12.5)]);
+}
+
+#[test]
+fn parabolic_refinement() {
+    // Samples of −(x − 0.3)² at −1, 0, 1 → the vertex is at +0.3.
+    let f = |x: f32| -(x - 0.3) * (x - 0.3);
+    assert!((peaks::parabolic(f(-1.0), f(0.0), f(1.0)) - 0.3).abs() < 1e-6);
+    assert_eq!(peaks::parabolic(1.0, 0.0, 1.0), 0.0); // a minimum: no shift
+    assert_eq!(peaks::parabolic(0.0, 1.0, 1.9), 1.0); // 0.5·1.9/0.1 = 9.5, clipped to 1
+}
+
+#[test]
+fn segment_nms_drops_near_duplicates_either_order() {
+    let a = Segment { x1: 0.0, y1: 0.0, x2: 10.0, y2: 0.0, score: 0.9 };
+    let b = Segment { x1: 10.0, y1: 0.5, x2: 0.0, y2: 0.5, score: 0.8 }; // reversed, 0.5 off
+    let c = Segment { x1: 0.0, y1: 5.0, x2: 10.0, y2: 5.0, score: 0.7 };
+    let mut v = [a, b, c];
+    assert_eq!(suppress_duplicates(&mut v, 1.0), 2);
+    assert_eq!(v[..2], [a, c]);
+}
+
+#[test]
+fn tta_of_flipped_copies_equals_the_original() {
+    // Four views of one scene: each view's maps are the original maps flipped, with
+    // sin 2θ negated for single-axis flips. Un-flipping and averaging must give back
+    // the original segments exactly.
+    let r = Representation::FClip;
+    let mut d = blank(r);
+    set(&mut d, r, 3, 9, 0, 25);
+    set(&mut d, r, 3, 9, 1, 8);
+    set(&mut d, r, 3, 9, 2, 6);
+    set(&mut d, r, 3, 9, 3, -12);
+    let original = maps(&d, r);
+    let mut buf = vec![0i16; TtaAccumulator::len_for(H, W, 4)];
+    let mut acc = TtaAccumulator::new(&mut buf, &original).unwrap();
+    for view in View::ALL {
+        let mut v = vec![0i8; d.len()];
+        for y in 0..H {
+            for x in 0..W {
+                let (sy, sx) = view.source(y, x, H, W);
+                for m in 0..4 {
+                    let q = original.q(sy, sx, m);
+                    let neg = m == 3 && view.flips_x() != view.flips_y();
+                    v[(y * W + x) * 4 + m] = if neg { -q } else { q };
+                }
+            }
+        }
+        assert!(acc.add(view, &maps(&v, r)));
+    }
+    let opts = DecodeOptions::default();
+    let (mut a, mut b) = ([Segment::default(); 4], [Segment::default(); 4]);
+    let na = decode(&acc, &opts, &mut a);
+    let nb = decode(&original, &opts, &mut b);
+    assert_eq!((na, &a[..na]), (nb, &b[..nb]));
+}
+
+#[test]
+fn heatmap_linker_fits_a_line_of_cells() {
+    let r = Representation::Heatmap;
+    let mut d = vec![-128i8; H * W];
+    for x in 2..12 {
+        d[5 * W + x] = 50; // a horizontal run of cells in row 5
+    }
+    let hm = maps(&d, r);
+    let mut scratch = vec![0u16; 2 * H * W];
+    let mut out = [Segment::default(); 4];
+    let opts = DecodeOptions { threshold: 0.5, ..Default::default() };
+    let n = decode_heatmap(&hm, &opts, &mut scratch, &mut out);
+    assert_eq!(n, 1);
+    let s = out[0];
+    let (xa, xb) = (s.x1.min(s.x2), s.x1.max(s.x2));
+    assert!((xa - 2.0).abs() < 1e-4 && (xb - 12.0).abs() < 1e-4, "{s:?}");
+    assert!((s.y1 - 5.5).abs() < 1e-4 && (s.y2 - 5.5).abs() < 1e-4);
+    // Too little scratch: nothing decoded, no panic.
+    assert_eq!(decode_heatmap(&hm, &opts, &mut scratch[..10], &mut out), 0);
+}

@@ -1,0 +1,153 @@
+//! Test-time augmentation: the head maps of four flipped views, un-flipped and
+//! averaged, then decoded once.
+//!
+//! Grid convention: a horizontal flip maps cell column `j` to `W − 1 − j` (x → W − x).
+//! A single-axis flip turns θ into −θ (mod π): cos 2θ stays, sin 2θ changes sign;
+//! both flips leave it. For v2 a horizontal flip negates the x displacements and swaps
+//! the canonical endpoint order; a vertical flip negates the y displacements.
+
+use super::MapSource;
+use crate::engine::HeadMaps;
+use crate::format::Representation;
+
+/// One of the four TTA views.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum View {
+    /// The frame as is.
+    Original,
+    /// Mirrored left-right.
+    FlipH,
+    /// Mirrored top-bottom.
+    FlipV,
+    /// Both (a 180° rotation).
+    FlipHV,
+}
+
+impl View {
+    /// All four views in the order they are run.
+    pub const ALL: [View; 4] = [View::Original, View::FlipH, View::FlipV, View::FlipHV];
+    /// Whether the view mirrors x.
+    pub fn flips_x(self) -> bool {
+        matches!(self, View::FlipH | View::FlipHV)
+    }
+    /// Whether the view mirrors y.
+    pub fn flips_y(self) -> bool {
+        matches!(self, View::FlipV | View::FlipHV)
+    }
+    /// Source index in an `h × w` raster for destination `(y, x)` (flips are involutions).
+    #[inline]
+    pub fn source(self, y: usize, x: usize, h: usize, w: usize) -> (usize, usize) {
+        let sy = if self.flips_y() { h - 1 - y } else { y };
+        let sx = if self.flips_x() { w - 1 - x } else { x };
+        (sy, sx)
+    }
+}
+
+/// Sums of `(q − zp)` over views, un-flipped; a [`MapSource`] with scale `s / views`.
+pub struct TtaAccumulator<'a> {
+    sums: &'a mut [i16],
+    height: usize,
+    width: usize,
+    maps: usize,
+    quant: [(f32, i32); 8],
+    representation: Representation,
+    views: usize,
+}
+
+impl<'a> TtaAccumulator<'a> {
+    /// Elements of `i16` the accumulator needs for maps of this shape.
+    pub fn len_for(height: usize, width: usize, maps: usize) -> usize {
+        height * width * maps
+    }
+
+    /// An empty accumulator over `buf` for maps shaped like `like`; `None` if `buf`
+    /// is too small.
+    pub fn new(buf: &'a mut [i16], like: &HeadMaps<'_>) -> Option<Self> {
+        let need = Self::len_for(like.height, like.width, like.maps);
+        let sums = buf.get_mut(..need)?;
+        sums.fill(0);
+        Some(TtaAccumulator {
+            sums,
+            height: like.height,
+            width: like.width,
+            maps: like.maps,
+            quant: like.quant,
+            representation: like.representation,
+            views: 0,
+        })
+    }
+
+    /// Add the maps computed on `view` of the frame. Maps of another shape or
+    /// quantization than the accumulator's are ignored (returns `false`).
+    pub fn add(&mut self, view: View, maps: &HeadMaps<'_>) -> bool {
+        if (maps.height, maps.width, maps.maps) != (self.height, self.width, self.maps)
+            || maps.quant != self.quant
+            || self.views >= 4
+        {
+            return false;
+        }
+        let (h, w, c) = (self.height, self.width, self.maps);
+        let (repr, quant) = (self.representation, self.quant);
+        for y in 0..h {
+            for x in 0..w {
+                let (sy, sx) = view.source(y, x, h, w);
+                let dst = &mut self.sums[(y * w + x) * c..][..c];
+                for (m, d) in dst.iter_mut().enumerate() {
+                    let src_m = source_map(repr, view, m);
+                    let v = maps.q(sy, sx, src_m) as i16 - quant[src_m].1 as i16;
+                    *d += if negates(repr, view, m) { -v } else { v };
+                }
+            }
+        }
+        self.views += 1;
+        true
+    }
+
+    /// Views added so far.
+    pub fn views(&self) -> usize {
+        self.views
+    }
+}
+
+/// Map of the view that lands in map `m` (v2 swaps endpoints under an x flip).
+fn source_map(repr: Representation, view: View, m: usize) -> usize {
+    match (repr, view.flips_x(), m) {
+        (Representation::CenterDisplacement, true, 1..=2) => m + 2,
+        (Representation::CenterDisplacement, true, 3..=4) => m - 2,
+        _ => m,
+    }
+}
+
+/// Whether map `m` changes sign under `view`.
+fn negates(repr: Representation, view: View, m: usize) -> bool {
+    match repr {
+        Representation::FClip => m == 3 && view.flips_x() != view.flips_y(),
+        Representation::CenterDisplacement => {
+            (view.flips_x() && (m == 1 || m == 3)) || (view.flips_y() && (m == 2 || m == 4))
+        }
+        Representation::Heatmap => false,
+    }
+}
+
+impl MapSource for TtaAccumulator<'_> {
+    fn height(&self) -> usize {
+        self.height
+    }
+    fn width(&self) -> usize {
+        self.width
+    }
+    fn maps(&self) -> usize {
+        self.maps
+    }
+    fn representation(&self) -> Representation {
+        self.representation
+    }
+    #[inline(always)]
+    fn value(&self, y: usize, x: usize, m: usize) -> i32 {
+        self.sums.get((y * self.width + x) * self.maps + m).copied().unwrap_or(i16::MIN) as i32
+    }
+    fn quant(&self, m: usize) -> (f32, i32) {
+        let s = self.quant.get(m).map(|q| q.0).unwrap_or(1.0);
+        (s / self.views.max(1) as f32, 0)
+    }
+}
