@@ -1,0 +1,141 @@
+//! Training targets: segments on the 128 grid → dense maps, `[maps][y][x]` f32, for
+//! the three representations (DESIGN.md, Targets and loss).
+//!
+//! Grid convention: cell `(i, j)` covers `[j, j+1) × [i, i+1)`, its centre is
+//! `(j + 0.5, i + 0.5)`. Per segment a 5x5 Gaussian (σ = 1 cell) centred on the exact
+//! midpoint is evaluated at the 25 cell centres around it; overlapping segments take
+//! the max, and the geometry maps of a cell belong to the segment with the largest
+//! Gaussian value there.
+
+use crate::Line;
+use milsd_core::Representation;
+
+/// Cells where the center target exceeds this carry geometry loss.
+pub const MASK_THRESHOLD: f32 = 0.1;
+/// Gaussian σ in cells.
+pub const SIGMA: f32 = 1.0;
+
+/// Dense targets of one image.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Targets {
+    /// Grid side.
+    pub size: usize,
+    /// Representation.
+    pub repr: Representation,
+    /// `[repr.maps()][size][size]`.
+    pub maps: Vec<f32>,
+}
+
+impl Targets {
+    /// Value of map `m` at `(y, x)`.
+    pub fn at(&self, m: usize, y: usize, x: usize) -> f32 {
+        self.maps[(m * self.size + y) * self.size + x]
+    }
+}
+
+/// Segments with a canonical endpoint order: smaller x first, ties by smaller y
+/// (segments have no direction; without an order v2 learns the mean of both).
+pub fn canonical(l: Line) -> Line {
+    if (l[2], l[3]) < (l[0], l[1]) { [l[2], l[3], l[0], l[1]] } else { l }
+}
+
+/// Encode segments (grid coordinates) for `repr` on a `size × size` grid.
+pub fn encode(repr: Representation, lines: &[Line], size: usize) -> Targets {
+    let n = size * size;
+    let mut maps = vec![0f32; repr.maps() * n];
+    if repr == Representation::Heatmap {
+        for l in lines {
+            rasterize(l, size, &mut maps);
+        }
+        return Targets { size, repr, maps };
+    }
+    let s = size as f32;
+    for l in lines {
+        let l = canonical(*l);
+        let (dx, dy) = (l[2] - l[0], l[3] - l[1]);
+        let len = (dx * dx + dy * dy).sqrt();
+        if len < 1e-3 {
+            continue;
+        }
+        let (mx, my) = (0.5 * (l[0] + l[2]), 0.5 * (l[1] + l[3]));
+        let theta = dy.atan2(dx);
+        let (ci, cj) = (my.floor() as isize, mx.floor() as isize);
+        for i in ci - 2..=ci + 2 {
+            for j in cj - 2..=cj + 2 {
+                if i < 0 || j < 0 || i >= size as isize || j >= size as isize {
+                    continue;
+                }
+                let (cy, cx) = (i as f32 + 0.5, j as f32 + 0.5);
+                let g = (-((cx - mx).powi(2) + (cy - my).powi(2)) / (2.0 * SIGMA * SIGMA)).exp();
+                let cell = i as usize * size + j as usize;
+                if g <= maps[cell] {
+                    continue;
+                }
+                maps[cell] = g;
+                let geo: [f32; 4] = match repr {
+                    Representation::FClip => [len / s, (2.0 * theta).cos(), (2.0 * theta).sin(), 0.0],
+                    _ => [(l[0] - cx) / s, (l[1] - cy) / s, (l[2] - cx) / s, (l[3] - cy) / s],
+                };
+                for (k, v) in geo.iter().take(repr.maps() - 1).enumerate() {
+                    maps[(k + 1) * n + cell] = *v;
+                }
+            }
+        }
+    }
+    Targets { size, repr, maps }
+}
+
+/// Mark every cell the segment passes through (samples every quarter cell).
+fn rasterize(l: &Line, size: usize, mask: &mut [f32]) {
+    let len = ((l[2] - l[0]).powi(2) + (l[3] - l[1]).powi(2)).sqrt();
+    let steps = (len * 4.0).ceil().max(1.0) as usize;
+    for k in 0..=steps {
+        let t = k as f32 / steps as f32;
+        let (x, y) = (l[0] + t * (l[2] - l[0]), l[1] + t * (l[3] - l[1]));
+        let (i, j) = (y.floor(), x.floor());
+        if i >= 0.0 && j >= 0.0 && (i as usize) < size && (j as usize) < size {
+            mask[i as usize * size + j as usize] = 1.0;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fclip_targets_match_hand_computed_values() {
+        // A horizontal segment from (10, 20.5) to (14, 20.5): midpoint (12, 20.5) lies on
+        // the border of cells x=11 and x=12 in row 20; both cell centres are 0.5 away,
+        // so the peak is exp(−0.25/2) = 0.8825 in both.
+        let t = encode(Representation::FClip, &[[10.0, 20.5, 14.0, 20.5]], 128);
+        let peak = (-0.125f32).exp();
+        assert!((t.at(0, 20, 11) - peak).abs() < 1e-6 && (t.at(0, 20, 12) - peak).abs() < 1e-6);
+        // Row 21, x=12: distance² = 0.25 + 1 → exp(−0.625).
+        assert!((t.at(0, 21, 12) - (-0.625f32).exp()).abs() < 1e-6);
+        assert_eq!(t.at(0, 20, 15), 0.0); // outside the 5x5 window
+        assert!((t.at(1, 20, 12) - 4.0 / 128.0).abs() < 1e-7); // length / 128
+        assert!((t.at(2, 20, 12) - 1.0).abs() < 1e-7 && t.at(3, 20, 12).abs() < 1e-7); // θ = 0
+        // Reversed endpoints encode the same maps.
+        assert_eq!(t, encode(Representation::FClip, &[[14.0, 20.5, 10.0, 20.5]], 128));
+    }
+
+    #[test]
+    fn displacement_targets_use_canonical_order() {
+        let t = encode(Representation::CenterDisplacement, &[[30.0, 10.0, 20.0, 14.0]], 128);
+        // Cell (12, 25) has centre (25.5, 12.5); canonical first endpoint is (20, 14).
+        let d: Vec<f32> = (1..5).map(|m| t.at(m, 12, 25) * 128.0).collect();
+        let want = [20.0 - 25.5, 14.0 - 12.5, 30.0 - 25.5, 10.0 - 12.5];
+        for (a, b) in d.iter().zip(want) {
+            assert!((a - b).abs() < 1e-4, "{d:?}");
+        }
+    }
+
+    #[test]
+    fn heatmap_marks_the_cells_a_segment_crosses() {
+        let t = encode(Representation::Heatmap, &[[2.2, 3.5, 6.8, 3.5]], 16);
+        let row: Vec<f32> = (0..16).map(|x| t.at(0, 3, x)).collect();
+        assert_eq!(&row[..9], &[0.0, 0.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0, 0.0]); // cells 2..=6
+        assert_eq!(t.maps.iter().sum::<f32>(), 5.0);
+    }
+}
