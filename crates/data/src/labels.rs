@@ -44,9 +44,10 @@ pub struct Skipped {
 
 /// Read an L-CNN label file.
 pub fn read_lcnn(path: &Path) -> Result<Vec<LcnnEntry>, DataError> {
-    let text = std::fs::read_to_string(path).map_err(|source| DataError::Io { path: path.display().to_string(), source })?;
-    let entries: Vec<LcnnEntry> =
-        serde_json::from_str(&text).map_err(|source| DataError::Json { path: path.display().to_string(), source })?;
+    let text = std::fs::read_to_string(path)
+        .map_err(|source| DataError::Io { path: path.display().to_string(), source })?;
+    let entries: Vec<LcnnEntry> = serde_json::from_str(&text)
+        .map_err(|source| DataError::Json { path: path.display().to_string(), source })?;
     if entries.is_empty() {
         return Err(DataError::Empty { path: path.display().to_string(), what: "label file has no images" });
     }
@@ -134,14 +135,17 @@ pub fn load_lcnn(
         }
         let image = images.join(&name);
         if !image.is_file() {
-            skipped.push(Skipped { path: image.display().to_string(), reason: "image file not found".into() });
+            skipped
+                .push(Skipped { path: image.display().to_string(), reason: "image file not found".into() });
             continue;
         }
         match clip_labels(&e.lines, e.width, e.height) {
             Ok(lines) if e.width > 0 && e.height > 0 => {
                 samples.push(Sample { image, width: e.width, height: e.height, lines })
             }
-            Ok(_) => skipped.push(Skipped { path: image.display().to_string(), reason: "zero image size".into() }),
+            Ok(_) => {
+                skipped.push(Skipped { path: image.display().to_string(), reason: "zero image size".into() })
+            }
             Err(reason) => skipped.push(Skipped { path: image.display().to_string(), reason }),
         }
     }
@@ -158,12 +162,14 @@ pub fn read_subset(spec: &str) -> Result<Vec<String>, DataError> {
         Some((f, k)) if !k.contains('/') && !k.is_empty() && Path::new(f).is_file() => (f, Some(k)),
         _ => (spec, None),
     };
-    let text = std::fs::read_to_string(file).map_err(|source| DataError::Io { path: file.to_string(), source })?;
+    let text =
+        std::fs::read_to_string(file).map_err(|source| DataError::Io { path: file.to_string(), source })?;
     let json = |source| DataError::Json { path: file.to_string(), source };
     let names: Vec<String> = match key {
         None => serde_json::from_str(&text).map_err(json)?,
         Some(k) => {
-            let mut obj: serde_json::Map<String, serde_json::Value> = serde_json::from_str(&text).map_err(json)?;
+            let mut obj: serde_json::Map<String, serde_json::Value> =
+                serde_json::from_str(&text).map_err(json)?;
             let v = obj.remove(k).ok_or_else(|| DataError::BadLabels {
                 path: file.to_string(),
                 what: format!("no key \"{k}\" in the split file"),
@@ -193,8 +199,10 @@ struct FolderLabels {
 /// A folder of images, each with a JSON of the same stem holding `{"lines": [...]}` in
 /// image pixels. Images without a JSON are skipped and reported.
 pub fn load_folder(dir: &Path) -> Result<(Vec<Sample>, Vec<Skipped>), DataError> {
-    let rd = std::fs::read_dir(dir).map_err(|source| DataError::Io { path: dir.display().to_string(), source })?;
-    let mut paths: Vec<PathBuf> = rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| is_image(p)).collect();
+    let rd =
+        std::fs::read_dir(dir).map_err(|source| DataError::Io { path: dir.display().to_string(), source })?;
+    let mut paths: Vec<PathBuf> =
+        rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| is_image(p)).collect();
     paths.sort();
     let (mut samples, mut skipped) = (Vec::new(), Vec::new());
     for image in paths {
@@ -213,16 +221,19 @@ pub fn load_folder(dir: &Path) -> Result<(Vec<Sample>, Vec<Skipped>), DataError>
         }
     }
     if samples.is_empty() {
-        return Err(DataError::Empty { path: dir.display().to_string(), what: "no labelled images in directory" });
+        return Err(DataError::Empty {
+            path: dir.display().to_string(),
+            what: "no labelled images in directory",
+        });
     }
     Ok((samples, skipped))
 }
 
 /// Whether a path has an image extension the tools read (jpg, jpeg, png, bmp, pgm).
 pub fn is_image(p: &Path) -> bool {
-    p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
-        matches!(e.to_ascii_lowercase().as_str(), "jpg" | "jpeg" | "png" | "bmp" | "pgm")
-    })
+    p.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "jpg" | "jpeg" | "png" | "bmp" | "pgm"))
 }
 
 #[cfg(test)]

@@ -14,11 +14,13 @@ pub const GRID: f32 = 128.0;
 
 /// Decode an image file (jpg, png, bmp, pgm …) of any colour type.
 pub fn load_image(path: &Path) -> Result<DynamicImage, DataError> {
-    let bytes = std::fs::read(path).map_err(|source| DataError::Io { path: path.display().to_string(), source })?;
+    let bytes =
+        std::fs::read(path).map_err(|source| DataError::Io { path: path.display().to_string(), source })?;
     if bytes.is_empty() {
         return Err(DataError::Empty { path: path.display().to_string(), what: "empty file" });
     }
-    image::load_from_memory(&bytes).map_err(|source| DataError::Image { path: path.display().to_string(), source })
+    image::load_from_memory(&bytes)
+        .map_err(|source| DataError::Image { path: path.display().to_string(), source })
 }
 
 /// Grayscale of any image.
