@@ -9,12 +9,12 @@
 //!   scale per head map);
 //! - [`write_model`]: serialisation to the versioned `.milsd` byte layout.
 
-mod network;
+pub mod network;
 mod quantize;
 mod writer;
 
 pub use network::{FloatLayer, FloatNetwork};
-pub use quantize::{QuantLayer, QuantizedModel, quantize};
+pub use quantize::{QuantLayer, QuantizedModel, Ranges, asymmetric, asymmetric_bits, calibrate, quantize, quantize_with_ranges};
 pub use writer::{c_header, write_model};
 
 /// Errors of building or exporting a model.

@@ -58,21 +58,28 @@ pub struct QuantizedModel {
     pub layers: Vec<QuantLayer>,
 }
 
-/// Asymmetric int8 `(scale, zero point)` for a real range (widened to contain 0).
-pub fn asymmetric(min: f32, max: f32) -> (f32, i32) {
+/// Asymmetric `(scale, zero point)` for a real range (widened to contain 0) at `bits`
+/// bits: integers `[−2^(b−1), 2^(b−1) − 1]`.
+pub fn asymmetric_bits(min: f32, max: f32, bits: u32) -> (f32, i32) {
+    let (qmin, qmax) = (-(1i32 << (bits - 1)), (1i32 << (bits - 1)) - 1);
     let (lo, hi) = (min.min(0.0), max.max(0.0));
-    let scale = if hi - lo > 1e-8 { (hi - lo) / 255.0 } else { 1e-8 };
-    let zp = (-128.0 - lo / scale).round().clamp(-128.0, 127.0) as i32;
+    let levels = (qmax - qmin) as f32;
+    let scale = if hi - lo > 1e-8 { (hi - lo) / levels } else { 1e-8 };
+    let zp = (qmin as f32 - lo / scale).round().clamp(qmin as f32, qmax as f32) as i32;
     (scale, zp)
 }
 
-/// Quantize `net` with activation ranges measured on `calibration` (u8 frames of
-/// the network's input size).
-pub fn quantize(
-    net: &FloatNetwork,
-    calibration: &[Vec<u8>],
-    name: &str,
-) -> Result<QuantizedModel, ExportError> {
+/// Asymmetric int8 `(scale, zero point)` (the deployed activation scheme).
+pub fn asymmetric(min: f32, max: f32) -> (f32, i32) {
+    asymmetric_bits(min, max, 8)
+}
+
+/// Calibrated `(min, max)` per layer and output channel.
+pub type Ranges = Vec<Vec<(f32, f32)>>;
+
+/// Measure every layer's output range per channel over `calibration` frames (u8, the
+/// network's input size). Frames of another size are ignored.
+pub fn calibrate(net: &FloatNetwork, calibration: &[Vec<u8>]) -> Result<Ranges, ExportError> {
     let (h, w) = net.input;
     let frames: Vec<&Vec<u8>> = calibration.iter().filter(|f| f.len() == h * w).collect();
     if frames.is_empty() {
@@ -83,14 +90,9 @@ pub fn quantize(
             return Err(ExportError::NonFinite { layer: i, what: "weights" });
         }
     }
-    let n = net.layers.len();
-    // Per layer, per channel (min, max) over all calibration frames.
-    let mut ranges: Vec<Vec<(f32, f32)>> =
-        net.layers.iter().map(|l| vec![(f32::MAX, f32::MIN); l.out_c]).collect();
-    let mut shapes = vec![(0, 0); n];
+    let mut ranges: Ranges = net.layers.iter().map(|l| vec![(f32::MAX, f32::MIN); l.out_c]).collect();
     for f in &frames {
-        for (i, (y, oh, ow)) in net.forward_all(&FloatNetwork::frame_to_real(f)).into_iter().enumerate() {
-            shapes[i] = (oh, ow);
+        for (i, (y, _, _)) in net.forward_all(&FloatNetwork::frame_to_real(f)).into_iter().enumerate() {
             let c = net.layers[i].out_c;
             for (k, v) in y.iter().enumerate() {
                 if !v.is_finite() {
@@ -101,6 +103,29 @@ pub fn quantize(
                 r.1 = r.1.max(*v);
             }
         }
+    }
+    Ok(ranges)
+}
+
+/// Quantize `net` with activation ranges measured on `calibration` frames.
+pub fn quantize(net: &FloatNetwork, calibration: &[Vec<u8>], name: &str) -> Result<QuantizedModel, ExportError> {
+    let ranges = calibrate(net, calibration)?;
+    quantize_with_ranges(net, &ranges, name)
+}
+
+/// Quantize `net` with given per-layer, per-channel output ranges (as QAT trained
+/// them). Inner layers use the range over all channels; the head one range per map.
+pub fn quantize_with_ranges(net: &FloatNetwork, ranges: &Ranges, name: &str) -> Result<QuantizedModel, ExportError> {
+    let n = net.layers.len();
+    if ranges.len() != n || ranges.iter().zip(&net.layers).any(|(r, l)| r.len() != l.out_c) {
+        return Err(ExportError::Shape { layer: ranges.len().min(n), what: "ranges do not match the layers" });
+    }
+    let (mut shapes, (mut h, mut w)) = (Vec::with_capacity(n), net.input);
+    for l in &net.layers {
+        let up = if l.upsample { 2 } else { 1 };
+        h = (h * up).div_ceil(l.stride);
+        w = (w * up).div_ceil(l.stride);
+        shapes.push((h, w));
     }
     let mut layers = Vec::with_capacity(n);
     let (mut in_scale, mut in_hw) = (INPUT_SCALE, net.input);

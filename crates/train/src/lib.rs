@@ -1,1 +1,47 @@
-//! Training.
+//! # milsd-train
+//!
+//! The off-device half of MiLSD, on burn `=0.22.1` (CPU `flex` backend by default):
+//! - [`model`]: the MiLSD network for any width and the three representations, with
+//!   a float forward (BN in training mode) and a fake-quantized forward that folds BN
+//!   into the convolutions, so that QAT trains exactly what [`export`] writes;
+//! - [`loss`]: BCE with logits on the center map (capped positive weight) plus 2.0 × L1
+//!   on the geometry maps, masked to cells with a center target > 0.1;
+//! - [`data`]: the training mix of real images (random crops) and synthetic scenes, flips;
+//! - [`training`]: the loop (Adam, cosine schedule), checkpoints every epoch and on
+//!   Ctrl-C with exact resume, progress bar, CSV log and PNG loss plot;
+//! - [`export`]: BN folding, calibration and the `.milsd` file;
+//! - [`evaluate`]: decoding the float or fake-quant model's maps with the core decoder
+//!   and scoring sAP.
+
+pub mod data;
+pub mod evaluate;
+pub mod export;
+pub mod loss;
+pub mod model;
+pub mod quant;
+pub mod plot;
+pub mod training;
+
+pub use burn::tensor::Device;
+
+/// The default training device: burn's pure-Rust `flex` CPU backend with autodiff.
+pub fn cpu_device() -> Device {
+    Device::flex().autodiff()
+}
+
+/// Errors of training and export.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// Reading data failed.
+    #[error(transparent)]
+    Data(#[from] milsd_data::DataError),
+    /// Export failed.
+    #[error(transparent)]
+    Export(#[from] milsd_export::ExportError),
+    /// A checkpoint could not be written or read.
+    #[error("checkpoint {path}: {what}")]
+    Checkpoint { path: String, what: String },
+    /// Invalid settings.
+    #[error("{0}")]
+    Config(String),
+}

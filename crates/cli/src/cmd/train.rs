@@ -1,0 +1,180 @@
+//! `milsd train`.
+
+use anyhow::{Context, Result, bail};
+use milsd_data::labels::{Sample, Skipped, load_folder, load_lcnn, load_york};
+use milsd_train::data::{TrainSet, load_real, render_synth};
+use milsd_train::model::{NetConfig, ReprName};
+use milsd_train::quant::QuantScheme;
+use milsd_train::training::{Run, TrainConfig, heldout_frames};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// Train MiLSD on real labelled images and synthetic scenes; resumable.
+///
+/// Examples:
+///   milsd train --york ../shared/data/york-urban --out runs/w1
+///   milsd train --lcnn wireframe/train.json --images wireframe/images --out runs/wf
+///   milsd train --folder my_images/ --width 4 --out runs/mine
+///   milsd train --out runs/w1 --resume
+#[derive(clap::Args)]
+#[command(verbatim_doc_comment)]
+pub struct Args {
+    /// Run directory (config, checkpoints, metrics.csv, loss.png, model.milsd).
+    #[arg(long)]
+    out: PathBuf,
+    /// Continue the run in --out from its last checkpoint (its config.json wins).
+    #[arg(long)]
+    resume: bool,
+    /// York Urban root (images/, line-segment.json, manhattan.json, split.json); its train split is used.
+    #[arg(long)]
+    york: Option<PathBuf>,
+    /// York Urban labels to train on: line-segment (dense) or manhattan.
+    #[arg(long, default_value = "line-segment")]
+    york_gt: String,
+    /// An L-CNN label file (e.g. Wireframe train.json) ...
+    #[arg(long, requires = "images")]
+    lcnn: Option<PathBuf>,
+    /// ... and the directory of its images.
+    #[arg(long)]
+    images: Option<PathBuf>,
+    /// A folder of images each with a same-named .json holding {"lines": [...]}.
+    #[arg(long)]
+    folder: Option<PathBuf>,
+    /// Real images held out (not trained on) for the held-out loss, taken from the end.
+    #[arg(long, default_value_t = 6)]
+    heldout: usize,
+    /// Synthetic scenes rendered for training (0: none).
+    #[arg(long, default_value_t = 2000)]
+    synth: usize,
+    /// Probability that a training sample is a real image.
+    #[arg(long, default_value_t = 0.7)]
+    real_fraction: f64,
+    /// Width multiplier W (1: ~25k parameters, 4: ~0.39M).
+    #[arg(long, default_value_t = 1)]
+    width: usize,
+    /// Output representation: v6 (F-Clip), v2 (center + displacement), v1 (heatmap).
+    #[arg(long, default_value = "v6")]
+    repr: String,
+    /// Batch size.
+    #[arg(long, default_value_t = 16)]
+    batch: usize,
+    /// Epochs in all, QAT epochs included (the paper: 300).
+    #[arg(long, default_value_t = 300)]
+    epochs: usize,
+    /// Samples per epoch.
+    #[arg(long, default_value_t = 1024)]
+    epoch_samples: usize,
+    /// Final epochs trained with fake quantization (0: float only; export then uses PTQ).
+    #[arg(long, default_value_t = 10)]
+    qat_epochs: usize,
+    /// Fake-quant bits for QAT (8 or 4; 4 bits cannot be exported).
+    #[arg(long, default_value_t = 8)]
+    bits: u32,
+    /// Use the paper's study setting (per-tensor symmetric) instead of the deployed scheme.
+    #[arg(long)]
+    per_tensor: bool,
+    /// Peak learning rate (Adam, cosine schedule).
+    #[arg(long, default_value_t = 1e-3)]
+    lr: f64,
+    /// Seed of initialisation and batches.
+    #[arg(long, default_value_t = 42)]
+    seed: u64,
+    /// Stop after this many steps (the run can be resumed).
+    #[arg(long)]
+    max_steps: Option<u64>,
+}
+
+fn report_skipped(skipped: &[Skipped]) {
+    for s in skipped {
+        eprintln!("skipped {}: {}", s.path, s.reason);
+    }
+    if !skipped.is_empty() {
+        eprintln!("{} samples skipped", skipped.len());
+    }
+}
+
+/// Run `milsd train`.
+pub fn run(a: Args) -> Result<()> {
+    let config = if a.resume {
+        let p = a.out.join("config.json");
+        let text = std::fs::read_to_string(&p).with_context(|| format!("{}: cannot resume", p.display()))?;
+        serde_json::from_str(&text).with_context(|| format!("{}: invalid run config", p.display()))?
+    } else {
+        if a.out.join("checkpoint").exists() {
+            bail!("{}: already holds a run; pass --resume to continue it or choose another --out", a.out.display());
+        }
+        let repr = ReprName::parse(&a.repr).with_context(|| format!("unknown representation {:?}", a.repr))?;
+        if !matches!(a.bits, 4 | 8) {
+            bail!("--bits must be 8 or 4");
+        }
+        if a.batch == 0 || a.epochs == 0 || a.width == 0 || a.width > 16 {
+            bail!("--batch, --epochs and --width must be positive (width at most 16)");
+        }
+        TrainConfig {
+            net: NetConfig { width: a.width, repr },
+            batch: a.batch,
+            epochs: a.epochs,
+            epoch_samples: a.epoch_samples,
+            lr: a.lr,
+            seed: a.seed,
+            real_fraction: a.real_fraction,
+            synth_count: a.synth,
+            qat_epochs: a.qat_epochs.min(a.epochs),
+            scheme: QuantScheme { bits: a.bits, deployed: !a.per_tensor },
+        }
+    };
+    let mut samples: Vec<Sample> = Vec::new();
+    let mut skipped = Vec::new();
+    if let Some(y) = &a.york {
+        let (s, k) = load_york(y, &a.york_gt, "train")?;
+        samples.extend(s);
+        skipped.extend(k);
+    }
+    if let (Some(l), Some(i)) = (&a.lcnn, &a.images) {
+        let (s, k) = load_lcnn(l, i, None)?;
+        samples.extend(s);
+        skipped.extend(k);
+    }
+    if let Some(f) = &a.folder {
+        let (s, k) = load_folder(f)?;
+        samples.extend(s);
+        skipped.extend(k);
+    }
+    if samples.is_empty() && config.synth_count == 0 {
+        bail!("no training data: give --york, --lcnn/--images, --folder or --synth N");
+    }
+    let held = a.heldout.min(samples.len() / 5);
+    let held_samples = samples.split_off(samples.len() - held);
+    let real = load_real(&samples, &mut skipped);
+    let held_real = load_real(&held_samples, &mut skipped);
+    report_skipped(&skipped);
+    eprintln!(
+        "training on {} real images ({} held out) and {} synthetic scenes",
+        real.len(),
+        held_real.len(),
+        config.synth_count
+    );
+    let synth = render_synth(config.seed, config.synth_count);
+    let heldout = heldout_frames(&held_real, config.seed ^ 0x5EED, 32);
+    let run = Run { dir: a.out.clone(), train: TrainSet { real, synth, real_fraction: config.real_fraction }, heldout, config };
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst)).context("cannot install the Ctrl-C handler")?;
+    let device = milsd_train::cpu_device();
+    let (model, quant, complete) = run.train(&device, a.resume, a.max_steps, stop, true)?;
+    if !complete {
+        eprintln!("stopped before the end of the schedule; continue with: milsd train --out {} --resume", a.out.display());
+        return Ok(());
+    }
+    let name = format!("milsd-w{}-{}", run.config.net.width, run.config.net.repr.repr().name());
+    if run.config.scheme != QuantScheme::DEPLOYED {
+        eprintln!("trained with a study scheme ({}-bit); the engine runs int8 per-channel models only, nothing exported", run.config.scheme.bits);
+        return Ok(());
+    }
+    let bytes = run.export(&model, quant.as_ref(), &name)?;
+    let path = a.out.join("model.milsd");
+    std::fs::write(&path, &bytes).with_context(|| format!("{}: cannot write", path.display()))?;
+    eprintln!("exported {} ({} bytes)", path.display(), bytes.len());
+    Ok(())
+}

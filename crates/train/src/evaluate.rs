@@ -1,0 +1,106 @@
+//! Decoding a burn model's float maps with the core decoder, and sAP on labelled frames.
+
+use crate::data::Frame;
+use crate::model::MilsdNet;
+use crate::quant::{FakeQuant, QuantScheme};
+use burn::tensor::{Device, Tensor, TensorData};
+use milsd_core::decode::{MapSource, decode, decode_heatmap};
+use milsd_core::{DecodeOptions, Representation, Segment};
+use milsd_eval::{ImageEval, Summary, summary};
+
+/// Float maps `[maps][H][W]` seen by the integer decoder in fixed point (2^-12 steps,
+/// far finer than int8, so decoding is as good as in float).
+pub struct FloatMaps<'a> {
+    /// `[maps][size][size]`.
+    pub data: &'a [f32],
+    /// Grid side.
+    pub size: usize,
+    /// Representation.
+    pub repr: Representation,
+}
+
+const FIXED: f32 = 4096.0;
+
+impl MapSource for FloatMaps<'_> {
+    fn height(&self) -> usize {
+        self.size
+    }
+    fn width(&self) -> usize {
+        self.size
+    }
+    fn maps(&self) -> usize {
+        self.repr.maps()
+    }
+    fn representation(&self) -> Representation {
+        self.repr
+    }
+    fn value(&self, y: usize, x: usize, m: usize) -> i32 {
+        (self.data[(m * self.size + y) * self.size + x] * FIXED).round() as i32
+    }
+    fn quant(&self, _m: usize) -> (f32, i32) {
+        (1.0 / FIXED, 0)
+    }
+}
+
+/// Decode one image's maps (any representation) into segments on the grid.
+pub fn decode_maps(maps: &FloatMaps<'_>, opts: &DecodeOptions) -> Vec<Segment> {
+    let mut out = vec![Segment::default(); opts.top_k];
+    let n = if maps.repr == Representation::Heatmap {
+        let mut scratch = vec![0u16; 2 * maps.size * maps.size];
+        decode_heatmap(maps, opts, &mut scratch, &mut out)
+    } else {
+        decode(maps, opts, &mut out)
+    };
+    out.truncate(n);
+    out
+}
+
+/// Run the model (inference mode) on frames, `batch` at a time; returns `[maps][128][128]`
+/// per frame. With `quant`, the fake-quantized forward is used.
+pub fn predict(
+    model: &MilsdNet,
+    frames: &[Frame],
+    repr: Representation,
+    device: &Device,
+    quant: Option<(&FakeQuant, QuantScheme)>,
+) -> Vec<Vec<f32>> {
+    let mut out = Vec::with_capacity(frames.len());
+    for chunk in frames.chunks(8) {
+        let b = chunk.len();
+        let x: Vec<f32> = chunk.iter().flat_map(|f| f.pixels.iter().map(|&p| p as f32 / 255.0)).collect();
+        let x = Tensor::<4>::from_data(TensorData::new(x, [b, 1, 256, 256]), device);
+        let y = match quant {
+            Some((fq, scheme)) => model.forward_quant(x, scheme, fq),
+            None => model.forward(x),
+        };
+        let v = y.into_data().convert::<f32>().try_to_vec::<f32>().unwrap_or_default();
+        let per = repr.maps() * 128 * 128;
+        out.extend(v.chunks(per).map(|c| c.to_vec()));
+    }
+    out
+}
+
+/// sAP of the model on labelled frames.
+pub fn evaluate(
+    model: &MilsdNet,
+    frames: &[Frame],
+    repr: Representation,
+    device: &Device,
+    quant: Option<(&FakeQuant, QuantScheme)>,
+    opts: &DecodeOptions,
+) -> Summary {
+    let maps = predict(model, frames, repr, device, quant);
+    let images: Vec<ImageEval> = frames
+        .iter()
+        .zip(&maps)
+        .map(|(f, m)| {
+            let segs = decode_maps(&FloatMaps { data: m, size: 128, repr }, opts);
+            ImageEval {
+                gt: f.lines.iter().map(|l| l.map(|v| v as f64)).collect(),
+                pred: segs.iter().map(|s| [s.x1, s.y1, s.x2, s.y2].map(|v| v as f64)).collect(),
+                scores: segs.iter().map(|s| s.score as f64).collect(),
+            }
+        })
+        .collect();
+    summary(&images)
+}

@@ -1,0 +1,169 @@
+//! The MiLSD network in burn.
+//!
+//! `[B, 1, 256, 256]` → five 3x3 conv+BN+ReLU (strides 2, 2, 1, 1, 1; channels 8W, 16W,
+//! 32W, 32W, 32W) → 1x1 conv+BN+ReLU to max(8, 8W) → nearest x2 → 3x3 head (no BN,
+//! no activation) → `[B, maps, 128, 128]`.
+
+use crate::quant::{FakeQuant, QuantScheme};
+use burn::module::Module;
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
+use burn::tensor::module::conv2d;
+use burn::tensor::ops::ConvOptions;
+use burn::tensor::{Device, Tensor};
+use milsd_core::Representation;
+use milsd_export::network::milsd_topology;
+
+/// A convolution followed by batch norm and ReLU.
+#[derive(Module, Debug)]
+pub struct ConvBn {
+    /// The convolution (no bias: BN supplies it).
+    pub conv: Conv2d,
+    /// Its batch norm.
+    pub bn: BatchNorm,
+}
+
+/// The network.
+#[derive(Module, Debug)]
+pub struct MilsdNet {
+    /// Backbone and 1x1 reduce, in order.
+    pub layers: Vec<ConvBn>,
+    /// The 3x3 head after the nearest x2 upsampling.
+    pub head: Conv2d,
+}
+
+/// Static description kept next to a model (not trained).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct NetConfig {
+    /// Width multiplier.
+    pub width: usize,
+    /// Representation name ("v1", "v2", "v6").
+    pub repr: ReprName,
+}
+
+/// Representation as stored in configs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum ReprName {
+    /// Heatmap.
+    #[serde(rename = "v1")]
+    V1,
+    /// Center + displacement.
+    #[serde(rename = "v2")]
+    V2,
+    /// F-Clip.
+    #[serde(rename = "v6")]
+    V6,
+}
+
+impl ReprName {
+    /// The core's representation.
+    pub fn repr(self) -> Representation {
+        match self {
+            ReprName::V1 => Representation::Heatmap,
+            ReprName::V2 => Representation::CenterDisplacement,
+            ReprName::V6 => Representation::FClip,
+        }
+    }
+    /// Parse "v1" / "v2" / "v6".
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "v1" => Some(ReprName::V1),
+            "v2" => Some(ReprName::V2),
+            "v6" => Some(ReprName::V6),
+            _ => None,
+        }
+    }
+}
+
+impl NetConfig {
+    /// Stride of each conv layer (head included) in order.
+    pub fn strides(&self) -> Vec<usize> {
+        milsd_topology(self.width, self.repr.repr()).iter().map(|t| t.1).collect()
+    }
+
+    /// A freshly initialised network.
+    pub fn init(&self, device: &Device) -> MilsdNet {
+        let topo = milsd_topology(self.width, self.repr.repr());
+        let (last, body) = topo.split_last().expect("topology has a head");
+        let layers = body
+            .iter()
+            .map(|&(kind, stride, _, _, cin, cout)| {
+                let k = kind.kernel();
+                let p = k / 2;
+                ConvBn {
+                    conv: Conv2dConfig::new([cin, cout], [k, k])
+                        .with_stride([stride, stride])
+                        .with_padding(PaddingConfig2d::Explicit(p, p, p, p))
+                        .with_bias(false)
+                        .init(device),
+                    bn: BatchNormConfig::new(cout).init(device),
+                }
+            })
+            .collect();
+        let head = Conv2dConfig::new([last.4, last.5], [3, 3])
+            .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+            .init(device);
+        MilsdNet { layers, head }
+    }
+}
+
+/// Nearest-neighbour x2 upsampling `[B, C, H, W]` → `[B, C, 2H, 2W]` by broadcasting,
+/// which autodiff handles on every backend.
+pub fn upsample2x(x: Tensor<4>) -> Tensor<4> {
+    let [b, c, h, w] = x.dims();
+    x.reshape([b, c, h, 1, w, 1]).expand([b, c, h, 2, w, 2]).reshape([b, c, 2 * h, 2 * w])
+}
+
+impl MilsdNet {
+    /// Float forward. BN uses batch statistics on an autodiff device in training mode.
+    ///
+    /// # Shapes
+    /// - `x`: `[B, 1, 256, 256]`, pixel / 255
+    /// - output: `[B, maps, 128, 128]` (center as a logit)
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let mut x = x;
+        for l in &self.layers {
+            x = burn::tensor::activation::relu(l.bn.forward(l.conv.forward(x)));
+        }
+        self.head.forward(upsample2x(x)) // [B, maps, 128, 128]
+    }
+
+    /// Fake-quantized forward: every layer's BN folded into its convolution with the
+    /// running statistics, weights fake-quantized per `scheme`, and each activation
+    /// fake-quantized to the calibrated range in `fq` (the head per map).
+    pub fn forward_quant(&self, x: Tensor<4>, scheme: QuantScheme, fq: &FakeQuant) -> Tensor<4> {
+        let mut x = x;
+        for (i, l) in self.layers.iter().enumerate() {
+            let (w, b) = fold_bn(l);
+            let w = crate::quant::fake_quant_weights(w, scheme);
+            let p = l.conv.padding.clone();
+            let pad = match p {
+                burn::nn::PaddingConfig2d::Explicit(t, _, _, _) => t,
+                _ => 0,
+            };
+            let y = conv2d(x, w, Some(b), ConvOptions::new(l.conv.stride, [pad, pad], [1, 1], 1));
+            x = fq.activation(i, burn::tensor::activation::relu(y), scheme);
+        }
+        let x = upsample2x(x);
+        let w = crate::quant::fake_quant_weights(self.head.weight.val(), scheme);
+        let b = self.head.bias.as_ref().map(|b| b.val());
+        let y = conv2d(x, w, b, ConvOptions::new([1, 1], [1, 1], [1, 1], 1));
+        fq.head(y, scheme)
+    }
+}
+
+/// BN folded into the preceding convolution with the running statistics:
+/// `w' = w · γ/σ`, `b' = β − μ · γ/σ` with `σ = sqrt(var + ε)`.
+pub fn fold_bn(l: &ConvBn) -> (Tensor<4>, Tensor<1>) {
+    let gamma = l.bn.gamma.val();
+    let beta = l.bn.beta.val();
+    let mean = l.bn.running_mean.value();
+    let var = l.bn.running_var.value();
+    let device = gamma.device();
+    let inv = gamma.clone() / (var.to_device(&device).add_scalar(l.bn.epsilon)).sqrt();
+    let w = l.conv.weight.val();
+    let [o, _, _, _] = w.dims();
+    let w = w * inv.clone().reshape([o, 1, 1, 1]);
+    let b = beta - mean.to_device(&device) * inv;
+    (w, b)
+}
