@@ -28,6 +28,7 @@ pub mod engine;
 pub mod error;
 pub mod format;
 pub mod kernels;
+pub mod pipeline;
 pub mod plan;
 pub mod quant;
 

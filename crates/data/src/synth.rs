@@ -88,6 +88,9 @@ pub fn scene(seed: u64, index: u64, size: usize) -> Scene {
             )
         })
         .collect();
+    // An arbitrary texture phase range, not 2π; kept as is so that the scenes (and the
+    // shipped model trained on them) stay reproducible.
+    #[allow(clippy::approx_constant)]
     let phase = rng.random_range(0.0..6.28);
     // Render with 2x2 supersampling; later faces cover earlier ones.
     let mut img = vec![0f32; size * size];
@@ -119,6 +122,8 @@ pub fn scene(seed: u64, index: u64, size: usize) -> Scene {
     Scene { size, pixels, lines }
 }
 
+// Box–Muller with a 7-digit 2π: changing the constant would change every scene.
+#[allow(clippy::approx_constant)]
 fn gaussian(rng: &mut StdRng) -> f32 {
     let (u1, u2): (f32, f32) = (rng.random_range(1e-7..1.0), rng.random_range(0.0..1.0));
     (-2.0 * u1.ln()).sqrt() * (6.283_185 * u2).cos()

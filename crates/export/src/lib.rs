@@ -14,7 +14,10 @@ mod quantize;
 mod writer;
 
 pub use network::{FloatLayer, FloatNetwork};
-pub use quantize::{QuantLayer, QuantizedModel, Ranges, asymmetric, asymmetric_bits, calibrate, quantize, quantize_with_ranges};
+pub use quantize::{
+    QuantLayer, QuantizedModel, Ranges, asymmetric, asymmetric_bits, calibrate, quantize,
+    quantize_with_ranges,
+};
 pub use writer::{c_header, write_model};
 
 /// Errors of building or exporting a model.

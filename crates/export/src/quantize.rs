@@ -108,17 +108,28 @@ pub fn calibrate(net: &FloatNetwork, calibration: &[Vec<u8>]) -> Result<Ranges, 
 }
 
 /// Quantize `net` with activation ranges measured on `calibration` frames.
-pub fn quantize(net: &FloatNetwork, calibration: &[Vec<u8>], name: &str) -> Result<QuantizedModel, ExportError> {
+pub fn quantize(
+    net: &FloatNetwork,
+    calibration: &[Vec<u8>],
+    name: &str,
+) -> Result<QuantizedModel, ExportError> {
     let ranges = calibrate(net, calibration)?;
     quantize_with_ranges(net, &ranges, name)
 }
 
 /// Quantize `net` with given per-layer, per-channel output ranges (as QAT trained
 /// them). Inner layers use the range over all channels; the head one range per map.
-pub fn quantize_with_ranges(net: &FloatNetwork, ranges: &Ranges, name: &str) -> Result<QuantizedModel, ExportError> {
+pub fn quantize_with_ranges(
+    net: &FloatNetwork,
+    ranges: &Ranges,
+    name: &str,
+) -> Result<QuantizedModel, ExportError> {
     let n = net.layers.len();
     if ranges.len() != n || ranges.iter().zip(&net.layers).any(|(r, l)| r.len() != l.out_c) {
-        return Err(ExportError::Shape { layer: ranges.len().min(n), what: "ranges do not match the layers" });
+        return Err(ExportError::Shape {
+            layer: ranges.len().min(n),
+            what: "ranges do not match the layers",
+        });
     }
     let (mut shapes, (mut h, mut w)) = (Vec::with_capacity(n), net.input);
     for l in &net.layers {

@@ -82,7 +82,8 @@ pub fn real_frame(r: &RealImage) -> Frame {
 impl TrainSet {
     /// One augmented sample.
     pub fn sample(&self, rng: &mut StdRng) -> Frame {
-        let use_real = !self.real.is_empty() && (self.synth.is_empty() || rng.random_bool(self.real_fraction));
+        let use_real =
+            !self.real.is_empty() && (self.synth.is_empty() || rng.random_bool(self.real_fraction));
         let mut f = if use_real {
             let r = &self.real[rng.random_range(0..self.real.len())];
             let (crop, lines) = random_crop(&r.gray, &r.lines, 0.5, rng);

@@ -37,22 +37,49 @@ pub fn to_float_network(model: &MilsdNet, cfg: &NetConfig) -> FloatNetwork {
     let mut layers = Vec::with_capacity(topo.len());
     for (l, &(kind, stride, relu, upsample, in_c, out_c)) in model.layers.iter().zip(&topo) {
         let (w, b) = fold_bn(l);
-        layers.push(FloatLayer { kind, stride, relu, upsample, in_c, out_c, weights: ohwi(w), bias: to_vec(b) });
+        layers.push(FloatLayer {
+            kind,
+            stride,
+            relu,
+            upsample,
+            in_c,
+            out_c,
+            weights: ohwi(w),
+            bias: to_vec(b),
+        });
     }
     if let Some(&(kind, stride, relu, upsample, in_c, out_c)) = topo.last() {
         let bias = model.head.bias.as_ref().map(|b| to_vec(b.val())).unwrap_or_else(|| vec![0.0; out_c]);
-        layers.push(FloatLayer { kind, stride, relu, upsample, in_c, out_c, weights: ohwi(model.head.weight.val()), bias });
+        layers.push(FloatLayer {
+            kind,
+            stride,
+            relu,
+            upsample,
+            in_c,
+            out_c,
+            weights: ohwi(model.head.weight.val()),
+            bias,
+        });
     }
     FloatNetwork { input: (256, 256), width: cfg.width as u8, representation: cfg.repr.repr(), layers }
 }
 
 /// Calibrate activation ranges of the BN-folded model on frames (PTQ, and the start of QAT).
-pub fn calibrate_model(model: &MilsdNet, cfg: &NetConfig, frames: &[Vec<u8>]) -> Result<FakeQuant, TrainError> {
+pub fn calibrate_model(
+    model: &MilsdNet,
+    cfg: &NetConfig,
+    frames: &[Vec<u8>],
+) -> Result<FakeQuant, TrainError> {
     Ok(FakeQuant { ranges: calibrate(&to_float_network(model, cfg), frames)? })
 }
 
 /// Export to `.milsd` bytes with the given ranges (from QAT or [`calibrate_model`]).
-pub fn export_model(model: &MilsdNet, cfg: &NetConfig, fq: &FakeQuant, name: &str) -> Result<Vec<u8>, TrainError> {
+pub fn export_model(
+    model: &MilsdNet,
+    cfg: &NetConfig,
+    fq: &FakeQuant,
+    name: &str,
+) -> Result<Vec<u8>, TrainError> {
     let q = quantize_with_ranges(&to_float_network(model, cfg), &fq.ranges, name)?;
     Ok(write_model(&q)?)
 }

@@ -18,8 +18,8 @@ pub mod evaluate;
 pub mod export;
 pub mod loss;
 pub mod model;
-pub mod quant;
 pub mod plot;
+pub mod quant;
 pub mod training;
 
 pub use burn::tensor::Device;

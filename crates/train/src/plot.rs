@@ -23,7 +23,12 @@ pub fn loss_plot(path: &Path, history: &[(usize, f64, f64)]) -> Result<(), Strin
     for k in 0..=10 {
         let t = k as f32 / 10.0;
         draw_line_segment_mut(&mut img, (px(t * max_e), M), (px(t * max_e), H as f32 - M), grid);
-        draw_line_segment_mut(&mut img, (M, py(lo + t * (hi - lo))), (W as f32 - M, py(lo + t * (hi - lo))), grid);
+        draw_line_segment_mut(
+            &mut img,
+            (M, py(lo + t * (hi - lo))),
+            (W as f32 - M, py(lo + t * (hi - lo))),
+            grid,
+        );
     }
     for (series, colour) in [(1usize, Rgb([30, 80, 220])), (2, Rgb([220, 40, 40]))] {
         let pts: Vec<(f32, f32)> = history

@@ -45,6 +45,9 @@ pub fn fake_quant_weights(w: Tensor<4>, scheme: QuantScheme) -> Tensor<4> {
     ste(w, q)
 }
 
+/// `(scale, zero point, qmin, qmax)` of one activation quantizer.
+type QParams = (f32, i32, f32, f32);
+
 /// Calibrated activation ranges and the fake quantizers built from them.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct FakeQuant {
@@ -53,7 +56,7 @@ pub struct FakeQuant {
 }
 
 impl FakeQuant {
-    fn params(&self, lo: f32, hi: f32, scheme: QuantScheme) -> (f32, i32, f32, f32) {
+    fn params(&self, lo: f32, hi: f32, scheme: QuantScheme) -> QParams {
         let (qmin, qmax) = (-(1i32 << (scheme.bits - 1)), (1i32 << (scheme.bits - 1)) - 1);
         if scheme.deployed {
             let (s, zp) = asymmetric_bits(lo, hi, scheme.bits);
@@ -83,11 +86,10 @@ impl FakeQuant {
         };
         let device = x.device();
         let [_, c, _, _] = x.dims();
-        let p: Vec<(f32, i32, f32, f32)> = r.iter().map(|&(lo, hi)| self.params(lo, hi, scheme)).collect();
-        let t = |f: &dyn Fn(&(f32, i32, f32, f32)) -> f32| {
-            Tensor::<1>::from_data(p.iter().map(f).collect::<Vec<f32>>().as_slice(), &device).reshape([1, c, 1, 1])
-        };
-        let (s, zp) = (t(&|p| p.0), t(&|p| p.1 as f32));
+        let p: Vec<QParams> = r.iter().map(|&(lo, hi)| self.params(lo, hi, scheme)).collect();
+        let per_map = |v: Vec<f32>| Tensor::<1>::from_data(v.as_slice(), &device).reshape([1, c, 1, 1]);
+        let s = per_map(p.iter().map(|p| p.0).collect());
+        let zp = per_map(p.iter().map(|p| p.1 as f32).collect());
         let (qmin, qmax) = (p[0].2, p[0].3);
         let q = ((x.clone() / s.clone()).round() + zp.clone()).clamp(qmin, qmax);
         let q = (q - zp) * s;

@@ -147,7 +147,9 @@ impl Run {
             let dir = self.ckpt();
             model = model.try_load_file(dir.join("model.bpk")).map_err(|e| ck_err(&dir, format!("{e:?}")))?;
             let bytes = std::fs::read(dir.join("optim.bin")).map_err(|e| ck_err(&dir, e))?;
-            optim = optim.from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes)).map_err(|e| ck_err(&dir, format!("{e:?}")))?;
+            optim = optim
+                .from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
+                .map_err(|e| ck_err(&dir, format!("{e:?}")))?;
             let text = std::fs::read_to_string(dir.join("state.json")).map_err(|e| ck_err(&dir, e))?;
             state = serde_json::from_str(&text).map_err(|e| ck_err(&dir, e))?;
         } else {
@@ -158,8 +160,10 @@ impl Run {
         let end = max_steps.map_or(total, |m| (state.step + m).min(total));
         let bar = if progress { ProgressBar::new(end) } else { ProgressBar::hidden() };
         bar.set_style(
-            ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {msg}  [{elapsed_precise} < {eta_precise}]")
-                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+            ProgressStyle::with_template(
+                "{bar:30} {pos}/{len} steps  {msg}  [{elapsed_precise} < {eta_precise}]",
+            )
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
         );
         bar.set_position(state.step);
         let started = Instant::now();
@@ -167,7 +171,8 @@ impl Run {
         let (mut epoch_loss, mut epoch_n) = (0.0f64, 0usize);
         while state.step < end {
             if state.step >= qat_start && cfg.qat_epochs > 0 && state.quant.is_none() {
-                let frames: Vec<Vec<u8>> = self.train.batch(cfg.seed ^ 0xCA11B, 0, 32).into_iter().map(|f| f.pixels).collect();
+                let frames: Vec<Vec<u8>> =
+                    self.train.batch(cfg.seed ^ 0xCA11B, 0, 32).into_iter().map(|f| f.pixels).collect();
                 state.quant = Some(calibrate_model(&model.valid(), &cfg.net, &frames)?);
             }
             let t0 = Instant::now();
@@ -245,12 +250,21 @@ impl Run {
     }
 
     /// Export the trained model: QAT ranges when QAT ran, else PTQ calibration.
-    pub fn export(&self, model: &MilsdNet, quant: Option<&FakeQuant>, name: &str) -> Result<Vec<u8>, TrainError> {
+    pub fn export(
+        &self,
+        model: &MilsdNet,
+        quant: Option<&FakeQuant>,
+        name: &str,
+    ) -> Result<Vec<u8>, TrainError> {
         let fq = match quant {
             Some(fq) => fq.clone(),
             None => {
-                let frames: Vec<Vec<u8>> =
-                    self.train.batch(self.config.seed ^ 0xCA11B, 0, 32).into_iter().map(|f| f.pixels).collect();
+                let frames: Vec<Vec<u8>> = self
+                    .train
+                    .batch(self.config.seed ^ 0xCA11B, 0, 32)
+                    .into_iter()
+                    .map(|f| f.pixels)
+                    .collect();
                 calibrate_model(&model.valid(), &self.config.net, &frames)?
             }
         };
@@ -263,4 +277,28 @@ pub fn heldout_frames(real: &[data::RealImage], synth_seed: u64, synth: usize) -
     let mut v: Vec<Frame> = real.iter().map(real_frame).collect();
     v.extend(data::render_synth(synth_seed, synth));
     v
+}
+
+/// Export the last checkpoint of a run directory: with its QAT ranges when QAT has
+/// started, else by PTQ calibrated on 32 synthetic scenes of the run's seed.
+pub fn export_checkpoint(dir: &Path, config: &TrainConfig) -> Result<Vec<u8>, TrainError> {
+    let ck = dir.join("checkpoint");
+    let device = burn::tensor::Device::flex();
+    let model = config
+        .net
+        .init(&device)
+        .try_load_file(ck.join("model.bpk"))
+        .map_err(|e| ck_err(&ck, format!("{e:?}")))?;
+    let text = std::fs::read_to_string(ck.join("state.json")).map_err(|e| ck_err(&ck, e))?;
+    let state: State = serde_json::from_str(&text).map_err(|e| ck_err(&ck, e))?;
+    let fq = match state.quant {
+        Some(fq) => fq,
+        None => {
+            let frames: Vec<Vec<u8>> =
+                data::render_synth(config.seed ^ 0xCA11B, 32).into_iter().map(|f| f.pixels).collect();
+            calibrate_model(&model, &config.net, &frames)?
+        }
+    };
+    let name = format!("milsd-w{}-{}", config.net.width, config.net.repr.repr().name());
+    export_model(&model, &config.net, &fq, &name)
 }

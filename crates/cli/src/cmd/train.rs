@@ -102,9 +102,13 @@ pub fn run(a: Args) -> Result<()> {
         serde_json::from_str(&text).with_context(|| format!("{}: invalid run config", p.display()))?
     } else {
         if a.out.join("checkpoint").exists() {
-            bail!("{}: already holds a run; pass --resume to continue it or choose another --out", a.out.display());
+            bail!(
+                "{}: already holds a run; pass --resume to continue it or choose another --out",
+                a.out.display()
+            );
         }
-        let repr = ReprName::parse(&a.repr).with_context(|| format!("unknown representation {:?}", a.repr))?;
+        let repr =
+            ReprName::parse(&a.repr).with_context(|| format!("unknown representation {:?}", a.repr))?;
         if !matches!(a.bits, 4 | 8) {
             bail!("--bits must be 8 or 4");
         }
@@ -157,19 +161,31 @@ pub fn run(a: Args) -> Result<()> {
     );
     let synth = render_synth(config.seed, config.synth_count);
     let heldout = heldout_frames(&held_real, config.seed ^ 0x5EED, 32);
-    let run = Run { dir: a.out.clone(), train: TrainSet { real, synth, real_fraction: config.real_fraction }, heldout, config };
+    let run = Run {
+        dir: a.out.clone(),
+        train: TrainSet { real, synth, real_fraction: config.real_fraction },
+        heldout,
+        config,
+    };
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
-    ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst)).context("cannot install the Ctrl-C handler")?;
+    ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))
+        .context("cannot install the Ctrl-C handler")?;
     let device = milsd_train::cpu_device();
     let (model, quant, complete) = run.train(&device, a.resume, a.max_steps, stop, true)?;
     if !complete {
-        eprintln!("stopped before the end of the schedule; continue with: milsd train --out {} --resume", a.out.display());
+        eprintln!(
+            "stopped before the end of the schedule; continue with: milsd train --out {} --resume",
+            a.out.display()
+        );
         return Ok(());
     }
     let name = format!("milsd-w{}-{}", run.config.net.width, run.config.net.repr.repr().name());
     if run.config.scheme != QuantScheme::DEPLOYED {
-        eprintln!("trained with a study scheme ({}-bit); the engine runs int8 per-channel models only, nothing exported", run.config.scheme.bits);
+        eprintln!(
+            "trained with a study scheme ({}-bit); the engine runs int8 per-channel models only, nothing exported",
+            run.config.scheme.bits
+        );
         return Ok(());
     }
     let bytes = run.export(&model, quant.as_ref(), &name)?;

@@ -1,0 +1,348 @@
+//! `milsd detect`.
+
+use super::{check_writable, collect_images, model_bytes, parse_model};
+use anyhow::{Context, Result, bail};
+use base64::Engine as _;
+use image::{DynamicImage, Rgb, RgbImage};
+use milsd_core::decode::TtaAccumulator;
+use milsd_core::pipeline::{decode_maps, infer};
+use milsd_core::{DecodeOptions, Engine, Model, Plan, Segment};
+use milsd_data::preprocess::{load_image, to_frame, to_gray};
+use serde::Serialize;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Detect line segments in images with the embedded model (or --model), or with LSD.
+///
+/// Examples:
+///   milsd detect photo.jpg                         one JSON line on stdout
+///   milsd detect photo.jpg --format png --out seen.png
+///   milsd detect photos/ --format svg --out drawn/   one SVG per image
+///   milsd detect york/images --format lcnn --out pred.json
+///   milsd detect photo.jpg --method lsd            the classical LSD baseline
+///   milsd detect photo.jpg --tta --threshold 0.4
+#[derive(clap::Args)]
+#[command(verbatim_doc_comment)]
+pub struct Args {
+    /// Image files or directories (walked for jpg, png, bmp, pgm).
+    #[arg(required = true)]
+    inputs: Vec<PathBuf>,
+    /// A .milsd model file (default: the embedded W=1 v6 int8 model).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Detector: the learned int8 model, or the classical LSD (lsdetect crate).
+    #[arg(long, value_enum, default_value = "milsd")]
+    method: Method,
+    /// Four-view flip test-time augmentation (4x the inference time).
+    #[arg(long)]
+    tta: bool,
+    /// Re-score candidates with the model's LoI verifier section.
+    #[arg(long)]
+    verify: bool,
+    /// Minimum final score (a probability). Default 0.25, or 0.01 with --format lcnn
+    /// (evaluation wants the whole ranking).
+    #[arg(long)]
+    threshold: Option<f32>,
+    /// Most segments per image (best first).
+    #[arg(long, default_value_t = 300)]
+    top_k: usize,
+    /// Output: json (JSON Lines, one object per image), lcnn (prediction file for
+    /// `milsd eval`), svg or png (segments drawn over the image, score as opacity).
+    #[arg(long, value_enum, default_value = "json")]
+    format: Format,
+    /// Output file (json, lcnn; svg/png for one image) or directory (svg/png for several).
+    /// json goes to stdout without it.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Overwrite existing output files.
+    #[arg(long)]
+    force: bool,
+    /// Remove near-duplicate segments (squared endpoint distance below this, in the 128 grid).
+    #[arg(long)]
+    dedup: Option<f32>,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Method {
+    Milsd,
+    Lsd,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Format {
+    Json,
+    Lcnn,
+    Svg,
+    Png,
+}
+
+/// A segment in image pixels.
+#[derive(Serialize, Clone, Copy)]
+pub struct Seg {
+    /// First endpoint x.
+    pub x1: f32,
+    /// First endpoint y.
+    pub y1: f32,
+    /// Second endpoint x.
+    pub x2: f32,
+    /// Second endpoint y.
+    pub y2: f32,
+    /// Score in [0, 1].
+    pub score: f32,
+}
+
+#[derive(Serialize)]
+struct Ms {
+    preprocess: f64,
+    inference: f64,
+    decode: f64,
+}
+
+#[derive(Serialize)]
+struct Record {
+    image: String,
+    width: u32,
+    height: u32,
+    model: String,
+    segments: Vec<Seg>,
+    ms: Ms,
+}
+
+/// The int8 detector with its buffers, reused across images.
+pub struct Detector<'m> {
+    model: &'m Model<'m>,
+    arena: Vec<u32>,
+    tta: Vec<i16>,
+    linker: Vec<u16>,
+    opts: DecodeOptions,
+}
+
+impl<'m> Detector<'m> {
+    /// Buffers for `model`; TTA buffers only when asked for.
+    pub fn new(model: &'m Model<'m>, tta: bool, opts: DecodeOptions) -> Self {
+        let head = model.head();
+        let tta_len = if tta { TtaAccumulator::len_for(head.out_h, head.out_w, head.out_c) } else { 0 };
+        Detector {
+            model,
+            // u32 storage keeps the arena 4-byte aligned, as the engine requires.
+            arena: vec![0u32; Plan::plain(model).arena_bytes().div_ceil(4)],
+            tta: vec![0i16; tta_len],
+            linker: vec![0u16; 2 * head.out_h * head.out_w],
+            opts,
+        }
+    }
+
+    /// Segments (grid coordinates) of a 256² frame, with inference and decode times in ms.
+    pub fn run(&mut self, frame: &[u8]) -> Result<(Vec<Segment>, f64, f64)> {
+        let mut engine = Engine::new(self.model, bytemuck::cast_slice_mut(&mut self.arena))
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let t0 = Instant::now();
+        let maps = infer(&mut engine, frame, &mut self.tta).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let t1 = Instant::now();
+        let mut out = vec![Segment::default(); self.opts.top_k];
+        let n = decode_maps(&maps, &self.opts, &mut self.linker, &mut out);
+        out.truncate(n);
+        let t2 = Instant::now();
+        Ok((out, (t1 - t0).as_secs_f64() * 1e3, (t2 - t1).as_secs_f64() * 1e3))
+    }
+}
+
+/// Run the classical LSD on the full-resolution grayscale image (pixels, its own scores:
+/// `1 / (1 + NFA)`, so confident detections are near 1).
+pub fn lsd_segments(gray: &image::GrayImage) -> Result<Vec<Seg>> {
+    let segs =
+        lsdetect::detect(gray.as_raw(), gray.width() as usize, gray.height() as usize, lsdetect::SCALE)
+            .map_err(|e| anyhow::anyhow!("LSD: {e:?}"))?;
+    Ok(segs
+        .iter()
+        .map(|s| Seg {
+            x1: s.x1 as f32,
+            y1: s.y1 as f32,
+            x2: s.x2 as f32,
+            y2: s.y2 as f32,
+            score: (1.0 / (1.0 + s.log_nfa.exp())) as f32,
+        })
+        .collect())
+}
+
+fn draw_png(img: &DynamicImage, segs: &[Seg], path: &Path) -> Result<()> {
+    let mut rgb: RgbImage = img.to_rgb8();
+    let colour = [255.0f32, 40.0, 200.0];
+    for s in segs {
+        let alpha = s.score.clamp(0.15, 1.0);
+        let len = (s.x2 - s.x1).hypot(s.y2 - s.y1).max(1.0);
+        let steps = (len * 2.0) as usize + 1;
+        for k in 0..=steps {
+            let t = k as f32 / steps as f32;
+            let (x, y) = (s.x1 + t * (s.x2 - s.x1), s.y1 + t * (s.y2 - s.y1));
+            for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                let (px, py) = (x as i64 + dx, y as i64 + dy);
+                if px < 0 || py < 0 || px >= rgb.width() as i64 || py >= rgb.height() as i64 {
+                    continue;
+                }
+                let p = rgb.get_pixel_mut(px as u32, py as u32);
+                let blended: [u8; 3] = std::array::from_fn(|c| {
+                    (p.0[c] as f32 * (1.0 - alpha) + colour[c] * alpha).round() as u8
+                });
+                *p = Rgb(blended);
+            }
+        }
+    }
+    rgb.save(path).with_context(|| format!("{}: cannot write PNG", path.display()))
+}
+
+fn write_svg(img_path: &Path, w: u32, h: u32, segs: &[Seg], path: &Path) -> Result<()> {
+    let bytes = std::fs::read(img_path).with_context(|| format!("{}: cannot read", img_path.display()))?;
+    let mime = match img_path.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).as_deref()
+    {
+        Some("png") => "image/png",
+        Some("bmp") => "image/bmp",
+        Some("jpg" | "jpeg") => "image/jpeg",
+        _ => "application/octet-stream",
+    };
+    let b64 = base64::engine::general_purpose::STANDARD.encode(bytes);
+    let mut s = format!(
+        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w}\" height=\"{h}\" viewBox=\"0 0 {w} {h}\">\n\
+         <image width=\"{w}\" height=\"{h}\" href=\"data:{mime};base64,{b64}\"/>\n"
+    );
+    for g in segs {
+        s.push_str(&format!(
+            "<line x1=\"{:.2}\" y1=\"{:.2}\" x2=\"{:.2}\" y2=\"{:.2}\" stroke=\"#ff28c8\" stroke-width=\"2\" stroke-opacity=\"{:.3}\"/>\n",
+            g.x1, g.y1, g.x2, g.y2, g.score.clamp(0.15, 1.0)
+        ));
+    }
+    s.push_str("</svg>\n");
+    std::fs::write(path, s).with_context(|| format!("{}: cannot write SVG", path.display()))
+}
+
+/// Run `milsd detect`.
+pub fn run(a: Args) -> Result<()> {
+    if a.verify {
+        bail!(
+            "--verify: this model file has no LoI verifier section (the verifier is not part of this release)"
+        );
+    }
+    if a.top_k == 0 {
+        bail!("--top-k must be at least 1");
+    }
+    let images = collect_images(&a.inputs)?;
+    let threshold = a.threshold.unwrap_or(if a.format == Format::Lcnn { 0.01 } else { 0.25 });
+    if !(0.0..=1.0).contains(&threshold) {
+        bail!("--threshold must be a probability in [0, 1]");
+    }
+    // Decide every output path before writing anything.
+    let several = images.len() > 1;
+    let outputs: Vec<Option<PathBuf>> =
+        match (a.format, &a.out) {
+            (Format::Lcnn, None) => bail!("--format lcnn needs --out FILE"),
+            (Format::Svg | Format::Png, None) => {
+                bail!("--format svg/png needs --out (a file, or a directory for several images)")
+            }
+            (Format::Svg | Format::Png, Some(out)) if several || out.is_dir() => {
+                let ext = if a.format == Format::Svg { "svg" } else { "png" };
+                std::fs::create_dir_all(out)
+                    .with_context(|| format!("{}: cannot create directory", out.display()))?;
+                images
+                    .iter()
+                    .map(|p| {
+                        Some(out.join(format!(
+                            "{}.{ext}",
+                            p.file_stem().and_then(|s| s.to_str()).unwrap_or("image")
+                        )))
+                    })
+                    .collect()
+            }
+            (_, out) => vec![out.clone(); 1].into_iter().cycle().take(images.len()).collect(),
+        };
+    let mut seen = std::collections::HashSet::new();
+    for p in outputs.iter().flatten() {
+        if matches!(a.format, Format::Svg | Format::Png) && !seen.insert(p.clone()) {
+            bail!("{}: two inputs would write the same output (same file name)", p.display());
+        }
+        check_writable(p, a.force)?;
+    }
+    let bytes = model_bytes(a.model.as_deref())?;
+    let model = parse_model(&bytes, a.model.as_deref())?;
+    let model_name = match a.method {
+        Method::Lsd => "lsd".to_string(),
+        Method::Milsd => model.name().to_string(),
+    };
+    let opts = DecodeOptions { threshold, top_k: a.top_k, subpixel: true, segment_nms: a.dedup };
+    let mut detector = Detector::new(&model, a.tta, opts);
+    let bar = if images.len() > 8 {
+        indicatif::ProgressBar::new(images.len() as u64)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    let mut lcnn = Vec::new();
+    let mut json_out: Box<dyn Write> = match (a.format, &a.out) {
+        (Format::Json, Some(p)) => {
+            Box::new(std::fs::File::create(p).with_context(|| format!("{}: cannot create", p.display()))?)
+        }
+        _ => Box::new(std::io::stdout().lock()),
+    };
+    for (path, out) in images.iter().zip(&outputs) {
+        let t0 = Instant::now();
+        let img = load_image(path)?;
+        let (w, h) = (img.width(), img.height());
+        let gray = to_gray(&img);
+        let (segments, ms) = match a.method {
+            Method::Milsd => {
+                let frame = to_frame(&gray);
+                let pre = t0.elapsed().as_secs_f64() * 1e3;
+                let (segs, inf, dec) = detector.run(&frame)?;
+                let (sx, sy) = (w as f32 / 128.0, h as f32 / 128.0);
+                let segs = segs
+                    .iter()
+                    .map(|s| Seg {
+                        x1: s.x1 * sx,
+                        y1: s.y1 * sy,
+                        x2: s.x2 * sx,
+                        y2: s.y2 * sy,
+                        score: s.score,
+                    })
+                    .collect();
+                (segs, Ms { preprocess: pre, inference: inf, decode: dec })
+            }
+            Method::Lsd => {
+                let pre = t0.elapsed().as_secs_f64() * 1e3;
+                let t1 = Instant::now();
+                let mut segs = lsd_segments(&gray)?;
+                segs.retain(|s| s.score >= threshold);
+                segs.sort_by(|a, b| b.score.total_cmp(&a.score));
+                segs.truncate(a.top_k);
+                (segs, Ms { preprocess: pre, inference: t1.elapsed().as_secs_f64() * 1e3, decode: 0.0 })
+            }
+        };
+        match a.format {
+            Format::Json => {
+                let rec = Record {
+                    image: path.display().to_string(),
+                    width: w,
+                    height: h,
+                    model: model_name.clone(),
+                    segments,
+                    ms,
+                };
+                writeln!(json_out, "{}", serde_json::to_string(&rec)?).context("cannot write output")?;
+            }
+            Format::Lcnn => lcnn.push(milsd_eval::PredEntry {
+                filename: path.file_name().and_then(|n| n.to_str()).unwrap_or_default().to_string(),
+                lines: segments.iter().map(|s| [s.x1, s.y1, s.x2, s.y2].map(|v| v as f64)).collect(),
+                scores: segments.iter().map(|s| s.score as f64).collect(),
+                width: w,
+                height: h,
+            }),
+            Format::Png => draw_png(&img, &segments, out.as_deref().unwrap_or(Path::new("out.png")))?,
+            Format::Svg => write_svg(path, w, h, &segments, out.as_deref().unwrap_or(Path::new("out.svg")))?,
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    if let (Format::Lcnn, Some(p)) = (a.format, &a.out) {
+        std::fs::write(p, serde_json::to_vec(&lcnn)?)
+            .with_context(|| format!("{}: cannot write", p.display()))?;
+    }
+    Ok(())
+}

@@ -1,0 +1,75 @@
+//! `milsd eval`.
+
+use anyhow::{Context, Result};
+use milsd_data::labels::read_subset;
+use milsd_eval::{match_files, match_image, read_gt, read_pred, sap, summary};
+use std::path::PathBuf;
+
+/// Structural AP (sAP5/10/15, L-CNN protocol, 128x128 space) of predictions against GT.
+///
+/// Examples:
+///   milsd eval --gt york/manhattan.json --pred pred.json --subset york/split.json:test
+///   milsd eval --gt gt.json --pred pred.json --json
+///   milsd eval --gt gt.json --pred pred.json --report report/   PR curves + per-image counts
+#[derive(clap::Args)]
+#[command(verbatim_doc_comment)]
+pub struct Args {
+    /// Ground truth (L-CNN raw list: filename, lines, width, height).
+    #[arg(long)]
+    gt: PathBuf,
+    /// Predictions (the same plus "scores"), e.g. from `milsd detect --format lcnn`.
+    #[arg(long)]
+    pred: PathBuf,
+    /// Only these images: a JSON list of file names, or FILE:KEY (split.json:test).
+    #[arg(long)]
+    subset: Option<String>,
+    /// Print exactly one JSON object {"sAP5", "sAP10", "sAP15", "images", "gt", "pred"}.
+    #[arg(long)]
+    json: bool,
+    /// Write pr_sap{5,10,15}.csv, pr.png and per_image.csv (TP/FP at each threshold) here.
+    #[arg(long)]
+    report: Option<PathBuf>,
+}
+
+/// Run `milsd eval`.
+pub fn run(a: Args) -> Result<()> {
+    let subset = a.subset.as_deref().map(read_subset).transpose()?;
+    let gt = read_gt(&a.gt)?;
+    let pred = read_pred(&a.pred)?;
+    let (names, images) = match_files(&a.gt, &gt, &a.pred, &pred, subset.as_deref())?;
+    let s = summary(&images);
+    if let Some(dir) = &a.report {
+        std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+        let mut curves = Vec::new();
+        for t in [5.0, 10.0, 15.0] {
+            let c = sap(&images, t);
+            let mut csv = String::from("recall,precision\n");
+            for (r, p) in c.recall.iter().zip(&c.precision) {
+                csv.push_str(&format!("{r:.6},{p:.6}\n"));
+            }
+            let p = dir.join(format!("pr_sap{t}.csv"));
+            std::fs::write(&p, csv).with_context(|| format!("{}: cannot write", p.display()))?;
+            curves.push(c);
+        }
+        let mut per = String::from("image,gt,pred,tp5,fp5,tp10,fp10,tp15,fp15\n");
+        for (name, img) in names.iter().zip(&images) {
+            per.push_str(&format!("{name},{},{}", img.gt.len(), img.pred.len()));
+            for t in [5.0, 10.0, 15.0] {
+                let m = match_image(img, t);
+                let tp = m.iter().filter(|x| x.1).count();
+                per.push_str(&format!(",{tp},{}", m.len() - tp));
+            }
+            per.push('\n');
+        }
+        let p = dir.join("per_image.csv");
+        std::fs::write(&p, per).with_context(|| format!("{}: cannot write", p.display()))?;
+        crate::plot::pr_plot(&dir.join("pr.png"), &curves)?;
+    }
+    if a.json {
+        println!("{}", serde_json::to_string(&s)?);
+    } else {
+        println!("images {}  gt {}  pred {}", s.images, s.gt, s.pred);
+        println!("sAP5 {:.1}  sAP10 {:.1}  sAP15 {:.1}", s.sap5, s.sap10, s.sap15);
+    }
+    Ok(())
+}

@@ -1,0 +1,77 @@
+//! The whole on-device pipeline for one frame: int8 inference, optional four-view TTA
+//! through the same arena, and decoding into a caller-sized segment buffer.
+
+use crate::decode::{DecodeOptions, MapSource, Segment, TtaAccumulator, View, decode, decode_heatmap};
+use crate::engine::{Engine, HeadMaps};
+use crate::error::EngineError;
+use crate::format::Representation;
+
+/// Head maps of one frame: a single view, or the TTA average of four.
+pub enum Maps<'a> {
+    /// One view (the engine's int8 maps).
+    Single(HeadMaps<'a>),
+    /// The four-view accumulator.
+    Tta(TtaAccumulator<'a>),
+}
+
+/// Run the network on a frame. With a `tta` buffer of at least
+/// [`TtaAccumulator::len_for`] elements, the four flipped views are run through the same
+/// arena and averaged; otherwise one view.
+pub fn infer<'a>(
+    engine: &'a mut Engine<'_, '_>,
+    pixels: &[u8],
+    tta: &'a mut [i16],
+) -> Result<Maps<'a>, EngineError> {
+    engine.load_frame(pixels)?;
+    let shape = {
+        let m = engine.run();
+        (m.height, m.width, m.maps)
+    };
+    if tta.len() < TtaAccumulator::len_for(shape.0, shape.1, shape.2) {
+        return Ok(Maps::Single(engine.head_maps()));
+    }
+    let Some(mut acc) = TtaAccumulator::new(tta, &engine.head_maps()) else {
+        return Ok(Maps::Single(engine.head_maps()));
+    };
+    acc.add(View::Original, &engine.head_maps());
+    for view in [View::FlipH, View::FlipV, View::FlipHV] {
+        engine.load_frame_view(pixels, view)?;
+        acc.add(view, &engine.run());
+    }
+    Ok(Maps::Tta(acc))
+}
+
+fn decode_any<M: MapSource>(
+    maps: &M,
+    opts: &DecodeOptions,
+    linker: &mut [u16],
+    out: &mut [Segment],
+) -> usize {
+    if maps.representation() == Representation::Heatmap {
+        decode_heatmap(maps, opts, linker, out)
+    } else {
+        decode(maps, opts, out)
+    }
+}
+
+/// Decode maps of any representation; `linker` is the v1 scratch (`2 · cells`
+/// elements, may be empty for v2/v6). Returns the count written to `out`, best first.
+pub fn decode_maps(maps: &Maps<'_>, opts: &DecodeOptions, linker: &mut [u16], out: &mut [Segment]) -> usize {
+    match maps {
+        Maps::Single(m) => decode_any(m, opts, linker, out),
+        Maps::Tta(m) => decode_any(m, opts, linker, out),
+    }
+}
+
+/// [`infer`] then [`decode_maps`].
+pub fn detect(
+    engine: &mut Engine<'_, '_>,
+    pixels: &[u8],
+    opts: &DecodeOptions,
+    tta: &mut [i16],
+    linker: &mut [u16],
+    out: &mut [Segment],
+) -> Result<usize, EngineError> {
+    let maps = infer(engine, pixels, tta)?;
+    Ok(decode_maps(&maps, opts, linker, out))
+}
