@@ -1,0 +1,185 @@
+//! End-to-end tests of the `milsd` binary, run as a user would.
+
+use assert_cmd::Command;
+use std::path::{Path, PathBuf};
+
+fn shared() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data")
+}
+
+fn milsd() -> Command {
+    Command::cargo_bin("milsd").unwrap()
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("milsd-cli-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// A user error: non-zero exit, exactly one line on stderr, no panic or backtrace.
+fn assert_one_line_error(mut cmd: Command, needle: &str) {
+    let out = cmd.output().unwrap();
+    assert!(!out.status.success(), "expected failure");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(err.trim_end().lines().count(), 1, "stderr: {err}");
+    assert!(err.starts_with("error: ") && err.contains(needle), "stderr: {err}");
+    assert!(!err.contains("panicked") && !err.contains("backtrace"), "stderr: {err}");
+}
+
+#[test]
+fn detect_on_every_photo_gives_segments_inside_the_image() {
+    for name in ["building.jpg", "home.jpg", "leuvenA.jpg", "leuvenB.jpg"] {
+        let p = shared().join("photos").join(name);
+        let out = milsd().arg("detect").arg(&p).output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let text = String::from_utf8(out.stdout).unwrap();
+        assert_eq!(text.lines().count(), 1, "one image, one JSON line");
+        let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let (w, h) = (v["width"].as_f64().unwrap(), v["height"].as_f64().unwrap());
+        let segs = v["segments"].as_array().unwrap();
+        assert!(!segs.is_empty(), "{name}: no segments");
+        for s in segs {
+            for (k, lim) in [("x1", w), ("y1", h), ("x2", w), ("y2", h)] {
+                let c = s[k].as_f64().unwrap();
+                assert!((0.0..=lim).contains(&c), "{name}: {k} = {c} outside 0..{lim}");
+            }
+            assert!((0.0..=1.0).contains(&s["score"].as_f64().unwrap()));
+        }
+        for k in ["preprocess", "inference", "decode"] {
+            assert!(v["ms"][k].as_f64().unwrap() >= 0.0);
+        }
+    }
+}
+
+#[test]
+fn png_and_svg_outputs_are_images_of_the_input_size() {
+    let d = tmp("draw");
+    let photo = shared().join("photos/home.jpg");
+    let (w, h) = image::image_dimensions(&photo).unwrap();
+    milsd().args(["detect", "--format", "png", "--out"]).arg(d.join("a.png")).arg(&photo).assert().success();
+    assert_eq!(image::image_dimensions(d.join("a.png")).unwrap(), (w, h));
+    milsd().args(["detect", "--format", "svg", "--out"]).arg(d.join("a.svg")).arg(&photo).assert().success();
+    let svg = std::fs::read_to_string(d.join("a.svg")).unwrap();
+    assert!(svg.starts_with("<svg") && svg.contains(&format!("width=\"{w}\" height=\"{h}\"")));
+    assert!(svg.contains("<line "));
+    // A directory of inputs writes one file per image into the --out directory.
+    milsd()
+        .args(["detect", "--format", "png", "--out"])
+        .arg(d.join("all"))
+        .arg(shared().join("photos"))
+        .assert()
+        .success();
+    assert_eq!(std::fs::read_dir(d.join("all")).unwrap().count(), 4);
+}
+
+#[test]
+fn lsd_baseline_writes_the_same_prediction_format() {
+    let d = tmp("lsd");
+    let photo = shared().join("photos/building.jpg");
+    milsd()
+        .args(["detect", "--method", "lsd", "--format", "lcnn", "--out"])
+        .arg(d.join("p.json"))
+        .arg(&photo)
+        .assert()
+        .success();
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(d.join("p.json")).unwrap()).unwrap();
+    assert_eq!(v[0]["filename"], "building.jpg");
+    assert_eq!(v[0]["lines"].as_array().unwrap().len(), v[0]["scores"].as_array().unwrap().len());
+    assert!(!v[0]["lines"].as_array().unwrap().is_empty());
+}
+
+#[test]
+fn bad_inputs_give_one_line_errors() {
+    let d = tmp("bad");
+    std::fs::write(d.join("corrupt.jpg"), b"\xff\xd8\xff\xe0 this is not a jpeg").unwrap();
+    std::fs::write(d.join("empty.png"), b"").unwrap();
+    std::fs::create_dir_all(d.join("noimages")).unwrap();
+    std::fs::write(d.join("noimages/readme.txt"), "x").unwrap();
+    let photo = shared().join("photos/home.jpg");
+    let model = milsd_cli_default_model(&d);
+    let bytes = std::fs::read(&model).unwrap();
+    std::fs::write(d.join("truncated.milsd"), &bytes[..bytes.len() / 2]).unwrap();
+    let mut flipped = bytes.clone();
+    flipped[300] ^= 0x01;
+    std::fs::write(d.join("flipped.milsd"), &flipped).unwrap();
+
+    let mut c = milsd();
+    c.arg("detect").arg(d.join("corrupt.jpg"));
+    assert_one_line_error(c, "corrupt.jpg");
+    let mut c = milsd();
+    c.arg("detect").arg(d.join("empty.png"));
+    assert_one_line_error(c, "empty file");
+    let mut c = milsd();
+    c.arg("detect").arg(d.join("noimages"));
+    assert_one_line_error(c, "no images");
+    let mut c = milsd();
+    c.arg("detect").arg("--model").arg(d.join("truncated.milsd")).arg(&photo);
+    assert_one_line_error(c, "truncated");
+    let mut c = milsd();
+    c.arg("detect").arg("--model").arg(d.join("flipped.milsd")).arg(&photo);
+    assert_one_line_error(c, "CRC-32");
+}
+
+fn milsd_cli_default_model(d: &Path) -> PathBuf {
+    let p = d.join("default.milsd");
+    milsd().args(["export", "--out"]).arg(&p).assert().success();
+    p
+}
+
+#[test]
+fn existing_outputs_are_not_overwritten_without_force() {
+    let d = tmp("force");
+    let out = d.join("seen.png");
+    std::fs::write(&out, b"user data").unwrap();
+    let photo = shared().join("photos/home.jpg");
+    let mut c = milsd();
+    c.args(["detect", "--format", "png", "--out"]).arg(&out).arg(&photo);
+    assert_one_line_error(c, "already exists");
+    assert_eq!(std::fs::read(&out).unwrap(), b"user data");
+    milsd().args(["detect", "--format", "png", "--force", "--out"]).arg(&out).arg(&photo).assert().success();
+    assert!(image::open(&out).is_ok());
+}
+
+#[test]
+fn eval_json_is_one_object_and_bad_predictions_are_named() {
+    let d = tmp("eval");
+    let gt = d.join("gt.json");
+    std::fs::write(&gt, r#"[{"filename":"a.png","lines":[[0,0,100,0]],"width":128,"height":128}]"#).unwrap();
+    let pred = d.join("pred.json");
+    std::fs::write(
+        &pred,
+        r#"[{"filename":"dir/a.png","lines":[[0,0,100,0]],"scores":[0.9],"width":128,"height":128}]"#,
+    )
+    .unwrap();
+    let out = milsd().args(["eval", "--json", "--gt"]).arg(&gt).arg("--pred").arg(&pred).output().unwrap();
+    assert!(out.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["sAP10"], 100.0);
+    assert_eq!((v["images"].as_u64(), v["gt"].as_u64(), v["pred"].as_u64()), (Some(1), Some(1), Some(1)));
+    std::fs::write(&pred, r#"[{"filename":"b.png","lines":[],"scores":[],"width":128,"height":128}]"#)
+        .unwrap();
+    let mut c = milsd();
+    c.args(["eval", "--gt"]).arg(&gt).arg("--pred").arg(&pred);
+    assert_one_line_error(c, "image b.png: not in the ground truth");
+    std::fs::write(
+        &pred,
+        r#"[{"filename":"a.png","lines":[[0,0,1,1]],"scores":[],"width":128,"height":128}]"#,
+    )
+    .unwrap();
+    let mut c = milsd();
+    c.args(["eval", "--gt"]).arg(&gt).arg("--pred").arg(&pred);
+    assert_one_line_error(c, "0 scores for 1 lines");
+}
+
+#[test]
+fn memory_json_reports_the_plain_peak() {
+    let out = milsd().args(["memory", "--json"]).output().unwrap();
+    assert!(out.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    // W=1 arena 262720 + decode state 300 × 20 bytes.
+    assert_eq!(v["arena_bytes"], 262_720);
+    assert_eq!(v["plain_peak_bytes"], 262_720 + 6_000);
+    assert_eq!(v["fits_f746"], true);
+}
