@@ -4,7 +4,7 @@
 //! 32W, 32W, 32W) → 1x1 conv+BN+ReLU to max(8, 8W) → nearest x2 → 3x3 head (no BN,
 //! no activation) → `[B, maps, 128, 128]`.
 
-use crate::quant::{FakeQuant, QuantScheme};
+use crate::quant::{FakeQuant, QuantScheme, fake_quant_bias, fake_quant_weights, weight_scale};
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
@@ -135,7 +135,8 @@ impl MilsdNet {
         let mut x = x;
         for (i, l) in self.layers.iter().enumerate() {
             let (w, b) = fold_bn(l);
-            let w = crate::quant::fake_quant_weights(w, scheme);
+            let b = fake_quant_bias(b, weight_scale(&w, scheme), fq.input_scale(i, scheme));
+            let w = fake_quant_weights(w, scheme);
             let p = l.conv.padding.clone();
             let pad = match p {
                 burn::nn::PaddingConfig2d::Explicit(t, _, _, _) => t,
@@ -145,8 +146,10 @@ impl MilsdNet {
             x = fq.activation(i, burn::tensor::activation::relu(y), scheme);
         }
         let x = upsample2x(x);
-        let w = crate::quant::fake_quant_weights(self.head.weight.val(), scheme);
-        let b = self.head.bias.as_ref().map(|b| b.val());
+        let w = self.head.weight.val();
+        let s_in = fq.input_scale(self.layers.len(), scheme);
+        let b = self.head.bias.as_ref().map(|b| fake_quant_bias(b.val(), weight_scale(&w, scheme), s_in));
+        let w = fake_quant_weights(w, scheme);
         let y = conv2d(x, w, b, ConvOptions::new([1, 1], [1, 1], [1, 1], 1));
         fq.head(y, scheme)
     }

@@ -28,21 +28,36 @@ fn ste<const D: usize>(x: Tensor<D>, q: Tensor<D>) -> Tensor<D> {
     x.clone() + (q - x).detach()
 }
 
-/// Fake-quantize conv weights `[O, I, kh, kw]` symmetrically (`s = max|w| / (2^(b−1) − 1)`),
-/// per output channel in the deployed scheme, per tensor in the study scheme.
-pub fn fake_quant_weights(w: Tensor<4>, scheme: QuantScheme) -> Tensor<4> {
+/// Symmetric weight scale `max|w| / (2^(b−1) − 1)` of conv weights `[O, I, kh, kw]`, as
+/// `[O, 1, 1, 1]`: per output channel in the deployed scheme, one value broadcast in the
+/// study scheme. A channel of zeros gets scale 1 (as the exporter does).
+pub fn weight_scale(w: &Tensor<4>, scheme: QuantScheme) -> Tensor<4> {
     let qmax = ((1u32 << (scheme.bits - 1)) - 1) as f32;
     let [o, i, kh, kw] = w.dims();
     let absmax = if scheme.deployed {
         w.clone().abs().reshape([o, i * kh * kw]).max_dim(1).reshape([o, 1, 1, 1])
     } else {
-        w.clone().abs().max().reshape([1, 1, 1, 1])
+        w.clone().abs().max().reshape([1, 1, 1, 1]).expand([o, 1, 1, 1])
     };
-    // A channel of zeros keeps scale 1 (as the exporter does): its weights stay 0.
     let zero = absmax.clone().equal_elem(0.0);
-    let scale = (absmax / qmax).mask_fill(zero, 1.0).detach();
+    (absmax / qmax).mask_fill(zero, 1.0).detach()
+}
+
+/// Fake-quantize conv weights symmetrically with [`weight_scale`].
+pub fn fake_quant_weights(w: Tensor<4>, scheme: QuantScheme) -> Tensor<4> {
+    let qmax = ((1u32 << (scheme.bits - 1)) - 1) as f32;
+    let scale = weight_scale(&w, scheme);
     let q = (w.clone() / scale.clone()).round().clamp(-qmax, qmax) * scale;
     ste(w, q)
+}
+
+/// Fake-quantize a bias onto the engine's int32 grid `s_in · s_w[c]`, so that QAT sees
+/// the bias the exporter writes.
+pub fn fake_quant_bias(b: Tensor<1>, w_scale: Tensor<4>, s_in: f32) -> Tensor<1> {
+    let [o, _, _, _] = w_scale.dims();
+    let step = w_scale.reshape([o]).mul_scalar(s_in);
+    let q = (b.clone() / step.clone()).round() * step;
+    ste(b, q)
 }
 
 /// `(scale, zero point, qmin, qmax)` of one activation quantizer.
@@ -67,13 +82,29 @@ impl FakeQuant {
         }
     }
 
-    /// Fake-quantize the output of inner layer `i` (one range over all channels).
-    pub fn activation(&self, i: usize, x: Tensor<4>, scheme: QuantScheme) -> Tensor<4> {
+    /// Scale of the tensor that layer `i` reads: the frame's 1/255 for the first layer,
+    /// else the previous layer's activation scale.
+    pub fn input_scale(&self, i: usize, scheme: QuantScheme) -> f32 {
+        if i == 0 {
+            return milsd_core::format::INPUT_SCALE;
+        }
+        let (lo, hi) = self.inner_range(i - 1);
+        self.params(lo, hi, scheme).0
+    }
+
+    /// `(min, max)` of inner layer `i` over all channels, min clamped to ≥ 0 (ReLU).
+    fn inner_range(&self, i: usize) -> (f32, f32) {
         let r = &self.ranges[i];
         let lo = r.iter().map(|r| r.0).fold(f32::MAX, f32::min).min(0.0);
         let hi = r.iter().map(|r| r.1).fold(f32::MIN, f32::max);
+        (0.0f32.max(lo), hi)
+    }
+
+    /// Fake-quantize the output of inner layer `i` (one range over all channels).
+    pub fn activation(&self, i: usize, x: Tensor<4>, scheme: QuantScheme) -> Tensor<4> {
         // After ReLU the range starts at 0, exactly as the exporter sets it.
-        let (s, zp, qmin, qmax) = self.params(0.0f32.max(lo), hi, scheme);
+        let (lo, hi) = self.inner_range(i);
+        let (s, zp, qmin, qmax) = self.params(lo, hi, scheme);
         let q = ((x.clone() / s).round().add_scalar(zp as f32).clamp(qmin, qmax).sub_scalar(zp as f32)) * s;
         ste(x, q)
     }

@@ -106,6 +106,12 @@ impl Run {
     fn save(&self, model: &MilsdNet, optim_bytes: Vec<u8>, state: &State) -> Result<(), TrainError> {
         let dir = self.ckpt();
         std::fs::create_dir_all(&dir).map_err(|e| ck_err(&dir, e))?;
+        // BN running statistics are updated lazily; sync them so the checkpoint holds
+        // the values the next step will use (without this a mid-epoch resume drifts).
+        for l in &model.layers {
+            let _ = l.bn.running_mean.value_sync();
+            let _ = l.bn.running_var.value_sync();
+        }
         // Write to temporaries, then rename, so an interrupted save never leaves a
         // half-written checkpoint behind.
         let tmp = dir.join("model.bpk.tmp");
@@ -140,6 +146,8 @@ impl Run {
         let total = spe * cfg.epochs as u64;
         let qat_start = spe * cfg.epochs.saturating_sub(cfg.qat_epochs) as u64;
         let repr = cfg.net.repr.repr();
+        // Seeded initialisation: a run is a function of its config.
+        device.seed(cfg.seed);
         let mut model = cfg.net.init(device);
         let mut optim = AdamConfig::new().init();
         let mut state = State::default();

@@ -1,0 +1,237 @@
+//! Training tests: the loss goes down, one image can be overfit to a high sAP10, a
+//! resumed run equals an uninterrupted one, and the exported int8 model agrees with
+//! the fake-quantized burn model it was trained as.
+
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams};
+use milsd_core::{DecodeOptions, Engine, Model, Plan, Segment};
+use milsd_train::cpu_device;
+use milsd_train::data::{Frame, TrainSet, render_synth, tensors};
+use milsd_train::evaluate::{FloatMaps, decode_maps, evaluate, predict};
+use milsd_train::export::{calibrate_model, export_model};
+use milsd_train::loss::loss;
+use milsd_train::model::{MilsdNet, NetConfig, ReprName};
+use milsd_train::quant::QuantScheme;
+use milsd_train::training::{Run, TrainConfig};
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+const W1: NetConfig = NetConfig { width: 1, repr: ReprName::V6 };
+
+/// The tests of this file run one at a time: burn's initialisation draws from one global
+/// generator and parallel float reductions split by load, so concurrent tests would make
+/// each other's results irreproducible.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Run on a one-thread pool: flex's parallel reductions then always split the same
+/// way, so results are bit-reproducible whatever else the test binary runs.
+fn single_threaded<T: Send>(f: impl FnOnce() -> T + Send) -> T {
+    rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("thread pool").install(f)
+}
+
+fn seeded_init(seed: u64) -> MilsdNet {
+    let device = cpu_device();
+    device.seed(seed);
+    W1.init(&device)
+}
+
+fn steps(model: MilsdNet, frames: &[Frame], n: usize, lr: f64) -> (MilsdNet, Vec<f32>) {
+    let device = cpu_device();
+    let mut model = model;
+    let mut optim = AdamConfig::new().init();
+    let mut losses = Vec::new();
+    for _ in 0..n {
+        let (x, t) = tensors(frames, W1.repr.repr(), &device);
+        let parts = loss(model.forward(x), t);
+        losses.push(parts.total.clone().into_scalar::<f32>());
+        let grads = GradientsParams::from_grads(parts.total.backward(), &model);
+        model = optim.step(lr, model, grads);
+    }
+    (model, losses)
+}
+
+#[test]
+fn loss_decreases_on_a_fixed_batch() {
+    let _serial = serial();
+    let frames = render_synth(3, 4);
+    let (_, losses) = steps(seeded_init(1), &frames, 12, 1e-3);
+    let first = losses[..3].iter().sum::<f32>() / 3.0;
+    let last = losses[9..].iter().sum::<f32>() / 3.0;
+    assert!(last < 0.8 * first, "loss {first} → {last}");
+}
+
+/// One synthetic image overfit by 250 steps (shared by two tests; trained once).
+fn overfit() -> &'static (MilsdNet, Vec<Frame>) {
+    static MODEL: std::sync::OnceLock<(MilsdNet, Vec<Frame>)> = std::sync::OnceLock::new();
+    MODEL.get_or_init(|| {
+        let frame = render_synth(11, 1);
+        let batch: Vec<Frame> = (0..4).map(|_| frame[0].clone()).collect();
+        let (model, _) = single_threaded(|| steps(seeded_init(7), &batch, 250, 3e-3));
+        (model.valid(), frame)
+    })
+}
+
+#[test]
+fn overfitting_one_synthetic_image_reaches_a_high_sap10() {
+    let _serial = serial();
+    let (model, frame) = overfit();
+    let s = evaluate(
+        model,
+        frame,
+        W1.repr.repr(),
+        &burn::tensor::Device::flex(),
+        None,
+        &DecodeOptions::default(),
+    );
+    eprintln!(
+        "overfit one image: sAP5 {:.1} sAP10 {:.1} sAP15 {:.1} ({} GT)",
+        s.sap5, s.sap10, s.sap15, s.gt
+    );
+    assert!(s.sap10 >= 60.0, "sAP10 {:.1}", s.sap10);
+}
+
+fn tiny_run(dir: &std::path::Path) -> Run {
+    let config = TrainConfig {
+        net: W1,
+        batch: 2,
+        epochs: 3,
+        epoch_samples: 4,
+        synth_count: 6,
+        qat_epochs: 1,
+        ..TrainConfig::default()
+    };
+    Run {
+        dir: dir.to_path_buf(),
+        train: TrainSet { real: vec![], synth: render_synth(5, 6), real_fraction: 0.0 },
+        heldout: render_synth(6, 2),
+        config,
+    }
+}
+
+fn weights(m: &MilsdNet) -> Vec<f32> {
+    let mut v = m.head.weight.val().into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
+    for l in &m.layers {
+        v.extend(l.conv.weight.val().into_data().convert::<f32>().try_to_vec::<f32>().unwrap());
+        v.extend(l.bn.running_mean.value().into_data().convert::<f32>().try_to_vec::<f32>().unwrap());
+    }
+    v
+}
+
+#[test]
+fn resume_gives_the_weights_of_an_uninterrupted_run() {
+    let _serial = serial();
+    let base = std::env::temp_dir().join(format!("milsd-resume-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&base);
+    let device = cpu_device();
+    let go = || Arc::new(AtomicBool::new(false));
+    single_threaded(|| resume_runs(&base, &device, go));
+    let _ = std::fs::remove_dir_all(&base);
+}
+
+fn resume_runs(base: &std::path::Path, device: &burn::tensor::Device, go: impl Fn() -> Arc<AtomicBool>) {
+    let device = device.clone();
+    // Uninterrupted: all 6 steps (3 epochs of 2 steps, the last one with QAT), twice.
+    let (a, qa, done) = tiny_run(&base.join("full")).train(&device, false, None, go(), false).unwrap();
+    assert!(done && qa.is_some());
+    let (a2, _, _) = tiny_run(&base.join("again")).train(&device, false, None, go(), false).unwrap();
+    assert!(weights(&a) == weights(&a2), "two identical runs differ");
+    // Interrupted mid-epoch (after steps 1 and 3, in the float phase) and mid-QAT (5),
+    // then resumed from the checkpoint.
+    for cut in [1, 3, 5] {
+        let part = tiny_run(&base.join(format!("part{cut}")));
+        let (_, _, done) = part.train(&device, false, Some(cut), go(), false).unwrap();
+        assert!(!done);
+        let (b, qb, done) = part.train(&device, true, None, go(), false).unwrap();
+        assert!(done);
+        assert!(weights(&a) == weights(&b), "resumed after step {cut}: weights differ");
+        assert_eq!(qa, qb);
+    }
+    assert!(base.join("part1/metrics.csv").is_file() && base.join("part1/loss.png").is_file());
+}
+
+#[test]
+fn exported_int8_model_matches_the_fake_quant_model() {
+    let _serial = serial();
+    // The overfit model has confident peaks, like a trained detector; test on its image
+    // and on two unseen scenes.
+    let (model, seen) = overfit();
+    let mut test = seen.clone();
+    test.extend(render_synth(21, 2));
+    let calib: Vec<Vec<u8>> =
+        render_synth(22, 4).into_iter().chain(seen.iter().cloned()).map(|f| f.pixels).collect();
+    let fq = calibrate_model(model, &W1, &calib).unwrap();
+    let bytes = export_model(model, &W1, &fq, "parity").unwrap();
+    let parsed = Model::parse(&bytes).unwrap();
+    let test = &test[..];
+    let fake = single_threaded(|| {
+        predict(
+            model,
+            test,
+            W1.repr.repr(),
+            &burn::tensor::Device::flex(),
+            Some((&fq, QuantScheme::DEPLOYED)),
+        )
+    });
+    let head = parsed.params(parsed.head());
+    let opts = DecodeOptions { threshold: 0.2, ..Default::default() };
+    let mut arena = vec![0u32; Plan::plain(&parsed).arena_bytes().div_ceil(4)];
+    let mut cells = 0usize;
+    // Per map, count of |difference| = 0, 1, … 8, ≥ 9 LSB.
+    let mut hist = [[0usize; 10]; 4];
+    let (mut matched, mut total) = (0usize, 0usize);
+    for (f, fmaps) in test.iter().zip(&fake) {
+        let mut engine = Engine::new(&parsed, bytemuck::cast_slice_mut(&mut arena)).unwrap();
+        engine.load_frame(&f.pixels).unwrap();
+        let q = engine.run();
+        // Maps: the fake-quant value on the int8 grid of each map vs the engine's int8.
+        for m in 0..4 {
+            let (s, zp) = (head.out_scale(m), head.out_zp(m));
+            for y in 0..128 {
+                for x in 0..128 {
+                    let fv = fmaps[(m * 128 + y) * 128 + x];
+                    let fq8 = ((fv / s).round() as i32 + zp).clamp(-128, 127);
+                    cells += 1;
+                    let d = (fq8 - q.q(y, x, m) as i32).unsigned_abs() as usize;
+                    hist[m][d.min(9)] += 1;
+                }
+            }
+        }
+        // Segments: each int8 segment has a fake-quant twin within 1 cell per endpoint.
+        let mut int8 = vec![Segment::default(); 300];
+        let n = milsd_core::decode(&q, &opts, &mut int8);
+        let twins = decode_maps(&FloatMaps { data: fmaps, size: 128, repr: W1.repr.repr() }, &opts);
+        for s in &int8[..n] {
+            total += 1;
+            let close = |t: &Segment| {
+                let d = (s.x1 - t.x1).hypot(s.y1 - t.y1).max((s.x2 - t.x2).hypot(s.y2 - t.y2));
+                d <= 1.0 && (s.score - t.score).abs() <= 0.05
+            };
+            if twins.iter().any(close) {
+                matched += 1;
+            }
+        }
+    }
+    let within = |k: usize| hist.iter().map(|h| h[..=k].iter().sum::<usize>()).sum::<usize>();
+    let worst = hist.iter().map(|h| h.iter().rposition(|&c| c > 0).unwrap_or(0)).max().unwrap_or(0);
+    eprintln!(
+        "parity: exact {:.1}%, within 1 LSB {:.2}%, within 2 LSB {:.3}%, worst {worst} LSB; {matched}/{total} segments matched",
+        100.0 * within(0) as f64 / cells as f64,
+        100.0 * within(1) as f64 / cells as f64,
+        100.0 * within(2) as f64 / cells as f64
+    );
+    // Stated tolerance. Each layer of the engine rounds exactly (integer accumulation,
+    // TFLite requantization) where the fake-quant forward rounds a float sum, so single
+    // values differ by one step now and then and the differences compound over seven
+    // layers (measured: 66.8% of head values identical, 97.6% within 1 LSB, 99.8% within
+    // 2 LSB, worst 5 LSB, 142 of 174 segments matched). Asserted: ≥ 95% within 1 LSB,
+    // ≥ 99.5% within 2 LSB, none beyond 8 LSB, ≥ 75% of the int8 segments matched by a
+    // fake-quant segment within 1 cell per endpoint and 0.05 in score.
+    assert!(within(1) * 100 >= cells * 95, "{} of {cells} beyond 1 LSB", cells - within(1));
+    assert!(within(2) * 1000 >= cells * 995);
+    assert!(worst <= 8);
+    assert!(total > 0 && matched * 100 >= total * 75, "{matched}/{total}");
+}
