@@ -9,6 +9,7 @@
 
 use crate::Line;
 use milsd_core::Representation;
+use milsd_core::decode::MapSource;
 
 /// Cells where the center target exceeds this carry geometry loss.
 pub const MASK_THRESHOLD: f32 = 0.1;
@@ -96,6 +97,41 @@ fn rasterize(l: &Line, size: usize, mask: &mut [f32]) {
         if i >= 0.0 && j >= 0.0 && (i as usize) < size && (j as usize) < size {
             mask[i as usize * size + j as usize] = 1.0;
         }
+    }
+}
+
+/// Float maps `[maps][H][W]` seen by the integer decoder in fixed point (2^-12 steps,
+/// far finer than int8, so decoding is as good as in float).
+pub struct FloatMaps<'a> {
+    /// `[maps][size][size]`.
+    pub data: &'a [f32],
+    /// Grid side.
+    pub size: usize,
+    /// Representation.
+    pub repr: Representation,
+}
+
+/// Fixed-point steps per unit.
+const FIXED: f32 = 4096.0;
+
+impl MapSource for FloatMaps<'_> {
+    fn height(&self) -> usize {
+        self.size
+    }
+    fn width(&self) -> usize {
+        self.size
+    }
+    fn maps(&self) -> usize {
+        self.repr.maps()
+    }
+    fn representation(&self) -> Representation {
+        self.repr
+    }
+    fn value(&self, y: usize, x: usize, m: usize) -> i32 {
+        (self.data[(m * self.size + y) * self.size + x] * FIXED).round() as i32
+    }
+    fn quant(&self, _m: usize) -> (f32, i32) {
+        (1.0 / FIXED, 0)
     }
 }
 

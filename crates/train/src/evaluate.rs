@@ -4,43 +4,10 @@ use crate::data::Frame;
 use crate::model::MilsdNet;
 use crate::quant::{FakeQuant, QuantScheme};
 use burn::tensor::{Device, Tensor, TensorData};
-use milsd_core::decode::{MapSource, decode, decode_heatmap};
+use milsd_core::decode::{decode, decode_heatmap};
 use milsd_core::{DecodeOptions, Representation, Segment};
+pub use milsd_data::targets::FloatMaps;
 use milsd_eval::{ImageEval, Summary, summary};
-
-/// Float maps `[maps][H][W]` seen by the integer decoder in fixed point (2^-12 steps,
-/// far finer than int8, so decoding is as good as in float).
-pub struct FloatMaps<'a> {
-    /// `[maps][size][size]`.
-    pub data: &'a [f32],
-    /// Grid side.
-    pub size: usize,
-    /// Representation.
-    pub repr: Representation,
-}
-
-const FIXED: f32 = 4096.0;
-
-impl MapSource for FloatMaps<'_> {
-    fn height(&self) -> usize {
-        self.size
-    }
-    fn width(&self) -> usize {
-        self.size
-    }
-    fn maps(&self) -> usize {
-        self.repr.maps()
-    }
-    fn representation(&self) -> Representation {
-        self.repr
-    }
-    fn value(&self, y: usize, x: usize, m: usize) -> i32 {
-        (self.data[(m * self.size + y) * self.size + x] * FIXED).round() as i32
-    }
-    fn quant(&self, _m: usize) -> (f32, i32) {
-        (1.0 / FIXED, 0)
-    }
-}
 
 /// Decode one image's maps (any representation) into segments on the grid.
 pub fn decode_maps(maps: &FloatMaps<'_>, opts: &DecodeOptions) -> Vec<Segment> {
