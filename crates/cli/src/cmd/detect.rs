@@ -148,8 +148,11 @@ impl<'m> Detector<'m> {
     }
 }
 
-/// Run the classical LSD on the full-resolution grayscale image (pixels, its own scores:
-/// `1 / (1 + NFA)`, so confident detections are near 1).
+/// Run the classical LSD on the full-resolution grayscale image. Score `n / (n + 1)` with
+/// `n = −log NFA` as lsdetect reports it (`log_nfa`, positive for every accepted
+/// segment): monotone in the detector's own confidence and, unlike `1 / (1 + NFA)`, not
+/// saturated to 1.0 in f32 for strong lines (ties would scramble the sAP ranking).
+/// `bench/opencv_lsd.py` scores OpenCV's LSD the same way.
 pub fn lsd_segments(gray: &image::GrayImage) -> Result<Vec<Seg>> {
     let segs =
         lsdetect::detect(gray.as_raw(), gray.width() as usize, gray.height() as usize, lsdetect::SCALE)
@@ -161,7 +164,10 @@ pub fn lsd_segments(gray: &image::GrayImage) -> Result<Vec<Seg>> {
             y1: s.y1 as f32,
             x2: s.x2 as f32,
             y2: s.y2 as f32,
-            score: (1.0 / (1.0 + s.log_nfa.exp())) as f32,
+            score: {
+                let n = s.log_nfa.max(0.0);
+                (n / (n + 1.0)) as f32
+            },
         })
         .collect())
 }
