@@ -27,6 +27,8 @@ enum Command {
     Synth(cmd::synth::Args),
     /// Export a training run to .milsd, or a model to a C header.
     Export(cmd::export::Args),
+    /// Write the 256x256 frame the engine sees for an image (for firmware tests).
+    Frame(cmd::frame::Args),
     /// Per-layer memory plan and peak SRAM of a model (F746 / H7 budgets).
     Memory(cmd::memory::Args),
     /// Host timings per stage, beside the Rust LSD.
@@ -41,6 +43,7 @@ fn main() -> ExitCode {
         Command::Train(a) => cmd::train::run(a),
         Command::Synth(a) => cmd::synth::run(a),
         Command::Export(a) => cmd::export::run(a),
+        Command::Frame(a) => cmd::frame::run(a),
         Command::Memory(a) => cmd::memory::run(a),
         Command::Bench(a) => cmd::bench::run(a),
     };

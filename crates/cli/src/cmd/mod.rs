@@ -4,6 +4,7 @@ pub mod bench;
 pub mod detect;
 pub mod eval;
 pub mod export;
+pub mod frame;
 pub mod memory;
 pub mod synth;
 pub mod train;

@@ -1,0 +1,67 @@
+//! Picks the memory profile, embeds the model and the test frame, sizes the static arena
+//! from the model's plan, and runs the same model and frame through milsd-core on the
+//! host so that the firmware can check its own output against it bit for bit.
+//!
+//! Inputs (environment): `MILSD_MODEL` (default `../models/milsd-w1-v6.milsd`),
+//! `MILSD_FRAME` (a 65,536-byte frame from `milsd frame`; default: a built-in test
+//! pattern), `MILSD_PROFILE` (`f746`, `h7` or `large`; default `f746`).
+
+use milsd_core::{DecodeOptions, Engine, Model, Plan, Segment, decode};
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+/// Segments the firmware decodes (its fixed-capacity buffer).
+const TOP_K: usize = 300;
+
+fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3))
+}
+
+fn main() {
+    let out = PathBuf::from(std::env::var("OUT_DIR").unwrap());
+    for v in ["MILSD_MODEL", "MILSD_FRAME", "MILSD_PROFILE"] {
+        println!("cargo:rerun-if-env-changed={v}");
+    }
+    let profile = std::env::var("MILSD_PROFILE").unwrap_or_else(|_| "f746".into());
+    let memory = format!("memory-{profile}.x");
+    let text = std::fs::read_to_string(&memory).unwrap_or_else(|_| panic!("unknown MILSD_PROFILE {profile:?} (f746, h7, large)"));
+    std::fs::write(out.join("memory.x"), text).unwrap();
+    println!("cargo:rustc-link-search={}", out.display());
+    println!("cargo:rerun-if-changed={memory}");
+
+    let model_path = std::env::var("MILSD_MODEL").unwrap_or_else(|_| "../models/milsd-w1-v6.milsd".into());
+    println!("cargo:rerun-if-changed={model_path}");
+    let model_bytes = std::fs::read(&model_path).unwrap_or_else(|e| panic!("{model_path}: {e}"));
+    let model = Model::parse(&model_bytes).unwrap_or_else(|e| panic!("{model_path}: {e}"));
+    let frame = match std::env::var("MILSD_FRAME") {
+        Ok(p) => {
+            println!("cargo:rerun-if-changed={p}");
+            std::fs::read(&p).unwrap_or_else(|e| panic!("{p}: {e}"))
+        }
+        Err(_) => (0..256 * 256).map(|i| (((i % 256) ^ (i / 256)) & 0xff) as u8).collect(),
+    };
+    std::fs::copy(&model_path, out.join("model.milsd")).unwrap();
+    std::fs::write(out.join("frame.raw"), &frame).unwrap();
+
+    // The host run: same crate, same kernels, same decoder.
+    let arena_bytes = Plan::plain(&model).arena_bytes();
+    let mut arena = vec![0u32; arena_bytes.div_ceil(4)];
+    let mut engine = Engine::new(&model, bytemuck::cast_slice_mut(&mut arena)).unwrap();
+    engine.load_frame(&frame).unwrap_or_else(|e| panic!("frame: {e}"));
+    let maps = engine.run();
+    let hash = fnv1a(bytemuck::cast_slice(maps.data));
+    let mut segs = vec![Segment::default(); TOP_K];
+    let n = decode(&maps, &DecodeOptions::default(), &mut segs);
+
+    let mut rs = String::new();
+    writeln!(rs, "/// Arena bytes of the model's plain plan.\npub const ARENA_BYTES: usize = {arena_bytes};").unwrap();
+    writeln!(rs, "/// Capacity of the segment buffer.\npub const TOP_K: usize = {TOP_K};").unwrap();
+    writeln!(rs, "/// Memory profile.\npub const PROFILE: &str = {profile:?};").unwrap();
+    writeln!(rs, "/// FNV-1a 64 of the host's head maps.\npub const EXPECTED_MAP_HASH: u64 = {hash:#018x};").unwrap();
+    writeln!(rs, "/// The host's segments as f32 bits (x1, y1, x2, y2, score).\npub const EXPECTED_SEGMENTS: [[u32; 5]; {n}] = [").unwrap();
+    for s in &segs[..n] {
+        writeln!(rs, "    [{:#x}, {:#x}, {:#x}, {:#x}, {:#x}],", s.x1.to_bits(), s.y1.to_bits(), s.x2.to_bits(), s.y2.to_bits(), s.score.to_bits()).unwrap();
+    }
+    writeln!(rs, "];").unwrap();
+    std::fs::write(out.join("config.rs"), rs).unwrap();
+}

@@ -1,0 +1,22 @@
+/* Memory profile "f746": STM32F746, 320 KB SRAM (as one region) and 1 MB flash. */
+MEMORY
+{
+  FLASH : ORIGIN = 0x00000000, LENGTH = 1024K
+  RAM   : ORIGIN = 0x20000000, LENGTH = 320K
+}
+
+/* Reserve the stack inside RAM, after .bss/.uninit: a program whose static data and
+   stack do not fit fails to link with "region RAM overflowed by N bytes". */
+_stack_reserve = 24K;
+SECTIONS
+{
+  .stack_reserve (NOLOAD) : ALIGN(8)
+  {
+    __stack_reserve_start = .;
+    . += _stack_reserve;
+    __stack_reserve_end = .;
+  } > RAM
+} INSERT AFTER .uninit;
+
+/* The stack is the reserved region: it grows down from its end toward the statics. */
+_stack_start = __stack_reserve_end;

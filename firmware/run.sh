@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# Build and run MiLSD on an emulated Cortex-M7 (QEMU mps2-an500), bit-exact against the
+# host. Usage: firmware/run.sh MODEL IMAGE [--profile f746|h7|large|tiny]
+# The image (any photo) is preprocessed to 256x256 by `milsd frame`, as `milsd detect`
+# does. Ends with machine-readable lines: bit_exact=, instr_per_mac=, peak_sram_bytes=,
+# flash_bytes=. Exit code 0 only when the firmware's maps and segments equal the host's.
+set -euo pipefail
+here=$(cd "$(dirname "$0")" && pwd)
+[ $# -ge 2 ] || { echo "usage: $0 MODEL IMAGE [--profile f746|h7|large|tiny]" >&2; exit 2; }
+model=$(realpath "$1")
+image=$(realpath "$2")
+profile=f746
+if [ "${3:-}" = "--profile" ]; then profile=${4:?--profile needs a value}; fi
+command -v qemu-system-arm >/dev/null || { echo "qemu-system-arm not found (apt-get install qemu-system-arm)" >&2; exit 2; }
+
+(cd "$here/.." && cargo build --release -q -p milsd-cli)
+mkdir -p "$here/target"
+"$here/../target/release/milsd" frame "$image" --out "$here/target/frame.raw" --force
+
+cd "$here"
+MILSD_MODEL="$model" MILSD_FRAME="$here/target/frame.raw" MILSD_PROFILE="$profile" \
+    cargo build --release -q
+elf=target/thumbv7em-none-eabihf/release/milsd-firmware
+echo "== sections (bytes)"
+size -A "$elf" | awk '$1 ~ /^\.(vector_table|text|rodata|data|bss|uninit|stack_reserve)$/ {print "  " $1, $2}'
+set +e
+timeout 600 qemu-system-arm -M mps2-an500 -nographic -icount shift=0 \
+    -semihosting-config enable=on,target=native -kernel "$elf"
+rc=$?
+set -e
+flash=$(size -A "$elf" | awk '$1 ~ /^\.(vector_table|text|rodata|data)$/ {s += $2} END {print s}')
+echo "flash_bytes=$flash"
+exit $rc

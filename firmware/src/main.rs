@@ -1,0 +1,142 @@
+//! MiLSD on a Cortex-M7: the whole on-device pipeline (int8 inference and decoding) on an
+//! embedded model and test frame, reporting through semihosting the segments, a hash of
+//! the head maps, instructions retired per stage and memory, and exiting 0 only when the
+//! maps and segments equal the host's bit for bit.
+#![no_std]
+#![no_main]
+
+use core::ptr::{addr_of, addr_of_mut};
+use cortex_m_rt::entry;
+use cortex_m_semihosting::{debug, hprintln};
+use milsd_core::{Arena, DecodeOptions, Engine, Model, Segment, decode};
+use panic_semihosting as _;
+
+mod config {
+    include!(concat!(env!("OUT_DIR"), "/config.rs"));
+}
+
+#[repr(C, align(4))]
+struct Aligned<T: ?Sized>(T);
+
+static MODEL: &Aligned<[u8]> = &Aligned(*include_bytes!(concat!(env!("OUT_DIR"), "/model.milsd")));
+static FRAME: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/frame.raw"));
+
+/// The activation arena, sized at build time from the model's plan.
+static mut ARENA: Arena<{ config::ARENA_BYTES }> = Arena::new();
+/// Decoder output.
+static mut SEGMENTS: [Segment; config::TOP_K] = [Segment { x1: 0.0, y1: 0.0, x2: 0.0, y2: 0.0, score: 0.0 }; config::TOP_K];
+
+/// FPGAIO free-running 25 MHz counter of the MPS2 board. Under `-icount shift=0` QEMU
+/// retires one instruction per virtual nanosecond: one tick is 40 instructions.
+const FPGAIO_COUNTER: *const u32 = 0x4002_8018 as *const u32;
+
+fn instructions() -> u64 {
+    // SAFETY: a read-only MMIO register of the board.
+    (unsafe { core::ptr::read_volatile(FPGAIO_COUNTER) }) as u64 * 40
+}
+
+unsafe extern "C" {
+    static __stack_reserve_start: u32;
+    static __stack_reserve_end: u32;
+    static __sdata: u32;
+    static __ebss: u32;
+    static __sbss: u32;
+    static __edata: u32;
+}
+
+const PAINT: u32 = 0x5A5A_A5A5;
+
+/// Fill the unused stack below the current frame with a pattern.
+fn paint_stack() {
+    let start = addr_of!(__stack_reserve_start) as usize;
+    let sp = cortex_m::register::msp::read() as usize;
+    let mut p = start;
+    while p + 256 < sp {
+        // SAFETY: [start, sp − 256) is reserved stack not in use yet.
+        unsafe { core::ptr::write_volatile(p as *mut u32, PAINT) };
+        p += 4;
+    }
+}
+
+/// Deepest stack use since painting, in bytes.
+fn stack_high_water() -> usize {
+    let (start, end) = (addr_of!(__stack_reserve_start) as usize, addr_of!(__stack_reserve_end) as usize);
+    let mut p = start;
+    // SAFETY: reading the reserved stack region.
+    while p < end && unsafe { core::ptr::read_volatile(p as *const u32) } == PAINT {
+        p += 4;
+    }
+    end - p
+}
+
+fn fnv1a(bytes: &[i8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ b as u8 as u64).wrapping_mul(0x0000_0100_0000_01b3))
+}
+
+#[entry]
+fn main() -> ! {
+    paint_stack();
+    let ok = run();
+    debug::exit(if ok { debug::EXIT_SUCCESS } else { debug::EXIT_FAILURE });
+    loop {}
+}
+
+fn run() -> bool {
+    let t0 = instructions();
+    let model = match Model::parse(&MODEL.0) {
+        Ok(m) => m,
+        Err(e) => {
+            hprintln!("model rejected: {}", e);
+            return false;
+        }
+    };
+    // SAFETY: the only reference to ARENA and SEGMENTS, taken once.
+    let arena = unsafe { &mut (*addr_of_mut!(ARENA)).0 };
+    let segments = unsafe { &mut *addr_of_mut!(SEGMENTS) };
+    let mut engine = match Engine::new(&model, arena) {
+        Ok(e) => e,
+        Err(e) => {
+            hprintln!("engine: {}", e);
+            return false;
+        }
+    };
+    let t1 = instructions();
+    if let Err(e) = engine.load_frame(FRAME) {
+        hprintln!("frame: {}", e);
+        return false;
+    }
+    let t2 = instructions();
+    let maps = engine.run();
+    let t3 = instructions();
+    let n = decode(&maps, &DecodeOptions::default(), segments);
+    let t4 = instructions();
+
+    let hash = fnv1a(maps.data);
+    let maps_match = hash == config::EXPECTED_MAP_HASH;
+    let segs_match = n == config::EXPECTED_SEGMENTS.len()
+        && segments[..n].iter().zip(config::EXPECTED_SEGMENTS.iter()).all(|(s, e)| {
+            [s.x1.to_bits(), s.y1.to_bits(), s.x2.to_bits(), s.y2.to_bits(), s.score.to_bits()] == *e
+        });
+    for (i, s) in segments[..n.min(10)].iter().enumerate() {
+        hprintln!("segment {} ({:.2}, {:.2}) - ({:.2}, {:.2}) score {:.3}", i, s.x1, s.y1, s.x2, s.y2, s.score);
+    }
+    let macs = model.macs() as u64;
+    let inference = t3 - t2;
+    hprintln!("model {} ({} parameters, {} MACs), profile {}", model.name(), model.parameters(), macs, config::PROFILE);
+    hprintln!("segments {} (host {})", n, config::EXPECTED_SEGMENTS.len());
+    hprintln!("map_hash {:#018x} (host {:#018x})", hash, config::EXPECTED_MAP_HASH);
+    hprintln!("instr_parse {}", t1 - t0);
+    hprintln!("instr_load_frame {}", t2 - t1);
+    hprintln!("instr_inference {}", inference);
+    hprintln!("instr_decode {}", t4 - t3);
+    let stack = stack_high_water();
+    let data = addr_of!(__edata) as usize - addr_of!(__sdata) as usize;
+    let bss = addr_of!(__ebss) as usize - addr_of!(__sbss) as usize;
+    hprintln!("data_bytes {}", data);
+    hprintln!("bss_bytes {} (arena {}, segments {})", bss, config::ARENA_BYTES, core::mem::size_of_val(segments));
+    hprintln!("stack_high_water_bytes {}", stack);
+    hprintln!("bit_exact={}", if maps_match && segs_match { "yes" } else { "no" });
+    hprintln!("instr_per_mac={:.3}", inference as f32 / macs as f32);
+    hprintln!("peak_sram_bytes={}", data + bss + stack);
+    maps_match && segs_match
+}
