@@ -24,7 +24,8 @@ fn main() {
     }
     let profile = std::env::var("MILSD_PROFILE").unwrap_or_else(|_| "f746".into());
     let memory = format!("memory-{profile}.x");
-    let text = std::fs::read_to_string(&memory).unwrap_or_else(|_| panic!("unknown MILSD_PROFILE {profile:?} (f746, h7, large)"));
+    let text = std::fs::read_to_string(&memory)
+        .unwrap_or_else(|_| panic!("unknown MILSD_PROFILE {profile:?} (f746, h7, large)"));
     std::fs::write(out.join("memory.x"), text).unwrap();
     println!("cargo:rustc-link-search={}", out.display());
     println!("cargo:rerun-if-changed={memory}");
@@ -54,13 +55,24 @@ fn main() {
     let n = decode(&maps, &DecodeOptions::default(), &mut segs);
 
     let mut rs = String::new();
-    writeln!(rs, "/// Arena bytes of the model's plain plan.\npub const ARENA_BYTES: usize = {arena_bytes};").unwrap();
+    writeln!(rs, "/// Arena bytes of the model's plain plan.\npub const ARENA_BYTES: usize = {arena_bytes};")
+        .unwrap();
     writeln!(rs, "/// Capacity of the segment buffer.\npub const TOP_K: usize = {TOP_K};").unwrap();
     writeln!(rs, "/// Memory profile.\npub const PROFILE: &str = {profile:?};").unwrap();
-    writeln!(rs, "/// FNV-1a 64 of the host's head maps.\npub const EXPECTED_MAP_HASH: u64 = {hash:#018x};").unwrap();
+    writeln!(rs, "/// FNV-1a 64 of the host's head maps.\npub const EXPECTED_MAP_HASH: u64 = {hash:#018x};")
+        .unwrap();
     writeln!(rs, "/// The host's segments as f32 bits (x1, y1, x2, y2, score).\npub const EXPECTED_SEGMENTS: [[u32; 5]; {n}] = [").unwrap();
     for s in &segs[..n] {
-        writeln!(rs, "    [{:#x}, {:#x}, {:#x}, {:#x}, {:#x}],", s.x1.to_bits(), s.y1.to_bits(), s.x2.to_bits(), s.y2.to_bits(), s.score.to_bits()).unwrap();
+        writeln!(
+            rs,
+            "    [{:#x}, {:#x}, {:#x}, {:#x}, {:#x}],",
+            s.x1.to_bits(),
+            s.y1.to_bits(),
+            s.x2.to_bits(),
+            s.y2.to_bits(),
+            s.score.to_bits()
+        )
+        .unwrap();
     }
     writeln!(rs, "];").unwrap();
     std::fs::write(out.join("config.rs"), rs).unwrap();

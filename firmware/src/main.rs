@@ -24,7 +24,8 @@ static FRAME: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/frame.raw"));
 /// The activation arena, sized at build time from the model's plan.
 static mut ARENA: Arena<{ config::ARENA_BYTES }> = Arena::new();
 /// Decoder output.
-static mut SEGMENTS: [Segment; config::TOP_K] = [Segment { x1: 0.0, y1: 0.0, x2: 0.0, y2: 0.0, score: 0.0 }; config::TOP_K];
+static mut SEGMENTS: [Segment; config::TOP_K] =
+    [Segment { x1: 0.0, y1: 0.0, x2: 0.0, y2: 0.0, score: 0.0 }; config::TOP_K];
 
 /// FPGAIO free-running 25 MHz counter of the MPS2 board. Under `-icount shift=0` QEMU
 /// retires one instruction per virtual nanosecond: one tick is 40 instructions.
@@ -70,7 +71,9 @@ fn stack_high_water() -> usize {
 }
 
 fn fnv1a(bytes: &[i8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ b as u8 as u64).wrapping_mul(0x0000_0100_0000_01b3))
+    bytes
+        .iter()
+        .fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ b as u8 as u64).wrapping_mul(0x0000_0100_0000_01b3))
 }
 
 #[entry]
@@ -106,7 +109,15 @@ fn run() -> bool {
         return false;
     }
     let t2 = instructions();
-    let maps = engine.run();
+    let mut per_layer = [0u64; 16];
+    let mut last = t2;
+    let maps = engine.run_observed(|i| {
+        let now = instructions();
+        if let Some(slot) = per_layer.get_mut(i) {
+            *slot = now - last;
+        }
+        last = now;
+    });
     let t3 = instructions();
     let n = decode(&maps, &DecodeOptions::default(), segments);
     let t4 = instructions();
@@ -118,22 +129,56 @@ fn run() -> bool {
             [s.x1.to_bits(), s.y1.to_bits(), s.x2.to_bits(), s.y2.to_bits(), s.score.to_bits()] == *e
         });
     for (i, s) in segments[..n.min(10)].iter().enumerate() {
-        hprintln!("segment {} ({:.2}, {:.2}) - ({:.2}, {:.2}) score {:.3}", i, s.x1, s.y1, s.x2, s.y2, s.score);
+        hprintln!(
+            "segment {} ({:.2}, {:.2}) - ({:.2}, {:.2}) score {:.3}",
+            i,
+            s.x1,
+            s.y1,
+            s.x2,
+            s.y2,
+            s.score
+        );
     }
     let macs = model.macs() as u64;
     let inference = t3 - t2;
-    hprintln!("model {} ({} parameters, {} MACs), profile {}", model.name(), model.parameters(), macs, config::PROFILE);
+    hprintln!(
+        "model {} ({} parameters, {} MACs), profile {}",
+        model.name(),
+        model.parameters(),
+        macs,
+        config::PROFILE
+    );
     hprintln!("segments {} (host {})", n, config::EXPECTED_SEGMENTS.len());
     hprintln!("map_hash {:#018x} (host {:#018x})", hash, config::EXPECTED_MAP_HASH);
     hprintln!("instr_parse {}", t1 - t0);
     hprintln!("instr_load_frame {}", t2 - t1);
     hprintln!("instr_inference {}", inference);
     hprintln!("instr_decode {}", t4 - t3);
+    for (i, l) in model.layers().enumerate() {
+        let n = per_layer.get(i).copied().unwrap_or(0);
+        hprintln!(
+            "  layer {} {}x{}x{} -> {}x{}x{}: {} instructions, {:.2} per MAC",
+            i,
+            l.in_h,
+            l.in_w,
+            l.in_c,
+            l.out_h,
+            l.out_w,
+            l.out_c,
+            n,
+            n as f32 / l.macs() as f32
+        );
+    }
     let stack = stack_high_water();
     let data = addr_of!(__edata) as usize - addr_of!(__sdata) as usize;
     let bss = addr_of!(__ebss) as usize - addr_of!(__sbss) as usize;
     hprintln!("data_bytes {}", data);
-    hprintln!("bss_bytes {} (arena {}, segments {})", bss, config::ARENA_BYTES, core::mem::size_of_val(segments));
+    hprintln!(
+        "bss_bytes {} (arena {}, segments {})",
+        bss,
+        config::ARENA_BYTES,
+        core::mem::size_of_val(segments)
+    );
     hprintln!("stack_high_water_bytes {}", stack);
     hprintln!("bit_exact={}", if maps_match && segs_match { "yes" } else { "no" });
     hprintln!("instr_per_mac={:.3}", inference as f32 / macs as f32);

@@ -114,6 +114,12 @@ impl<'m, 'a> Engine<'m, 'a> {
 
     /// Run every layer on the loaded frame and return the head maps.
     pub fn run(&mut self) -> HeadMaps<'_> {
+        self.run_observed(|_| {})
+    }
+
+    /// [`Engine::run`], calling `after_layer(i)` when layer `i` is done (for per-layer
+    /// instruction counts on the target).
+    pub fn run_observed(&mut self, mut after_layer: impl FnMut(usize)) -> HeadMaps<'_> {
         let scratch_span = self.plan.scratch();
         let (acts, rest) = self.arena.split_at_mut(self.plan.activation_bytes());
         let pad = scratch_span.offset - self.plan.activation_bytes();
@@ -133,6 +139,7 @@ impl<'m, 'a> Engine<'m, 'a> {
                 bytemuck::cast_slice_mut(output),
                 scratch,
             );
+            after_layer(i);
         }
         self.head_maps()
     }

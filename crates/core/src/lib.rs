@@ -16,6 +16,8 @@
 //! # Optional features
 //! - `std`: run-time selection of the x86 ISA level (SSE4.1/AVX2) for the optimised
 //!   kernels (the same arithmetic, bit-identical results); never enabled for firmware.
+//! - `dsp`: the Cortex-M7 SXTB16/SMLAD inner loop (`kernels/optimized/dsp.rs`) on ARM
+//!   targets; bit-identical to the portable and reference kernels.
 #![no_std]
 #![deny(unsafe_code)]
 #![deny(missing_docs)]

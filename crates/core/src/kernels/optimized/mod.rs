@@ -5,6 +5,8 @@
 
 mod conv2d_1x1_s8;
 mod conv2d_3x3_s8;
+#[cfg(all(feature = "dsp", target_arch = "arm"))]
+mod dsp;
 
 pub use conv2d_1x1_s8::conv2d_1x1_s8;
 pub use conv2d_3x3_s8::conv2d_3x3_s8;
@@ -22,15 +24,38 @@ fn dot(patch: &[i16], w: &[i8]) -> i32 {
 #[inline(always)]
 fn channels_from_patch(layer: &Layer, p: &LayerParams<'_>, patch: &[i16], out: &mut [i8]) {
     let kc = patch.len();
+    #[cfg(all(feature = "dsp", target_arch = "arm"))]
+    if kc % 4 == 0 {
+        if let Ok(words) = bytemuck::try_cast_slice::<i16, u32>(patch) {
+            let blocks = out.len() / 4;
+            for b in 0..blocks {
+                let acc = dsp::dot4(words, &p.weights[b * 4 * kc..(b + 1) * 4 * kc], kc);
+                for (k, a) in acc.into_iter().enumerate() {
+                    let oc = b * 4 + k;
+                    out[oc] = requant_channel(layer, p, oc, p.bias.get(oc).wrapping_add(a));
+                }
+            }
+            for oc in blocks * 4..out.len() {
+                let acc = dsp::dot1(words, &p.weights[oc * kc..(oc + 1) * kc]);
+                out[oc] = requant_channel(layer, p, oc, p.bias.get(oc).wrapping_add(acc));
+            }
+            return;
+        }
+    }
     for (oc, (o, w)) in out.iter_mut().zip(p.weights.chunks_exact(kc)).enumerate() {
         let acc = p.bias.get(oc).wrapping_add(dot(patch, w));
         *o = requant_channel(layer, p, oc, acc);
     }
 }
 
-/// `dst[i] = src[i] − zp` widened to i16.
+/// `dst[i] = src[i] − zp` widened to i16 (on the Cortex-M7 DSP path, in SMLAD order
+/// when the length is a multiple of four; the dot products then read it that way).
 #[inline(always)]
 fn widen_minus_zp(dst: &mut [i16], src: &[i8], zp: i16) {
+    #[cfg(all(feature = "dsp", target_arch = "arm"))]
+    if dst.len() % 4 == 0 {
+        return dsp::widen_minus_zp(dst, src, zp);
+    }
     for (d, &s) in dst.iter_mut().zip(src) {
         *d = s as i16 - zp;
     }
