@@ -25,22 +25,21 @@ fn dot(patch: &[i16], w: &[i8]) -> i32 {
 fn channels_from_patch(layer: &Layer, p: &LayerParams<'_>, patch: &[i16], out: &mut [i8]) {
     let kc = patch.len();
     #[cfg(all(feature = "dsp", target_arch = "arm"))]
-    if kc % 4 == 0 {
-        if let Ok(words) = bytemuck::try_cast_slice::<i16, u32>(patch) {
-            let blocks = out.len() / 4;
-            for b in 0..blocks {
-                let acc = dsp::dot4(words, &p.weights[b * 4 * kc..(b + 1) * 4 * kc], kc);
-                for (k, a) in acc.into_iter().enumerate() {
-                    let oc = b * 4 + k;
-                    out[oc] = requant_channel(layer, p, oc, p.bias.get(oc).wrapping_add(a));
-                }
+    if let (true, Ok(words)) = (kc.is_multiple_of(4), bytemuck::try_cast_slice::<i16, u32>(patch)) {
+        let full = out.len() / 4 * 4;
+        let (head, tail) = out.split_at_mut(full);
+        for (b, (o4, w4)) in head.chunks_exact_mut(4).zip(p.weights.chunks_exact(4 * kc)).enumerate() {
+            for (k, (o, a)) in o4.iter_mut().zip(dsp::dot4(words, w4, kc)).enumerate() {
+                let oc = b * 4 + k;
+                *o = requant_channel(layer, p, oc, p.bias.get(oc).wrapping_add(a));
             }
-            for oc in blocks * 4..out.len() {
-                let acc = dsp::dot1(words, &p.weights[oc * kc..(oc + 1) * kc]);
-                out[oc] = requant_channel(layer, p, oc, p.bias.get(oc).wrapping_add(acc));
-            }
-            return;
         }
+        for (k, o) in tail.iter_mut().enumerate() {
+            let oc = full + k;
+            let acc = dsp::dot1(words, &p.weights[oc * kc..(oc + 1) * kc]);
+            *o = requant_channel(layer, p, oc, p.bias.get(oc).wrapping_add(acc));
+        }
+        return;
     }
     for (oc, (o, w)) in out.iter_mut().zip(p.weights.chunks_exact(kc)).enumerate() {
         let acc = p.bias.get(oc).wrapping_add(dot(patch, w));
@@ -53,7 +52,7 @@ fn channels_from_patch(layer: &Layer, p: &LayerParams<'_>, patch: &[i16], out: &
 #[inline(always)]
 fn widen_minus_zp(dst: &mut [i16], src: &[i8], zp: i16) {
     #[cfg(all(feature = "dsp", target_arch = "arm"))]
-    if dst.len() % 4 == 0 {
+    if dst.len().is_multiple_of(4) {
         return dsp::widen_minus_zp(dst, src, zp);
     }
     for (d, &s) in dst.iter_mut().zip(src) {
