@@ -23,6 +23,8 @@ enum Command {
     Eval(cmd::eval::Args),
     /// Train a model (float, then QAT) and export it to .milsd.
     Train(cmd::train::Args),
+    /// sAP of a training run's float (and fake-quant) model on labelled images.
+    ScoreRun(cmd::score::Args),
     /// Render synthetic scenes with exact labels as an L-CNN dataset.
     Synth(cmd::synth::Args),
     /// Export a training run to .milsd, or a model to a C header.
@@ -41,6 +43,7 @@ fn main() -> ExitCode {
         Command::Detect(a) => cmd::detect::run(a),
         Command::Eval(a) => cmd::eval::run(a),
         Command::Train(a) => cmd::train::run(a),
+        Command::ScoreRun(a) => cmd::score::run(a),
         Command::Synth(a) => cmd::synth::run(a),
         Command::Export(a) => cmd::export::run(a),
         Command::Frame(a) => cmd::frame::run(a),

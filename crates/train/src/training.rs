@@ -287,9 +287,11 @@ pub fn heldout_frames(real: &[data::RealImage], synth_seed: u64, synth: usize) -
     v
 }
 
-/// Export the last checkpoint of a run directory: with its QAT ranges when QAT has
-/// started, else by PTQ calibrated on 32 synthetic scenes of the run's seed.
-pub fn export_checkpoint(dir: &Path, config: &TrainConfig) -> Result<Vec<u8>, TrainError> {
+/// The model of a run's last checkpoint (inference mode) and its QAT ranges, if any.
+pub fn load_checkpoint(
+    dir: &Path,
+    config: &TrainConfig,
+) -> Result<(MilsdNet, Option<FakeQuant>), TrainError> {
     let ck = dir.join("checkpoint");
     let device = burn::tensor::Device::flex();
     let model = config
@@ -299,7 +301,14 @@ pub fn export_checkpoint(dir: &Path, config: &TrainConfig) -> Result<Vec<u8>, Tr
         .map_err(|e| ck_err(&ck, format!("{e:?}")))?;
     let text = std::fs::read_to_string(ck.join("state.json")).map_err(|e| ck_err(&ck, e))?;
     let state: State = serde_json::from_str(&text).map_err(|e| ck_err(&ck, e))?;
-    let fq = match state.quant {
+    Ok((model, state.quant))
+}
+
+/// Export the last checkpoint of a run directory: with its QAT ranges when QAT has
+/// started, else by PTQ calibrated on 32 synthetic scenes of the run's seed.
+pub fn export_checkpoint(dir: &Path, config: &TrainConfig) -> Result<Vec<u8>, TrainError> {
+    let (model, quant) = load_checkpoint(dir, config)?;
+    let fq = match quant {
         Some(fq) => fq,
         None => {
             let frames: Vec<Vec<u8>> =
