@@ -13,9 +13,14 @@ profile=f746
 if [ "${3:-}" = "--profile" ]; then profile=${4:?--profile needs a value}; fi
 command -v qemu-system-arm >/dev/null || { echo "qemu-system-arm not found (apt-get install qemu-system-arm)" >&2; exit 2; }
 
-(cd "$here/.." && cargo build --release -q -p milsd-cli)
+# The host tool prepares the frame exactly as `milsd detect` does (MILSD_BIN: use a built one).
+bin=${MILSD_BIN:-}
+if [ -z "$bin" ]; then
+    (cd "$here/.." && cargo build --release -q -p milsd-cli)
+    bin="$here/../target/release/milsd"
+fi
 mkdir -p "$here/target"
-"$here/../target/release/milsd" frame "$image" --out "$here/target/frame.raw" --force
+"$bin" frame "$image" --out "$here/target/frame.raw" --force
 
 cd "$here"
 MILSD_MODEL="$model" MILSD_FRAME="$here/target/frame.raw" MILSD_PROFILE="$profile" \
