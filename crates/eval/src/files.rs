@@ -62,30 +62,32 @@ fn basename(name: &str) -> &str {
     name.rsplit(['/', '\\']).next().unwrap_or(name)
 }
 
-fn check_finite(path: &Path, image: &str, lines: &[[f64; 4]], scores: &[f64]) -> Result<(), EvalError> {
-    let bad = lines.iter().flatten().chain(scores).any(|v| !v.is_finite());
-    if bad {
-        return Err(EvalError::Entry {
-            path: path.display().to_string(),
-            image: image.to_string(),
-            what: "non-finite coordinate or score".into(),
-        });
-    }
-    Ok(())
+/// The checks every entry passes: finite numbers, a non-zero size, one score per line.
+fn check_entry(
+    path: &Path,
+    image: &str,
+    lines: &[[f64; 4]],
+    scores: Option<&[f64]>,
+    w: u32,
+    h: u32,
+) -> Result<(), EvalError> {
+    let what = if lines.iter().flatten().chain(scores.unwrap_or(&[])).any(|v| !v.is_finite()) {
+        "non-finite coordinate or score".to_string()
+    } else if w == 0 || h == 0 {
+        "zero width or height".to_string()
+    } else if let Some(s) = scores.filter(|s| s.len() != lines.len()) {
+        format!("{} scores for {} lines", s.len(), lines.len())
+    } else {
+        return Ok(());
+    };
+    Err(EvalError::Entry { path: path.display().to_string(), image: image.to_string(), what })
 }
 
 /// Read a ground-truth file.
 pub fn read_gt(path: &Path) -> Result<Vec<GtEntry>, EvalError> {
     let v: Vec<GtEntry> = read(path)?;
     for e in &v {
-        check_finite(path, &e.filename, &e.lines, &[])?;
-        if e.width == 0 || e.height == 0 {
-            return Err(EvalError::Entry {
-                path: path.display().to_string(),
-                image: e.filename.clone(),
-                what: "zero width or height".into(),
-            });
-        }
+        check_entry(path, &e.filename, &e.lines, None, e.width, e.height)?;
     }
     Ok(v)
 }
@@ -94,21 +96,7 @@ pub fn read_gt(path: &Path) -> Result<Vec<GtEntry>, EvalError> {
 pub fn read_pred(path: &Path) -> Result<Vec<PredEntry>, EvalError> {
     let v: Vec<PredEntry> = read(path)?;
     for e in &v {
-        check_finite(path, &e.filename, &e.lines, &e.scores)?;
-        if e.scores.len() != e.lines.len() {
-            return Err(EvalError::Entry {
-                path: path.display().to_string(),
-                image: e.filename.clone(),
-                what: format!("{} scores for {} lines", e.scores.len(), e.lines.len()),
-            });
-        }
-        if e.width == 0 || e.height == 0 {
-            return Err(EvalError::Entry {
-                path: path.display().to_string(),
-                image: e.filename.clone(),
-                what: "zero width or height".into(),
-            });
-        }
+        check_entry(path, &e.filename, &e.lines, Some(&e.scores), e.width, e.height)?;
     }
     Ok(v)
 }
