@@ -4,9 +4,12 @@
 //!
 //! Inputs (environment): `MILSD_MODEL` (default `../models/milsd-w1-v6.milsd`),
 //! `MILSD_FRAME` (a 65,536-byte frame from `milsd frame`; default: a built-in test
-//! pattern), `MILSD_PROFILE` (`f746`, `h7` or `large`; default `f746`).
+//! pattern), `MILSD_PROFILE` (`f746`, `h7`, `large` or `tiny`; default `f746`),
+//! `MILSD_TTA` (`1`: four-view flip TTA through the same arena; default off).
 
-use milsd_core::{DecodeOptions, Engine, Model, Plan, Segment, decode};
+use milsd_core::decode::TtaAccumulator;
+use milsd_core::pipeline::{Maps, decode_maps, infer};
+use milsd_core::{DecodeOptions, Engine, Model, Plan, Segment};
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
@@ -19,7 +22,7 @@ fn fnv1a(bytes: &[u8]) -> u64 {
 
 fn main() {
     let out = PathBuf::from(std::env::var("OUT_DIR").unwrap());
-    for v in ["MILSD_MODEL", "MILSD_FRAME", "MILSD_PROFILE"] {
+    for v in ["MILSD_MODEL", "MILSD_FRAME", "MILSD_PROFILE", "MILSD_TTA"] {
         println!("cargo:rerun-if-env-changed={v}");
     }
     let profile = std::env::var("MILSD_PROFILE").unwrap_or_else(|_| "f746".into());
@@ -44,22 +47,34 @@ fn main() {
     std::fs::copy(&model_path, out.join("model.milsd")).unwrap();
     std::fs::write(out.join("frame.raw"), &frame).unwrap();
 
-    // The host run: same crate, same kernels, same decoder.
+    // The host run: same crate, same kernels, same pipeline, same decoder.
+    let tta = std::env::var("MILSD_TTA").is_ok_and(|v| v == "1");
+    let head = model.head();
+    let tta_len = if tta { TtaAccumulator::len_for(head.out_h, head.out_w, head.out_c) } else { 0 };
     let arena_bytes = Plan::plain(&model).arena_bytes();
     let mut arena = vec![0u32; arena_bytes.div_ceil(4)];
+    let mut tta_buf = vec![0i16; tta_len];
     let mut engine = Engine::new(&model, bytemuck::cast_slice_mut(&mut arena)).unwrap();
-    engine.load_frame(&frame).unwrap_or_else(|e| panic!("frame: {e}"));
-    let maps = engine.run();
-    let hash = fnv1a(bytemuck::cast_slice(maps.data));
+    let maps = infer(&mut engine, &frame, &mut tta_buf).unwrap_or_else(|e| panic!("frame: {e}"));
     let mut segs = vec![Segment::default(); TOP_K];
-    let n = decode(&maps, &DecodeOptions::default(), &mut segs);
+    let n = decode_maps(&maps, &DecodeOptions::default(), &mut [], &mut segs);
+    // The hash covers what was decoded: the int8 maps, or the TTA sums.
+    let hash = match &maps {
+        Maps::Single(m) => fnv1a(bytemuck::cast_slice(m.data)),
+        Maps::Tta(_) => {
+            drop(maps);
+            fnv1a(bytemuck::cast_slice(&tta_buf))
+        }
+    };
 
     let mut rs = String::new();
     writeln!(rs, "/// Arena bytes of the model's plain plan.\npub const ARENA_BYTES: usize = {arena_bytes};")
         .unwrap();
     writeln!(rs, "/// Capacity of the segment buffer.\npub const TOP_K: usize = {TOP_K};").unwrap();
     writeln!(rs, "/// Memory profile.\npub const PROFILE: &str = {profile:?};").unwrap();
-    writeln!(rs, "/// FNV-1a 64 of the host's head maps.\npub const EXPECTED_MAP_HASH: u64 = {hash:#018x};")
+    writeln!(rs, "/// TTA accumulator elements (0: one view).\npub const TTA_LEN: usize = {tta_len};")
+        .unwrap();
+    writeln!(rs, "/// FNV-1a 64 of the host's head maps (or TTA sums).\npub const EXPECTED_MAP_HASH: u64 = {hash:#018x};")
         .unwrap();
     writeln!(rs, "/// The host's segments as f32 bits (x1, y1, x2, y2, score).\npub const EXPECTED_SEGMENTS: [[u32; 5]; {n}] = [").unwrap();
     for s in &segs[..n] {

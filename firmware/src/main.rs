@@ -8,7 +8,8 @@
 use core::ptr::{addr_of, addr_of_mut};
 use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
-use milsd_core::{Arena, DecodeOptions, Engine, Model, Segment, decode};
+use milsd_core::pipeline::{Maps, decode_maps, infer};
+use milsd_core::{Arena, DecodeOptions, Engine, Model, Segment};
 use panic_semihosting as _;
 
 mod config {
@@ -23,6 +24,8 @@ static FRAME: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/frame.raw"));
 
 /// The activation arena, sized at build time from the model's plan.
 static mut ARENA: Arena<{ config::ARENA_BYTES }> = Arena::new();
+/// TTA accumulator (empty without TTA).
+static mut TTA: [i16; config::TTA_LEN] = [0; config::TTA_LEN];
 /// Decoder output.
 static mut SEGMENTS: [Segment; config::TOP_K] =
     [Segment { x1: 0.0, y1: 0.0, x2: 0.0, y2: 0.0, score: 0.0 }; config::TOP_K];
@@ -76,6 +79,13 @@ fn fnv1a(bytes: &[i8]) -> u64 {
         .fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ b as u8 as u64).wrapping_mul(0x0000_0100_0000_01b3))
 }
 
+/// The same hash over the little-endian bytes of i16 values (the TTA sums).
+fn fnv1a_i16(v: &[i16]) -> u64 {
+    v.iter()
+        .flat_map(|x| x.to_le_bytes())
+        .fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3))
+}
+
 #[entry]
 fn main() -> ! {
     paint_stack();
@@ -96,6 +106,7 @@ fn run() -> bool {
     // SAFETY: the only reference to ARENA and SEGMENTS, taken once.
     let arena = unsafe { &mut (*addr_of_mut!(ARENA)).0 };
     let segments = unsafe { &mut *addr_of_mut!(SEGMENTS) };
+    let tta = unsafe { &mut *addr_of_mut!(TTA) };
     let mut engine = match Engine::new(&model, arena) {
         Ok(e) => e,
         Err(e) => {
@@ -104,25 +115,43 @@ fn run() -> bool {
         }
     };
     let t1 = instructions();
-    if let Err(e) = engine.load_frame(FRAME) {
+    let single = config::TTA_LEN == 0;
+    // With TTA, `infer` loads each flipped view itself (counted in inference).
+    if single && let Err(e) = engine.load_frame(FRAME) {
         hprintln!("frame: {}", e);
         return false;
     }
     let t2 = instructions();
     let mut per_layer = [0u64; 16];
     let mut last = t2;
-    let maps = engine.run_observed(|i| {
-        let now = instructions();
-        if let Some(slot) = per_layer.get_mut(i) {
-            *slot = now - last;
+    let maps = if single {
+        // One view: time each layer.
+        Maps::Single(engine.run_observed(|i| {
+            let now = instructions();
+            if let Some(slot) = per_layer.get_mut(i) {
+                *slot = now - last;
+            }
+            last = now;
+        }))
+    } else {
+        match infer(&mut engine, FRAME, tta) {
+            Ok(m) => m,
+            Err(e) => {
+                hprintln!("frame: {}", e);
+                return false;
+            }
         }
-        last = now;
-    });
+    };
     let t3 = instructions();
-    let n = decode(&maps, &DecodeOptions::default(), segments);
+    let n = decode_maps(&maps, &DecodeOptions::default(), &mut [], segments);
     let t4 = instructions();
-
-    let hash = fnv1a(maps.data);
+    let hash = match &maps {
+        Maps::Single(m) => fnv1a(m.data),
+        Maps::Tta(_) => {
+            drop(maps);
+            fnv1a_i16(tta)
+        }
+    };
     let maps_match = hash == config::EXPECTED_MAP_HASH;
     let segs_match = n == config::EXPECTED_SEGMENTS.len()
         && segments[..n].iter().zip(config::EXPECTED_SEGMENTS.iter()).all(|(s, e)| {
@@ -140,6 +169,7 @@ fn run() -> bool {
         );
     }
     let macs = model.macs() as u64;
+    let views = if config::TTA_LEN == 0 { 1 } else { 4 };
     let inference = t3 - t2;
     hprintln!(
         "model {} ({} parameters, {} MACs), profile {}",
@@ -154,7 +184,7 @@ fn run() -> bool {
     hprintln!("instr_load_frame {}", t2 - t1);
     hprintln!("instr_inference {}", inference);
     hprintln!("instr_decode {}", t4 - t3);
-    for (i, l) in model.layers().enumerate() {
+    for (i, l) in model.layers().enumerate().filter(|_| single) {
         let n = per_layer.get(i).copied().unwrap_or(0);
         hprintln!(
             "  layer {} {}x{}x{} -> {}x{}x{}: {} instructions, {:.2} per MAC",
@@ -174,14 +204,15 @@ fn run() -> bool {
     let bss = addr_of!(__ebss) as usize - addr_of!(__sbss) as usize;
     hprintln!("data_bytes {}", data);
     hprintln!(
-        "bss_bytes {} (arena {}, segments {})",
+        "bss_bytes {} (arena {}, segments {}, TTA accumulator {})",
         bss,
         config::ARENA_BYTES,
-        core::mem::size_of_val(segments)
+        core::mem::size_of_val(segments),
+        core::mem::size_of_val(tta)
     );
     hprintln!("stack_high_water_bytes {}", stack);
     hprintln!("bit_exact={}", if maps_match && segs_match { "yes" } else { "no" });
-    hprintln!("instr_per_mac={:.3}", inference as f32 / macs as f32);
+    hprintln!("instr_per_mac={:.3}", inference as f32 / (views * macs) as f32);
     hprintln!("peak_sram_bytes={}", data + bss + stack);
     maps_match && segs_match
 }
