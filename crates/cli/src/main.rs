@@ -15,25 +15,17 @@ struct Cli {
     command: Command,
 }
 
+/// Subcommands; each one's help comes from its `Args` documentation (with examples).
 #[derive(Subcommand)]
 enum Command {
-    /// Detect line segments in images (JSON, L-CNN predictions, SVG or PNG).
     Detect(cmd::detect::Args),
-    /// Score predictions with structural AP (sAP5/10/15).
     Eval(cmd::eval::Args),
-    /// Train a model (float, then QAT) and export it to .milsd.
     Train(cmd::train::Args),
-    /// sAP of a training run's float (and fake-quant) model on labelled images.
     ScoreRun(cmd::score::Args),
-    /// Render synthetic scenes with exact labels as an L-CNN dataset.
     Synth(cmd::synth::Args),
-    /// Export a training run to .milsd, or a model to a C header.
     Export(cmd::export::Args),
-    /// Write the 256x256 frame the engine sees for an image (for firmware tests).
     Frame(cmd::frame::Args),
-    /// Per-layer memory plan and peak SRAM of a model (F746 / H7 budgets).
     Memory(cmd::memory::Args),
-    /// Host timings per stage, beside the Rust LSD.
     Bench(cmd::bench::Args),
 }
 

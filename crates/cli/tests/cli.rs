@@ -183,3 +183,13 @@ fn memory_json_reports_the_plain_peak() {
     assert_eq!(v["plain_peak_bytes"], 262_720 + 6_000);
     assert_eq!(v["fits_f746"], true);
 }
+
+#[test]
+fn every_subcommand_has_help_with_examples() {
+    for sub in ["detect", "eval", "train", "score-run", "synth", "export", "frame", "memory", "bench"] {
+        let out = milsd().args([sub, "--help"]).output().unwrap();
+        assert!(out.status.success(), "{sub}");
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(text.contains("Example"), "{sub} --help has no examples:\n{text}");
+    }
+}
