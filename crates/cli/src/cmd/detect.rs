@@ -259,7 +259,7 @@ pub fn run(a: Args) -> Result<()> {
                     })
                     .collect()
             }
-            (_, out) => vec![out.clone(); 1].into_iter().cycle().take(images.len()).collect(),
+            (_, out) => vec![out.clone(); images.len()],
         };
     let mut seen = std::collections::HashSet::new();
     for p in outputs.iter().flatten() {
@@ -340,8 +340,15 @@ pub fn run(a: Args) -> Result<()> {
                 width: w,
                 height: h,
             }),
-            Format::Png => draw_png(&img, &segments, out.as_deref().unwrap_or(Path::new("out.png")))?,
-            Format::Svg => write_svg(path, w, h, &segments, out.as_deref().unwrap_or(Path::new("out.svg")))?,
+            Format::Png | Format::Svg => {
+                // Every svg/png input was given an output path above.
+                let out = out.as_deref().context("no output path for a drawn image")?;
+                if a.format == Format::Png {
+                    draw_png(&img, &segments, out)?
+                } else {
+                    write_svg(path, w, h, &segments, out)?
+                }
+            }
         }
         bar.inc(1);
     }
