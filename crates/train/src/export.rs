@@ -34,33 +34,28 @@ fn ohwi(w: Tensor<4>) -> Vec<f32> {
 /// reference run).
 pub fn to_float_network(model: &MilsdNet, cfg: &NetConfig) -> FloatNetwork {
     let topo = milsd_topology(cfg.width, cfg.repr.repr());
-    let mut layers = Vec::with_capacity(topo.len());
-    for (l, &(kind, stride, relu, upsample, in_c, out_c)) in model.layers.iter().zip(&topo) {
+    // (weights, bias) of every convolution in order: the BN-folded body, then the head.
+    let body = model.layers.iter().map(|l| {
         let (w, b) = fold_bn(l);
-        layers.push(FloatLayer {
+        (ohwi(w), to_vec(b))
+    });
+    let head_out = model.head.weight.val().dims()[0];
+    let head_bias = model.head.bias.as_ref().map(|b| to_vec(b.val())).unwrap_or_else(|| vec![0.0; head_out]);
+    let head = std::iter::once((ohwi(model.head.weight.val()), head_bias));
+    let layers = body
+        .chain(head)
+        .zip(&topo)
+        .map(|((weights, bias), &(kind, stride, relu, upsample, in_c, out_c))| FloatLayer {
             kind,
             stride,
             relu,
             upsample,
             in_c,
             out_c,
-            weights: ohwi(w),
-            bias: to_vec(b),
-        });
-    }
-    if let Some(&(kind, stride, relu, upsample, in_c, out_c)) = topo.last() {
-        let bias = model.head.bias.as_ref().map(|b| to_vec(b.val())).unwrap_or_else(|| vec![0.0; out_c]);
-        layers.push(FloatLayer {
-            kind,
-            stride,
-            relu,
-            upsample,
-            in_c,
-            out_c,
-            weights: ohwi(model.head.weight.val()),
+            weights,
             bias,
-        });
-    }
+        })
+        .collect();
     FloatNetwork { input: (256, 256), width: cfg.width as u8, representation: cfg.repr.repr(), layers }
 }
 
