@@ -1,10 +1,9 @@
 //! The whole on-device pipeline for one frame: int8 inference, optional four-view TTA
 //! through the same arena, and decoding into a caller-sized segment buffer.
 
-use crate::decode::{DecodeOptions, MapSource, Segment, TtaAccumulator, View, decode, decode_heatmap};
+use crate::decode::{DecodeOptions, Segment, TtaAccumulator, View, decode_any};
 use crate::engine::{Engine, HeadMaps};
 use crate::error::EngineError;
-use crate::format::Representation;
 
 /// Head maps of one frame: a single view, or the TTA average of four.
 pub enum Maps<'a> {
@@ -39,19 +38,6 @@ pub fn infer<'a>(
         acc.add(view, &engine.run());
     }
     Ok(Maps::Tta(acc))
-}
-
-fn decode_any<M: MapSource>(
-    maps: &M,
-    opts: &DecodeOptions,
-    linker: &mut [u16],
-    out: &mut [Segment],
-) -> usize {
-    if maps.representation() == Representation::Heatmap {
-        decode_heatmap(maps, opts, linker, out)
-    } else {
-        decode(maps, opts, out)
-    }
 }
 
 /// Decode maps of any representation; `linker` is the v1 scratch (`2 · cells`

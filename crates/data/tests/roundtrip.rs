@@ -2,7 +2,7 @@
 //! ceiling of the representation itself on the 128 grid (no network involved).
 //! The maps pass through int8 (one scale per map, as the engine's head) before decoding.
 
-use milsd_core::decode::{DecodeOptions, decode, decode_heatmap};
+use milsd_core::decode::{DecodeOptions, decode_any};
 use milsd_core::{HeadMaps, Representation, Segment};
 use milsd_data::Line;
 use milsd_data::synth::scene;
@@ -49,12 +49,8 @@ fn round_trip(repr: Representation, scenes: &[Vec<Line>]) -> f64 {
                 representation: repr,
             };
             let mut out = vec![Segment::default(); 1000];
-            let n = if repr == Representation::Heatmap {
-                let mut scratch = vec![0u16; 2 * 128 * 128];
-                decode_heatmap(&maps, &opts, &mut scratch, &mut out)
-            } else {
-                decode(&maps, &opts, &mut out)
-            };
+            let mut linker = vec![0u16; 2 * 128 * 128];
+            let n = decode_any(&maps, &opts, &mut linker, &mut out);
             ImageEval {
                 gt: gt.iter().map(|l| l.map(|v| v as f64)).collect(),
                 pred: out[..n].iter().map(|s| [s.x1, s.y1, s.x2, s.y2].map(|v| v as f64)).collect(),

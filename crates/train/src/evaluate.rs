@@ -4,7 +4,7 @@ use crate::data::Frame;
 use crate::model::MilsdNet;
 use crate::quant::{FakeQuant, QuantScheme};
 use burn::tensor::{Device, Tensor, TensorData};
-use milsd_core::decode::{decode, decode_heatmap};
+use milsd_core::decode::decode_any;
 use milsd_core::{DecodeOptions, Representation, Segment};
 pub use milsd_data::targets::FloatMaps;
 use milsd_eval::{ImageEval, Summary, summary};
@@ -12,12 +12,9 @@ use milsd_eval::{ImageEval, Summary, summary};
 /// Decode one image's maps (any representation) into segments on the grid.
 pub fn decode_maps(maps: &FloatMaps<'_>, opts: &DecodeOptions) -> Vec<Segment> {
     let mut out = vec![Segment::default(); opts.top_k];
-    let n = if maps.repr == Representation::Heatmap {
-        let mut scratch = vec![0u16; 2 * maps.size * maps.size];
-        decode_heatmap(maps, opts, &mut scratch, &mut out)
-    } else {
-        decode(maps, opts, &mut out)
-    };
+    let mut linker =
+        if maps.repr == Representation::Heatmap { vec![0u16; 2 * maps.size * maps.size] } else { vec![] };
+    let n = decode_any(maps, opts, &mut linker, &mut out);
     out.truncate(n);
     out
 }

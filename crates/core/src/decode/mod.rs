@@ -132,5 +132,21 @@ pub fn decode<M: MapSource>(maps: &M, opts: &DecodeOptions, out: &mut [Segment])
     }
 }
 
+/// Decode maps of any representation: [`decode`] for v6/v2, [`decode_heatmap`] for v1
+/// (`linker`: its scratch, `2 · cells` elements; may be empty for v2/v6). Returns the
+/// count written to `out`, best first.
+pub fn decode_any<M: MapSource>(
+    maps: &M,
+    opts: &DecodeOptions,
+    linker: &mut [u16],
+    out: &mut [Segment],
+) -> usize {
+    if maps.representation() == Representation::Heatmap {
+        decode_heatmap(maps, opts, linker, out)
+    } else {
+        decode(maps, opts, out)
+    }
+}
+
 #[cfg(test)]
 mod tests;
