@@ -102,12 +102,8 @@ impl<'m, 'a> Engine<'m, 'a> {
         }
         let (h, w) = self.model.input_size();
         let dst = &mut self.arena[span.offset..span.end()];
-        for y in 0..h {
-            for x in 0..w {
-                let (sy, sx) = view.source(y, x, h, w);
-                // p − 128 as an int8 bit pattern is p with its top bit flipped.
-                dst[y * w + x] = pixels[sy * w + sx] ^ 0x80;
-            }
+        for (y, row) in dst.chunks_exact_mut(w).enumerate() {
+            load_row(pixels, (h, w), view, y, row);
         }
         Ok(())
     }
@@ -148,11 +144,7 @@ impl<'m, 'a> Engine<'m, 'a> {
     pub fn head_maps(&self) -> HeadMaps<'_> {
         let span = self.plan.buffer(self.plan.buffer_count() - 1);
         let head = self.model.head();
-        let p = self.model.params(head);
-        let mut quant = [(0.0, 0); 8];
-        for (c, q) in quant.iter_mut().enumerate().take(head.out_c) {
-            *q = (p.out_scale(c), p.out_zp(c));
-        }
+        let quant = head_quant(self.model);
         HeadMaps {
             data: bytemuck::cast_slice(&self.arena[span.offset..span.end()]),
             height: head.out_h,
@@ -161,6 +153,26 @@ impl<'m, 'a> Engine<'m, 'a> {
             quant,
             representation: self.model.representation(),
         }
+    }
+}
+
+/// Per-map `(scale, zero point)` of the head's output.
+pub(crate) fn head_quant(model: &Model<'_>) -> [(f32, i32); 8] {
+    let head = model.head();
+    let p = model.params(head);
+    let mut quant = [(0.0, 0); 8];
+    for (c, q) in quant.iter_mut().enumerate().take(head.out_c) {
+        *q = (p.out_scale(c), p.out_zp(c));
+    }
+    quant
+}
+
+/// Row `y` of `view` of an `h × w` frame as int8 input: pixel `p` becomes `p − 128`.
+pub(crate) fn load_row(pixels: &[u8], (h, w): (usize, usize), view: View, y: usize, dst: &mut [u8]) {
+    for (x, d) in dst.iter_mut().enumerate().take(w) {
+        let (sy, sx) = view.source(y, x, h, w);
+        // p − 128 as an int8 bit pattern is p with its top bit flipped.
+        *d = pixels.get(sy * w + sx).map_or(0, |p| p ^ 0x80);
     }
 }
 

@@ -33,6 +33,7 @@ pub mod kernels;
 pub mod pipeline;
 pub mod plan;
 pub mod quant;
+pub mod stream;
 
 pub use decode::{DecodeOptions, Segment, decode};
 pub use engine::{Arena, Engine, HeadMaps};

@@ -12,10 +12,12 @@ mod fclip;
 mod heatmap;
 mod nms;
 mod peaks;
+mod rows;
 mod tta;
 
 pub use heatmap::decode_heatmap;
 pub use nms::suppress_duplicates;
+pub use rows::RowDecoder;
 pub use tta::{TtaAccumulator, View};
 
 use crate::engine::HeadMaps;
@@ -120,12 +122,21 @@ pub fn decode<M: MapSource>(maps: &M, opts: &DecodeOptions, out: &mut [Segment])
     let out = &mut out[..cap];
     let n = peaks::top_peaks(maps, opts.threshold, out);
     for seg in out[..n].iter_mut() {
-        let peak = peaks::Peak::unpack(seg);
-        *seg = match repr {
-            Representation::FClip => fclip::segment(maps, peak, opts.subpixel),
-            _ => displacement::segment(maps, peak),
-        };
+        *seg = peak_segment(maps, peaks::Peak::unpack(seg), opts);
     }
+    finish(out, n, opts)
+}
+
+/// The segment of one center peak (v6 or v2 geometry at the peak cell).
+fn peak_segment<M: MapSource>(maps: &M, peak: peaks::Peak, opts: &DecodeOptions) -> Segment {
+    match maps.representation() {
+        Representation::FClip => fclip::segment(maps, peak, opts.subpixel),
+        _ => displacement::segment(maps, peak),
+    }
+}
+
+/// The optional segment NMS over the `n` best segments; returns the count kept.
+fn finish(out: &mut [Segment], n: usize, opts: &DecodeOptions) -> usize {
     match opts.segment_nms {
         Some(d2) => suppress_duplicates(&mut out[..n], d2),
         None => n,

@@ -25,7 +25,7 @@ impl Peak {
 /// Smallest stored value whose probability reaches `threshold` on map 0.
 /// Evaluated with the same float expression as the scores, so the integer compare
 /// agrees exactly with `sigmoid(real) >= threshold`.
-fn min_value<M: MapSource>(maps: &M, threshold: f32, lo: i32, hi: i32) -> i32 {
+pub(crate) fn min_value<M: MapSource>(maps: &M, threshold: f32, lo: i32, hi: i32) -> i32 {
     let (s, zp) = maps.quant(0);
     // Binary search: probability is monotone in the stored value.
     let (mut a, mut b) = (lo, hi + 1);
@@ -74,22 +74,38 @@ pub(crate) fn top_peaks<M: MapSource>(maps: &M, threshold: f32, out: &mut [Segme
             if v < vmin || !is_peak(maps, y, x, v) {
                 continue;
             }
-            let peak = Peak { y, x, value: v }.pack();
-            if n == out.len() {
-                // Full: only a strictly better value displaces the last one.
-                if v as f32 <= out[n - 1].score {
-                    continue;
-                }
-                n -= 1;
-            }
-            // Insert after every entry with value ≥ v (keeps raster order among ties).
-            let at = out[..n].partition_point(|s| s.score >= v as f32);
-            out.copy_within(at..n, at + 1);
-            out[at] = peak;
-            n += 1;
+            let Some(at) = rank_slot(n, out.len(), v, |i| out[i].score as i32) else {
+                continue;
+            };
+            n = insert_at(out, n, at, Peak { y, x, value: v }.pack());
         }
     }
     n
+}
+
+/// Where an entry of value `v` goes in a best-first list of `n` entries with room for
+/// `cap` (`value_at(i)`: entry `i`'s value): after every entry ≥ `v`, so equal values
+/// keep their arrival (raster) order. `None` when the list is full and `v` does not beat
+/// its last entry.
+pub(crate) fn rank_slot(n: usize, cap: usize, v: i32, value_at: impl Fn(usize) -> i32) -> Option<usize> {
+    if cap == 0 || (n >= cap && v <= value_at(cap - 1)) {
+        return None;
+    }
+    let (mut lo, mut hi) = (0, n.min(cap));
+    while lo < hi {
+        let mid = lo + (hi - lo) / 2;
+        if value_at(mid) >= v { lo = mid + 1 } else { hi = mid }
+    }
+    Some(lo)
+}
+
+/// Insert `item` at `at` (from [`rank_slot`]) into the first `n` entries of `list`,
+/// dropping the last one when the list is full; returns the new count.
+pub(crate) fn insert_at<T: Copy>(list: &mut [T], n: usize, at: usize, item: T) -> usize {
+    let keep = n.min(list.len() - 1);
+    list.copy_within(at..keep, at + 1);
+    list[at] = item;
+    keep + 1
 }
 
 /// Parabolic sub-pixel offset from three samples: `0.5·(c₊−c₋)/(2c−c₊−c₋)`,

@@ -63,18 +63,20 @@ impl<'a> TtaAccumulator<'a> {
     /// An empty accumulator over `buf` for maps shaped like `like`; `None` if `buf`
     /// is too small.
     pub fn new(buf: &'a mut [i16], like: &HeadMaps<'_>) -> Option<Self> {
-        let need = Self::len_for(like.height, like.width, like.maps);
-        let sums = buf.get_mut(..need)?;
+        Self::with_shape(buf, (like.height, like.width, like.maps), like.quant, like.representation)
+    }
+
+    /// An empty accumulator over `buf` for maps of `(height, width, maps)` with per-map
+    /// `(scale, zero point)` `quant`; `None` if `buf` is too small.
+    pub fn with_shape(
+        buf: &'a mut [i16],
+        (height, width, maps): (usize, usize, usize),
+        quant: [(f32, i32); 8],
+        representation: Representation,
+    ) -> Option<Self> {
+        let sums = buf.get_mut(..Self::len_for(height, width, maps))?;
         sums.fill(0);
-        Some(TtaAccumulator {
-            sums,
-            height: like.height,
-            width: like.width,
-            maps: like.maps,
-            quant: like.quant,
-            representation: like.representation,
-            views: 0,
-        })
+        Some(TtaAccumulator { sums, height, width, maps, quant, representation, views: 0 })
     }
 
     /// Add the maps computed on `view` of the frame. Maps of another shape or
@@ -86,21 +88,38 @@ impl<'a> TtaAccumulator<'a> {
         {
             return false;
         }
+        let row = self.width * self.maps;
+        for (y, data) in maps.data.chunks_exact(row).take(self.height).enumerate() {
+            self.add_row(view, y, data);
+        }
+        self.end_view();
+        true
+    }
+
+    /// Add row `y` of the maps computed on `view` (`width · maps` int8 values), as the
+    /// streamed engine produces them. Call [`TtaAccumulator::end_view`] after the last.
+    pub fn add_row(&mut self, view: View, y: usize, data: &[i8]) {
         let (h, w, c) = (self.height, self.width, self.maps);
+        if y >= h || data.len() < w * c {
+            return;
+        }
         let (repr, quant) = (self.representation, self.quant);
-        for y in 0..h {
-            for x in 0..w {
-                let (sy, sx) = view.source(y, x, h, w);
-                let dst = &mut self.sums[(y * w + x) * c..][..c];
-                for (m, d) in dst.iter_mut().enumerate() {
-                    let src_m = source_map(repr, view, m);
-                    let v = maps.q(sy, sx, src_m) as i16 - quant[src_m].1 as i16;
-                    *d += if negates(repr, view, m) { -v } else { v };
-                }
+        // Flips are involutions: view row `y` lands in row `source(y)` of the original.
+        let (dy, _) = view.source(y, 0, h, w);
+        for x in 0..w {
+            let (_, sx) = view.source(dy, x, h, w);
+            let dst = &mut self.sums[(dy * w + x) * c..][..c];
+            for (m, d) in dst.iter_mut().enumerate() {
+                let src_m = source_map(repr, view, m);
+                let v = data[sx * c + src_m] as i16 - quant[src_m].1 as i16;
+                *d += if negates(repr, view, m) { -v } else { v };
             }
         }
-        self.views += 1;
-        true
+    }
+
+    /// Count one more view as added (at most four).
+    pub fn end_view(&mut self) {
+        self.views = (self.views + 1).min(4);
     }
 
     /// Views added so far.

@@ -51,6 +51,22 @@ pub fn run_layer(
     }
 }
 
+/// The stored input rows that kernel rows `ky = 0, 1, 2` of output row `oy` read
+/// (`None`: the zero padding). Row `oy` covers virtual rows `oy · stride − 1 + ky`; with
+/// the fused upsample, virtual row `v` is stored row `v / 2`. A 1x1 layer reads row `oy`
+/// as its middle entry.
+pub fn source_rows(layer: &Layer, oy: usize) -> [Option<usize>; 3] {
+    if layer.kind == LayerKind::Conv1x1 {
+        return [None, Some(oy).filter(|&r| r < layer.in_h), None];
+    }
+    let shift = layer.upsample as usize;
+    let vh = layer.in_h << shift;
+    core::array::from_fn(|ky| {
+        let v = (oy * layer.stride + ky).wrapping_sub(1);
+        (v < vh).then_some(v >> shift)
+    })
+}
+
 /// Requantize the accumulator of output channel `c` (bias already added).
 #[inline(always)]
 pub(crate) fn requant_channel(layer: &Layer, p: &LayerParams<'_>, c: usize, acc: i32) -> i8 {

@@ -1,8 +1,28 @@
 use super::{channels_from_patch, widen_minus_zp};
 use crate::format::{Layer, LayerParams};
+use crate::kernels::source_rows;
 
 /// Optimised 3x3 convolution, pad 1, stride 1/2, fused ReLU and fused nearest x2
-/// upsampling of the input. `scratch` holds at least `9 · in_c` elements.
+/// upsampling of the input, over whole tensors. `scratch` holds at least `9 · in_c`
+/// elements. Computed row by row with [`conv2d_3x3_s8_row`], the kernel the streamed
+/// engine runs, so both executions share one arithmetic.
+pub fn conv2d_3x3_s8(
+    layer: &Layer,
+    p: &LayerParams<'_>,
+    input: &[i8],
+    output: &mut [i8],
+    scratch: &mut [i16],
+) {
+    let (in_row, out_row) = (layer.in_w * layer.in_c, layer.out_w * layer.out_c);
+    for (oy, out) in output.chunks_exact_mut(out_row).take(layer.out_h).enumerate() {
+        let rows = source_rows(layer, oy).map(|r| r.and_then(|r| input.get(r * in_row..(r + 1) * in_row)));
+        conv2d_3x3_s8_row(layer, p, rows, out, scratch);
+    }
+}
+
+/// One output row of the 3x3 convolution. `rows[ky]` is the stored input row that
+/// kernel row `ky` reads (see [`source_rows`]), `None` in the padding; `out` is
+/// `out_w · out_c` bytes.
 // Same code compiled per ISA level; the dispatcher the macro generates is the only
 // `unsafe` here (calling a `target_feature` function after detecting the feature).
 #[cfg_attr(feature = "std", allow(unsafe_code))]
@@ -14,11 +34,11 @@ use crate::format::{Layer, LayerParams};
         "x86_64+sse4.1"
     ))
 )]
-pub fn conv2d_3x3_s8<'a>(
+pub fn conv2d_3x3_s8_row<'a>(
     layer: &Layer,
     p: &LayerParams<'a>,
-    input: &[i8],
-    output: &mut [i8],
+    rows: [Option<&[i8]>; 3],
+    out: &mut [i8],
     scratch: &mut [i16],
 ) {
     let c = layer.in_c;
@@ -27,26 +47,22 @@ pub fn conv2d_3x3_s8<'a>(
         return;
     };
     let shift = layer.upsample as usize;
-    let (vh, vw) = (layer.in_h << shift, layer.in_w << shift);
+    let vw = layer.in_w << shift;
     let zp = layer.in_zp as i16;
-    for oy in 0..layer.out_h {
-        for ox in 0..layer.out_w {
-            for ky in 0..3 {
-                let iy = (oy * layer.stride + ky).wrapping_sub(1);
-                for kx in 0..3 {
-                    let ix = (ox * layer.stride + kx).wrapping_sub(1);
-                    let dst = &mut patch[(ky * 3 + kx) * c..][..c];
-                    // wrapping_sub turns −1 into usize::MAX, so one compare covers both edges.
-                    if iy >= vh || ix >= vw {
-                        dst.fill(0);
-                    } else {
-                        let src = ((iy >> shift) * layer.in_w + (ix >> shift)) * c;
-                        widen_minus_zp(dst, &input[src..src + c], zp);
-                    }
+    for (ox, o) in out.chunks_exact_mut(layer.out_c).take(layer.out_w).enumerate() {
+        for (ky, row) in rows.iter().enumerate() {
+            for kx in 0..3 {
+                let ix = (ox * layer.stride + kx).wrapping_sub(1);
+                let dst = &mut patch[(ky * 3 + kx) * c..][..c];
+                // wrapping_sub turns −1 into usize::MAX, so one compare covers both edges.
+                let at = (ix >> shift) * c;
+                let src = row.filter(|_| ix < vw).and_then(|r| r.get(at..at + c));
+                match src {
+                    Some(src) => widen_minus_zp(dst, src, zp),
+                    None => dst.fill(0),
                 }
             }
-            let o = (oy * layer.out_w + ox) * layer.out_c;
-            channels_from_patch(layer, p, patch, &mut output[o..o + layer.out_c]);
         }
+        channels_from_patch(layer, p, patch, o);
     }
 }

@@ -9,7 +9,7 @@ mod conv2d_3x3_s8;
 mod dsp;
 
 pub use conv2d_1x1_s8::conv2d_1x1_s8;
-pub use conv2d_3x3_s8::conv2d_3x3_s8;
+pub use conv2d_3x3_s8::{conv2d_3x3_s8, conv2d_3x3_s8_row};
 
 use crate::format::{Layer, LayerParams};
 use crate::kernels::requant_channel;

@@ -1,0 +1,306 @@
+//! Row-band (streamed) execution: every layer, the stride-2 layers and the head
+//! included, is computed a band of rows at a time into rolling row buffers, and the
+//! decoder consumes the head's rows as they come, so no whole intermediate tensor is
+//! ever alive. The frame stays in the caller's buffer (read a row at a time, flipped
+//! on the fly for TTA). It runs the same row kernels as the plain engine, so the
+//! segments are bit-identical to a plain run.
+
+mod plan;
+mod schedule;
+
+pub use plan::{StreamConfig, StreamPlan};
+
+use crate::decode::{DecodeOptions, MapSource, RowDecoder, Segment, TtaAccumulator, View, decode_any};
+use crate::engine::{head_quant, load_row};
+use crate::error::EngineError;
+use crate::format::{LayerKind, MAX_LAYERS, Model, Representation};
+use crate::kernels::{optimized, source_rows};
+use crate::plan::Span;
+use plan::{Sink, decoded_rows};
+use schedule::Schedule;
+
+/// A stage of a streamed run, reported to the observer after each piece of work.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stage {
+    /// A band of rows of layer `i` was computed.
+    Layer(usize),
+    /// The head rows of a step were decoded (or accumulated, under TTA).
+    Decode,
+}
+
+/// Head rows in a ring: a [`MapSource`] valid for the rows the ring still holds.
+struct RingMaps<'r> {
+    data: &'r [i8],
+    ring_rows: usize,
+    height: usize,
+    width: usize,
+    maps: usize,
+    quant: [(f32, i32); 8],
+    representation: Representation,
+}
+
+impl MapSource for RingMaps<'_> {
+    fn height(&self) -> usize {
+        self.height
+    }
+    fn width(&self) -> usize {
+        self.width
+    }
+    fn maps(&self) -> usize {
+        self.maps
+    }
+    fn representation(&self) -> Representation {
+        self.representation
+    }
+    #[inline(always)]
+    fn value(&self, y: usize, x: usize, m: usize) -> i32 {
+        let i = ((y % self.ring_rows.max(1)) * self.width + x) * self.maps + m;
+        self.data.get(i).copied().unwrap_or(i8::MIN) as i32
+    }
+    fn quant(&self, m: usize) -> (f32, i32) {
+        self.quant.get(m).copied().unwrap_or((1.0, 0))
+    }
+}
+
+/// The arena cut into the plan's spans.
+struct Parts<'x> {
+    rings: [&'x mut [u8]; MAX_LAYERS + 1],
+    ranks: &'x mut [i32],
+    tta: &'x mut [i16],
+    scratch: &'x mut [i16],
+}
+
+/// Cut `span` (at or after `*at`) off the front of `rest`.
+fn split_off<'x>(rest: &mut &'x mut [u8], at: &mut usize, span: Span) -> &'x mut [u8] {
+    let buf = core::mem::take(rest);
+    let (_, buf) = buf.split_at_mut((span.offset - *at).min(buf.len()));
+    let (piece, tail) = buf.split_at_mut(span.len.min(buf.len()));
+    *rest = tail;
+    *at = span.end();
+    piece
+}
+
+/// Runs one model streamed in one arena.
+pub struct StreamEngine<'m, 'a> {
+    model: &'m Model<'m>,
+    arena: &'a mut [u8],
+    plan: StreamPlan,
+}
+
+impl<'m, 'a> StreamEngine<'m, 'a> {
+    /// Set up a streamed run. Refuses an arena smaller than the plan (saying how many
+    /// bytes are needed) or not 4-byte aligned.
+    pub fn new(model: &'m Model<'m>, arena: &'a mut [u8], config: StreamConfig) -> Result<Self, EngineError> {
+        let plan = StreamPlan::new(model, config);
+        let need = plan.arena_bytes();
+        if arena.len() < need {
+            return Err(EngineError::ArenaTooSmall { need, have: arena.len() });
+        }
+        if !(arena.as_ptr() as usize).is_multiple_of(4) {
+            return Err(EngineError::ArenaMisaligned);
+        }
+        Ok(StreamEngine { model, arena, plan })
+    }
+
+    /// The plan in use.
+    pub fn plan(&self) -> &StreamPlan {
+        &self.plan
+    }
+
+    /// Detect segments in a grayscale frame of `input_h · input_w` pixels; returns the
+    /// count written to `out`, best first. `linker` is the v1 decoder's scratch
+    /// (`2 · cells` elements; may be empty for v6/v2).
+    pub fn detect(
+        &mut self,
+        pixels: &[u8],
+        opts: &DecodeOptions,
+        linker: &mut [u16],
+        out: &mut [Segment],
+    ) -> Result<usize, EngineError> {
+        self.detect_observed(pixels, opts, linker, out, |_| {})
+    }
+
+    /// [`StreamEngine::detect`], calling `observe` after each piece of work (for
+    /// per-stage instruction counts on the target).
+    pub fn detect_observed(
+        &mut self,
+        pixels: &[u8],
+        opts: &DecodeOptions,
+        linker: &mut [u16],
+        out: &mut [Segment],
+        mut observe: impl FnMut(Stage),
+    ) -> Result<usize, EngineError> {
+        let (h, w) = self.model.input_size();
+        if pixels.len() != h * w {
+            return Err(EngineError::InputSize { expected: h * w, found: pixels.len() });
+        }
+        let (model, plan) = (self.model, &self.plan);
+        let mut parts = carve(self.arena, plan);
+        let head = model.head();
+        let quant = head_quant(model);
+        let probe = RingMaps {
+            data: &[],
+            ring_rows: 1,
+            height: head.out_h,
+            width: head.out_w,
+            maps: head.out_c,
+            quant,
+            representation: model.representation(),
+        };
+        match plan.sink {
+            Sink::Rows => {
+                let mut decoder = RowDecoder::new(&probe, opts, out, parts.ranks);
+                run_view(
+                    model,
+                    plan,
+                    &mut parts.rings,
+                    parts.scratch,
+                    pixels,
+                    View::Original,
+                    &mut |maps, rows| decoder.rows(maps, decoded_rows(rows, maps.height)),
+                    &mut observe,
+                );
+                Ok(decoder.finish())
+            }
+            Sink::Whole => {
+                let mut rows = 0;
+                run_view(
+                    model,
+                    plan,
+                    &mut parts.rings,
+                    parts.scratch,
+                    pixels,
+                    View::Original,
+                    &mut |_, r| rows = r,
+                    &mut observe,
+                );
+                let maps = RingMaps {
+                    data: bytemuck::cast_slice(&*parts.rings[head_ring(plan)]),
+                    ring_rows: rows.max(1),
+                    ..probe
+                };
+                Ok(decode_any(&maps, opts, linker, out))
+            }
+            Sink::Tta => {
+                let shape = (head.out_h, head.out_w, head.out_c);
+                let Some(mut acc) =
+                    TtaAccumulator::with_shape(parts.tta, shape, quant, model.representation())
+                else {
+                    return Ok(0);
+                };
+                for view in View::ALL {
+                    let mut done = 0;
+                    run_view(
+                        model,
+                        plan,
+                        &mut parts.rings,
+                        parts.scratch,
+                        pixels,
+                        view,
+                        &mut |maps, rows| {
+                            for y in done..rows {
+                                let at = (y % maps.ring_rows) * maps.width * maps.maps;
+                                if let Some(row) = maps.data.get(at..at + maps.width * maps.maps) {
+                                    acc.add_row(view, y, row);
+                                }
+                            }
+                            done = rows;
+                        },
+                        &mut observe,
+                    );
+                    acc.end_view();
+                }
+                Ok(decode_any(&acc, opts, linker, out))
+            }
+        }
+    }
+}
+
+/// Index of the head's ring.
+fn head_ring(plan: &StreamPlan) -> usize {
+    plan.ring_count() - 1
+}
+
+fn carve<'x>(arena: &'x mut [u8], plan: &StreamPlan) -> Parts<'x> {
+    let (mut rest, mut at) = (arena, 0);
+    let mut rings: [&mut [u8]; MAX_LAYERS + 1] = Default::default();
+    for (i, ring) in rings.iter_mut().enumerate().take(plan.ring_count()) {
+        *ring = split_off(&mut rest, &mut at, plan.ring(i));
+    }
+    let ranks = split_off(&mut rest, &mut at, plan.ranks());
+    let tta = split_off(&mut rest, &mut at, plan.tta());
+    let scratch = split_off(&mut rest, &mut at, plan.scratch());
+    Parts {
+        rings,
+        ranks: bytemuck::try_cast_slice_mut(ranks).unwrap_or(&mut []),
+        tta: bytemuck::try_cast_slice_mut(tta).unwrap_or(&mut []),
+        scratch: bytemuck::try_cast_slice_mut(scratch).unwrap_or(&mut []),
+    }
+}
+
+/// Row `r` of a ring of `rows` rows of `len` bytes.
+fn slot(ring: &[u8], rows: usize, len: usize, r: usize) -> Option<&[u8]> {
+    let at = (r % rows.max(1)) * len;
+    ring.get(at..at + len)
+}
+
+/// One view of the frame through the network, step by step; after each step
+/// `on_head(maps, rows)` sees the head rows `..rows` that the ring still holds.
+#[allow(clippy::too_many_arguments)]
+fn run_view(
+    model: &Model<'_>,
+    plan: &StreamPlan,
+    rings: &mut [&mut [u8]; MAX_LAYERS + 1],
+    scratch: &mut [i16],
+    pixels: &[u8],
+    view: View,
+    on_head: &mut dyn FnMut(&RingMaps<'_>, usize),
+    observe: &mut dyn FnMut(Stage),
+) {
+    let (h, w) = model.input_size();
+    let n = model.layer_count();
+    let head = model.head();
+    let quant = head_quant(model);
+    for work in Schedule::new(model, plan.config().band_rows) {
+        for y in work.frame.0..work.frame.1 {
+            let at = (y % plan.ring_rows(0).max(1)) * w;
+            if let Some(dst) = rings[0].get_mut(at..at + w) {
+                load_row(pixels, (h, w), view, y, dst);
+            }
+        }
+        let i = work.layer;
+        let Some(layer) = model.layer(i) else { return };
+        let (lo, hi) = rings.split_at_mut(i + 1);
+        let (input, output) = (&*lo[i], &mut *hi[0]);
+        let params = model.params(layer);
+        let (in_len, out_len) = (layer.in_w * layer.in_c, layer.out_w * layer.out_c);
+        let (in_rows, out_rows) = (plan.ring_rows(i), plan.ring_rows(i + 1).max(1));
+        for r in work.rows.0..work.rows.1 {
+            let srcs = source_rows(layer, r)
+                .map(|s| s.and_then(|s| slot(input, in_rows, in_len, s)).map(bytemuck::cast_slice));
+            let at = (r % out_rows) * out_len;
+            let Some(out) = output.get_mut(at..at + out_len) else { continue };
+            let out = bytemuck::cast_slice_mut(out);
+            match layer.kind {
+                LayerKind::Conv3x3 => optimized::conv2d_3x3_s8_row(layer, &params, srcs, out, scratch),
+                LayerKind::Conv1x1 => {
+                    optimized::conv2d_1x1_s8(layer, &params, srcs[1].unwrap_or(&[]), out, scratch)
+                }
+            }
+        }
+        observe(Stage::Layer(i));
+        if i + 1 == n {
+            let maps = RingMaps {
+                data: bytemuck::cast_slice(&*rings[n]),
+                ring_rows: plan.ring_rows(n).max(1),
+                height: head.out_h,
+                width: head.out_w,
+                maps: head.out_c,
+                quant,
+                representation: model.representation(),
+            };
+            on_head(&maps, work.rows.1);
+            observe(Stage::Decode);
+        }
+    }
+}

@@ -1,0 +1,135 @@
+//! The planner of streamed runs: exact arena bytes for a band height, with or without
+//! TTA, from the same [`Schedule`] the engine follows.
+
+use super::schedule::Schedule;
+use crate::decode::TtaAccumulator;
+use crate::format::{MAX_LAYERS, Model, Representation};
+use crate::kernels::scratch_len;
+use crate::plan::Span;
+
+/// How a streamed run is executed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct StreamConfig {
+    /// Head rows computed per step (at least 1). Larger bands hold more rows in every
+    /// ring and change nothing in the result.
+    pub band_rows: usize,
+    /// Four-view test-time augmentation (needs a whole-grid accumulator).
+    pub tta: bool,
+    /// Segments the row decoder keeps (its ranking keys live in the arena).
+    pub top_k: usize,
+}
+
+impl Default for StreamConfig {
+    fn default() -> Self {
+        StreamConfig { band_rows: 1, tta: false, top_k: 300 }
+    }
+}
+
+/// Where the head rows go.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Sink {
+    /// Decoded as they come (v6, v2).
+    Rows,
+    /// Added into the TTA accumulator, decoded after the fourth view.
+    Tta,
+    /// Kept whole and decoded at the end (the v1 linker needs the whole heatmap).
+    Whole,
+}
+
+/// Spans of a streamed run: one ring of rows per buffer (the frame rows, each layer's
+/// output), the decoder's ranking keys, the TTA accumulator and the kernel scratch.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct StreamPlan {
+    config: StreamConfig,
+    rings: [Span; MAX_LAYERS + 1],
+    ring_rows: [usize; MAX_LAYERS + 1],
+    n_buffers: usize,
+    ranks: Span,
+    tta: Span,
+    scratch: Span,
+    pub(crate) sink: Sink,
+}
+
+impl StreamPlan {
+    /// Plan a streamed run of `model`.
+    pub fn new(model: &Model<'_>, config: StreamConfig) -> StreamPlan {
+        let config = StreamConfig { band_rows: config.band_rows.max(1), ..config };
+        let n = model.layer_count();
+        let head = model.head();
+        let sink = match (config.tta, model.representation()) {
+            (true, _) => Sink::Tta,
+            (false, Representation::Heatmap) => Sink::Whole,
+            _ => Sink::Rows,
+        };
+        let mut ring_rows = [0usize; MAX_LAYERS + 1];
+        for work in Schedule::new(model, config.band_rows) {
+            let i = work.layer;
+            ring_rows[i] = ring_rows[i].max(work.window.1 - work.window.0);
+            if i + 1 == n {
+                let (r0, r1) = work.rows;
+                let window = match sink {
+                    Sink::Rows => r1 - decoded_rows(r0, head.out_h).saturating_sub(1),
+                    Sink::Tta => r1 - r0,
+                    Sink::Whole => head.out_h,
+                };
+                ring_rows[n] = ring_rows[n].max(window);
+            }
+        }
+        let mut cursor = 0usize;
+        let mut take = |len: usize| {
+            let span = Span { offset: cursor.next_multiple_of(4), len };
+            cursor = span.end();
+            span
+        };
+        let (_, w) = model.input_size();
+        let mut rings = [Span::default(); MAX_LAYERS + 1];
+        rings[0] = take(ring_rows[0] * w);
+        for (i, layer) in model.layers().enumerate() {
+            rings[i + 1] = take(ring_rows[i + 1] * layer.out_w * layer.out_c);
+        }
+        let ranks = take(if sink == Sink::Rows { 4 * config.top_k } else { 0 });
+        let tta_len = TtaAccumulator::len_for(head.out_h, head.out_w, head.out_c);
+        let tta = take(if sink == Sink::Tta { 2 * tta_len } else { 0 });
+        let scratch = take(2 * model.layers().map(scratch_len).max().unwrap_or(0));
+        StreamPlan { config, rings, ring_rows, n_buffers: n + 1, ranks, tta, scratch, sink }
+    }
+
+    /// Total arena bytes.
+    pub fn arena_bytes(&self) -> usize {
+        self.scratch.end()
+    }
+    /// The configuration planned for (band at least 1).
+    pub fn config(&self) -> StreamConfig {
+        self.config
+    }
+    /// Ring of buffer `i`: 0 holds frame rows, `i` output rows of layer `i − 1`.
+    pub fn ring(&self, i: usize) -> Span {
+        self.rings.get(i).copied().unwrap_or_default()
+    }
+    /// Rows held by ring `i`.
+    pub fn ring_rows(&self, i: usize) -> usize {
+        self.ring_rows.get(i).copied().unwrap_or(0)
+    }
+    /// Number of rings (layers + 1).
+    pub fn ring_count(&self) -> usize {
+        self.n_buffers
+    }
+    /// The row decoder's ranking keys (`top_k` i32; empty under TTA and for v1).
+    pub fn ranks(&self) -> Span {
+        self.ranks
+    }
+    /// The TTA accumulator (i16; empty without TTA).
+    pub fn tta(&self) -> Span {
+        self.tta
+    }
+    /// The kernels' scratch.
+    pub fn scratch(&self) -> Span {
+        self.scratch
+    }
+}
+
+/// Head rows the row decoder has finished once `rows` of `height` exist: row `y` needs
+/// row `y + 1`, except the last.
+pub(crate) fn decoded_rows(rows: usize, height: usize) -> usize {
+    if rows >= height { height } else { rows.saturating_sub(1) }
+}

@@ -1,0 +1,159 @@
+//! Row-band streaming: the streamed run gives bit-identical segments to the plain run
+//! (every representation, W=1 and W=4, many band heights, with and without TTA), and
+//! the planned arena equals a hand count.
+
+use milsd_core::decode::TtaAccumulator;
+use milsd_core::pipeline::detect;
+use milsd_core::stream::{StreamConfig, StreamEngine, StreamPlan};
+use milsd_core::{DecodeOptions, Engine, EngineError, Model, Plan, Representation, Segment};
+use milsd_export::{FloatNetwork, quantize, write_model};
+
+/// A deterministic test frame: gradients, a bright box and a few lines.
+fn frame(seed: u32) -> Vec<u8> {
+    (0..256 * 256)
+        .map(|i| {
+            let (y, x) = ((i / 256) as u32, (i % 256) as u32);
+            let boxv = if (60..180).contains(&x) && (80..200).contains(&y) { 90 } else { 0 };
+            let line = if (x + 2 * y + seed) % 97 < 3 { 120 } else { 0 };
+            let diag = if (3 * x).abs_diff(y * 2 + seed) < 4 { 100 } else { 0 };
+            ((x + y + seed * 13) / 4 + boxv + line + diag).min(255) as u8
+        })
+        .collect()
+}
+
+fn random_model(width: u8, repr: Representation, seed: u64) -> Vec<u8> {
+    let net = FloatNetwork::milsd_random(width, repr, seed);
+    let q = quantize(&net, &[frame(0), frame(5)], "random").expect("quantize");
+    write_model(&q).expect("write")
+}
+
+fn bits(segs: &[Segment]) -> Vec<[u32; 5]> {
+    segs.iter().map(|s| [s.x1, s.y1, s.x2, s.y2, s.score].map(f32::to_bits)).collect()
+}
+
+fn plain(model: &Model<'_>, pixels: &[u8], opts: &DecodeOptions, tta: bool) -> Vec<[u32; 5]> {
+    let mut arena = vec![0u32; Plan::plain(model).arena_bytes().div_ceil(4)];
+    let mut engine = Engine::new(model, bytemuck::cast_slice_mut(&mut arena)).unwrap();
+    let head = model.head();
+    let mut acc =
+        vec![0i16; if tta { TtaAccumulator::len_for(head.out_h, head.out_w, head.out_c) } else { 0 }];
+    let mut linker = vec![0u16; 2 * head.out_h * head.out_w];
+    let mut out = vec![Segment::default(); opts.top_k];
+    let n = detect(&mut engine, pixels, opts, &mut acc, &mut linker, &mut out).unwrap();
+    bits(&out[..n])
+}
+
+fn streamed(model: &Model<'_>, pixels: &[u8], opts: &DecodeOptions, config: StreamConfig) -> Vec<[u32; 5]> {
+    let mut arena = vec![0u32; StreamPlan::new(model, config).arena_bytes().div_ceil(4)];
+    let mut engine = StreamEngine::new(model, bytemuck::cast_slice_mut(&mut arena), config).unwrap();
+    let head = model.head();
+    let mut linker = vec![0u16; 2 * head.out_h * head.out_w];
+    let mut out = vec![Segment::default(); opts.top_k];
+    let n = engine.detect(pixels, opts, &mut linker, &mut out).unwrap();
+    bits(&out[..n])
+}
+
+/// Compare plain and streamed for each band height; returns the segment count.
+fn check(bytes: &[u8], bands: &[usize], tta: bool, opts: &DecodeOptions) -> usize {
+    let model = Model::parse(bytes).unwrap();
+    let pixels = frame(3);
+    let want = plain(&model, &pixels, opts, tta);
+    for &band in bands {
+        let config = StreamConfig { band_rows: band, tta, top_k: opts.top_k };
+        let got = streamed(&model, &pixels, opts, config);
+        assert_eq!(got, want, "band {band}, tta {tta}: {} segments against {}", got.len(), want.len());
+    }
+    want.len()
+}
+
+const BANDS: &[usize] = &[1, 2, 3, 5, 8, 17, 64, 128, 1000];
+
+#[test]
+fn streamed_equals_plain_v6_w1() {
+    let bytes = random_model(1, Representation::FClip, 7);
+    let wide = DecodeOptions { threshold: 0.0, top_k: 300, ..Default::default() };
+    assert!(check(&bytes, BANDS, false, &wide) > 50);
+    // A short list that fills early: ranking and displacement from the list must agree.
+    let short = DecodeOptions { threshold: 0.0, top_k: 17, ..Default::default() };
+    assert_eq!(check(&bytes, BANDS, false, &short), 17);
+    let nms = DecodeOptions { threshold: 0.0, segment_nms: Some(4.0), ..Default::default() };
+    check(&bytes, &[1, 4], false, &nms);
+}
+
+#[test]
+fn streamed_equals_plain_v2_and_v1() {
+    let wide = DecodeOptions { threshold: 0.0, ..Default::default() };
+    assert!(check(&random_model(1, Representation::CenterDisplacement, 3), BANDS, false, &wide) > 50);
+    // v1 keeps the whole heatmap (the linker needs it); a threshold that makes a few
+    // components of the random map.
+    let v1 = DecodeOptions { threshold: 0.4, ..Default::default() };
+    assert!(check(&random_model(1, Representation::Heatmap, 4), &[1, 3, 128], false, &v1) > 5);
+}
+
+#[test]
+fn streamed_equals_plain_with_tta() {
+    let wide = DecodeOptions { threshold: 0.0, ..Default::default() };
+    assert!(check(&random_model(1, Representation::FClip, 9), &[1, 3, 128], true, &wide) > 50);
+    assert!(check(&random_model(1, Representation::CenterDisplacement, 2), &[2], true, &wide) > 50);
+}
+
+#[test]
+fn streamed_equals_plain_w4() {
+    let wide = DecodeOptions { threshold: 0.0, ..Default::default() };
+    assert!(check(&random_model(4, Representation::FClip, 1), &[1, 6], false, &wide) > 50);
+}
+
+#[test]
+fn streamed_equals_plain_default_model() {
+    let bytes =
+        std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/milsd-w1-v6.milsd")).unwrap();
+    let opts = DecodeOptions::default();
+    assert!(check(&bytes, &[1, 2, 7, 128], false, &opts) > 10);
+    check(&bytes, &[1], true, &opts);
+}
+
+#[test]
+fn streamed_arena_equals_hand_count_w1() {
+    let bytes = random_model(1, Representation::FClip, 7);
+    let model = Model::parse(&bytes).unwrap();
+    let plan = StreamPlan::new(&model, StreamConfig::default());
+    // Rings (rows × row bytes) for one head row per step:
+    //   frame rows, read by the stride-2 layer 0:   3 × 256·1  =   768
+    //   layer 0 out (128·8), read by stride-2 L1:   3 × 1024   =  3072
+    //   layer 1 out (64·16), read by 3x3 L2:        3 × 1024   =  3072
+    //   layer 2, 3 out (64·32), read by 3x3:    2 × 3 × 2048   = 12288
+    //   layer 4 out (64·32), read by the 1x1:       1 × 2048   =  2048
+    //   reduce out (64·8), read by the upsampling head: 2 × 512 = 1024
+    //   head out (128·4), rows y−1..y+1 for the decoder: 3 × 512 = 1536
+    // Ranking keys 300 × 4 = 1200; im2col patch 9·32 i16 = 576.
+    let rows: Vec<usize> = (0..plan.ring_count()).map(|i| plan.ring_rows(i)).collect();
+    assert_eq!(rows, [3, 3, 3, 3, 3, 1, 2, 3]);
+    assert_eq!(plan.arena_bytes(), 768 + 3072 + 3072 + 12_288 + 2048 + 1024 + 1536 + 1200 + 576);
+    assert_eq!(plan.arena_bytes(), 25_584);
+    // Two head rows per step. Layer 0 computes two rows at once (frame rows 2r−1..2r+3:
+    // 5); layer 1's first band is rows 0–1 (reading rows 0..3: 4); below the head the
+    // demand is one row at a time (two head rows need one new reduce row: 3, 3, 3), but
+    // the first band of the 1x1 is two rows (2); head rows 2k, 2k+1 read reduce rows
+    // k−1..k+1 (3); the decoder holds the band and a row either side (4).
+    let band2 = StreamPlan::new(&model, StreamConfig { band_rows: 2, ..Default::default() });
+    let rows2: Vec<usize> = (0..band2.ring_count()).map(|i| band2.ring_rows(i)).collect();
+    assert_eq!(rows2, [5, 4, 3, 3, 3, 2, 3, 4]);
+    // TTA: the head ring holds one band, the accumulator 128²·4 i16, no ranking keys.
+    let tta = StreamPlan::new(&model, StreamConfig { tta: true, ..Default::default() });
+    assert_eq!(tta.ring_rows(7), 1);
+    assert_eq!(tta.arena_bytes(), 25_584 - 1536 + 512 - 1200 + 131_072);
+}
+
+#[test]
+fn streamed_engine_refuses_small_arena() {
+    let bytes = random_model(1, Representation::FClip, 7);
+    let model = Model::parse(&bytes).unwrap();
+    let mut arena = vec![0u32; 100];
+    let err = StreamEngine::new(&model, bytemuck::cast_slice_mut(&mut arena), StreamConfig::default()).err();
+    assert_eq!(err, Some(EngineError::ArenaTooSmall { need: 25_584, have: 400 }));
+    let mut arena = vec![0u32; 25_584 / 4];
+    let mut engine =
+        StreamEngine::new(&model, bytemuck::cast_slice_mut(&mut arena), StreamConfig::default()).unwrap();
+    let err = engine.detect(&[0; 100], &DecodeOptions::default(), &mut [], &mut [Segment::default(); 4]);
+    assert_eq!(err, Err(EngineError::InputSize { expected: 65_536, found: 100 }));
+}
