@@ -5,10 +5,14 @@
 //! Inputs (environment): `MILSD_MODEL` (default `../models/milsd-w1-v6.milsd`),
 //! `MILSD_FRAME` (a 65,536-byte frame from `milsd frame`; default: a built-in test
 //! pattern), `MILSD_PROFILE` (`f746`, `h7`, `large` or `tiny`; default `f746`),
-//! `MILSD_TTA` (`1`: four-view flip TTA through the same arena; default off).
+//! `MILSD_TTA` (`1`: four-view flip TTA through the same arena; default off),
+//! `MILSD_BAND` (head rows per band: run row-band streamed; default: the plain plan).
+//! The expectation is always the host's plain run, so a streamed firmware proves the
+//! streamed execution bit-identical to the plain one.
 
 use milsd_core::decode::TtaAccumulator;
 use milsd_core::pipeline::{Maps, decode_maps, infer};
+use milsd_core::stream::{StreamConfig, StreamPlan};
 use milsd_core::{DecodeOptions, Engine, Model, Plan, Segment};
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -22,7 +26,7 @@ fn fnv1a(bytes: &[u8]) -> u64 {
 
 fn main() {
     let out = PathBuf::from(std::env::var("OUT_DIR").unwrap());
-    for v in ["MILSD_MODEL", "MILSD_FRAME", "MILSD_PROFILE", "MILSD_TTA"] {
+    for v in ["MILSD_MODEL", "MILSD_FRAME", "MILSD_PROFILE", "MILSD_TTA", "MILSD_BAND"] {
         println!("cargo:rerun-if-env-changed={v}");
     }
     let profile = std::env::var("MILSD_PROFILE").unwrap_or_else(|_| "f746".into());
@@ -51,8 +55,16 @@ fn main() {
     let tta = std::env::var("MILSD_TTA").is_ok_and(|v| v == "1");
     let head = model.head();
     let tta_len = if tta { TtaAccumulator::len_for(head.out_h, head.out_w, head.out_c) } else { 0 };
-    let arena_bytes = Plan::plain(&model).arena_bytes();
-    let mut arena = vec![0u32; arena_bytes.div_ceil(4)];
+    let band: usize = match std::env::var("MILSD_BAND") {
+        Ok(v) => v.parse().unwrap_or_else(|_| panic!("MILSD_BAND {v:?}: a number of rows")),
+        Err(_) => 0,
+    };
+    let plain_bytes = Plan::plain(&model).arena_bytes();
+    let arena_bytes = match band {
+        0 => plain_bytes,
+        b => StreamPlan::new(&model, StreamConfig { band_rows: b, tta, top_k: TOP_K }).arena_bytes(),
+    };
+    let mut arena = vec![0u32; plain_bytes.div_ceil(4)];
     let mut tta_buf = vec![0i16; tta_len];
     let mut engine = Engine::new(&model, bytemuck::cast_slice_mut(&mut arena)).unwrap();
     let maps = infer(&mut engine, &frame, &mut tta_buf).unwrap_or_else(|e| panic!("frame: {e}"));
@@ -68,12 +80,24 @@ fn main() {
     };
 
     let mut rs = String::new();
-    writeln!(rs, "/// Arena bytes of the model's plain plan.\npub const ARENA_BYTES: usize = {arena_bytes};")
+    writeln!(rs, "/// Arena bytes of the model's plan (plain, or streamed).\npub const ARENA_BYTES: usize = {arena_bytes};")
         .unwrap();
+    writeln!(rs, "/// Head rows per band (0: the plain plan).\npub const BAND_ROWS: usize = {band};")
+        .unwrap();
+    // A camera frame lives in SRAM beside the arena when the arena cannot hold it: the
+    // streamed run reads it a row at a time, and TTA reads it once per view.
+    let frame_sram = if band > 0 || tta { frame.len() } else { 0 };
+    writeln!(rs, "/// Bytes of the SRAM frame buffer (0: the frame is loaded into the arena).\npub const FRAME_SRAM: usize = {frame_sram};").unwrap();
     writeln!(rs, "/// Capacity of the segment buffer.\npub const TOP_K: usize = {TOP_K};").unwrap();
     writeln!(rs, "/// Memory profile.\npub const PROFILE: &str = {profile:?};").unwrap();
-    writeln!(rs, "/// TTA accumulator elements (0: one view).\npub const TTA_LEN: usize = {tta_len};")
-        .unwrap();
+    writeln!(rs, "/// Four-view TTA.\npub const TTA: bool = {tta};").unwrap();
+    // The streamed plan holds the accumulator in its arena; the plain run takes a buffer.
+    let static_tta = if band == 0 { tta_len } else { 0 };
+    writeln!(
+        rs,
+        "/// Static TTA accumulator elements (plain TTA only).\npub const TTA_LEN: usize = {static_tta};"
+    )
+    .unwrap();
     writeln!(rs, "/// FNV-1a 64 of the host's head maps (or TTA sums).\npub const EXPECTED_MAP_HASH: u64 = {hash:#018x};")
         .unwrap();
     writeln!(rs, "/// The host's segments as f32 bits (x1, y1, x2, y2, score).\npub const EXPECTED_SEGMENTS: [[u32; 5]; {n}] = [").unwrap();

@@ -1,4 +1,5 @@
-/* Memory profile "tiny": 128 KB of RAM, too small for any MiLSD model: CI checks it is rejected. */
+/* Memory profile "tiny": 128 KB of RAM. The plain plan of a MiLSD model does not fit (CI checks
+   that it is rejected at link time); the W=1 row-band streamed pipeline must (CI checks it runs). */
 MEMORY
 {
   FLASH : ORIGIN = 0x00000000, LENGTH = 1024K

@@ -1,16 +1,25 @@
 #!/usr/bin/env bash
 # Build and run MiLSD on an emulated Cortex-M7 (QEMU mps2-an500), bit-exact against the
-# host. Usage: firmware/run.sh MODEL IMAGE [--profile f746|h7|large|tiny]
+# host. Usage: firmware/run.sh MODEL IMAGE [--profile f746|h7|large|tiny] [--band ROWS]
+# --band runs the row-band streamed plan (ROWS head rows per band) instead of the plain one.
 # The image (any photo) is preprocessed to 256x256 by `milsd frame`, as `milsd detect`
 # does. Ends with machine-readable lines: bit_exact=, instr_per_mac=, peak_sram_bytes=,
 # flash_bytes=. Exit code 0 only when the firmware's maps and segments equal the host's.
 set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)
-[ $# -ge 2 ] || { echo "usage: $0 MODEL IMAGE [--profile f746|h7|large|tiny]" >&2; exit 2; }
+[ $# -ge 2 ] || { echo "usage: $0 MODEL IMAGE [--profile f746|h7|large|tiny] [--band ROWS]" >&2; exit 2; }
 model=$(realpath "$1")
 image=$(realpath "$2")
+shift 2
 profile=f746
-if [ "${3:-}" = "--profile" ]; then profile=${4:?--profile needs a value}; fi
+band=
+while [ $# -gt 0 ]; do
+    case "$1" in
+        --profile) profile=${2:?--profile needs a value}; shift 2 ;;
+        --band) band=${2:?--band needs a number of rows}; shift 2 ;;
+        *) echo "unknown option $1" >&2; exit 2 ;;
+    esac
+done
 command -v qemu-system-arm >/dev/null || { echo "qemu-system-arm not found (apt-get install qemu-system-arm)" >&2; exit 2; }
 
 # The host tool prepares the frame exactly as `milsd detect` does (MILSD_BIN: use a built one).
@@ -23,6 +32,7 @@ mkdir -p "$here/target"
 "$bin" frame "$image" --out "$here/target/frame.raw" --force
 
 cd "$here"
+if [ -n "$band" ]; then export MILSD_BAND=$band; else unset MILSD_BAND; fi
 MILSD_MODEL="$model" MILSD_FRAME="$here/target/frame.raw" MILSD_PROFILE="$profile" \
     cargo build --release -q
 elf=target/thumbv7em-none-eabihf/release/milsd-firmware

@@ -9,6 +9,7 @@ use core::ptr::{addr_of, addr_of_mut};
 use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
 use milsd_core::pipeline::{Maps, decode_maps, infer};
+use milsd_core::stream::{Stage, StreamConfig, StreamEngine};
 use milsd_core::{Arena, DecodeOptions, Engine, Model, Segment};
 use panic_semihosting as _;
 
@@ -26,6 +27,9 @@ static FRAME: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/frame.raw"));
 static mut ARENA: Arena<{ config::ARENA_BYTES }> = Arena::new();
 /// TTA accumulator (empty without TTA).
 static mut TTA: [i16; config::TTA_LEN] = [0; config::TTA_LEN];
+/// The frame in SRAM, as a camera would leave it, when the arena does not hold it
+/// (streamed runs and TTA); empty otherwise.
+static mut FRAME_BUF: [u8; config::FRAME_SRAM] = [0; config::FRAME_SRAM];
 /// Decoder output.
 static mut SEGMENTS: [Segment; config::TOP_K] =
     [Segment { x1: 0.0, y1: 0.0, x2: 0.0, y2: 0.0, score: 0.0 }; config::TOP_K];
@@ -107,52 +111,26 @@ fn run() -> bool {
     let arena = unsafe { &mut (*addr_of_mut!(ARENA)).0 };
     let segments = unsafe { &mut *addr_of_mut!(SEGMENTS) };
     let tta = unsafe { &mut *addr_of_mut!(TTA) };
-    let mut engine = match Engine::new(&model, arena) {
-        Ok(e) => e,
-        Err(e) => {
-            hprintln!("engine: {}", e);
-            return false;
-        }
-    };
-    let t1 = instructions();
-    let single = config::TTA_LEN == 0;
-    // With TTA, `infer` loads each flipped view itself (counted in inference).
-    if single && let Err(e) = engine.load_frame(FRAME) {
-        hprintln!("frame: {}", e);
-        return false;
-    }
-    let t2 = instructions();
+    let frame_buf = unsafe { &mut *addr_of_mut!(FRAME_BUF) };
     let mut per_layer = [0u64; 16];
-    let mut last = t2;
-    let maps = if single {
-        // One view: time each layer.
-        Maps::Single(engine.run_observed(|i| {
-            let now = instructions();
-            if let Some(slot) = per_layer.get_mut(i) {
-                *slot = now - last;
-            }
-            last = now;
-        }))
+    let t1 = instructions();
+    let frame: &[u8] = if config::FRAME_SRAM > 0 {
+        frame_buf.copy_from_slice(FRAME);
+        frame_buf
     } else {
-        match infer(&mut engine, FRAME, tta) {
-            Ok(m) => m,
-            Err(e) => {
-                hprintln!("frame: {}", e);
-                return false;
-            }
-        }
+        FRAME
     };
-    let t3 = instructions();
-    let n = decode_maps(&maps, &DecodeOptions::default(), &mut [], segments);
-    let t4 = instructions();
-    let hash = match &maps {
-        Maps::Single(m) => fnv1a(m.data),
-        Maps::Tta(_) => {
-            drop(maps);
-            fnv1a_i16(tta)
-        }
+    let timing = if config::BAND_ROWS > 0 {
+        streamed(&model, arena, frame, segments, &mut per_layer)
+    } else {
+        plain(&model, arena, frame, tta, segments, &mut per_layer)
     };
-    let maps_match = hash == config::EXPECTED_MAP_HASH;
+    let Some(Timing { setup, load_frame, inference, decode, n, hash }) = timing else {
+        return false;
+    };
+    let t0 = t1 - t0;
+    // A streamed run never holds whole maps: it is checked by its segments.
+    let maps_match = hash.is_none_or(|h| h == config::EXPECTED_MAP_HASH);
     let segs_match = n == config::EXPECTED_SEGMENTS.len()
         && segments[..n].iter().zip(config::EXPECTED_SEGMENTS.iter()).all(|(s, e)| {
             [s.x1.to_bits(), s.y1.to_bits(), s.x2.to_bits(), s.y2.to_bits(), s.score.to_bits()] == *e
@@ -169,8 +147,7 @@ fn run() -> bool {
         );
     }
     let macs = model.macs() as u64;
-    let views = if config::TTA_LEN == 0 { 1 } else { 4 };
-    let inference = t3 - t2;
+    let views = if config::TTA { 4 } else { 1 };
     hprintln!(
         "model {} ({} parameters, {} MACs), profile {}",
         model.name(),
@@ -179,12 +156,15 @@ fn run() -> bool {
         config::PROFILE
     );
     hprintln!("segments {} (host {})", n, config::EXPECTED_SEGMENTS.len());
-    hprintln!("map_hash {:#018x} (host {:#018x})", hash, config::EXPECTED_MAP_HASH);
-    hprintln!("instr_parse {}", t1 - t0);
-    hprintln!("instr_load_frame {}", t2 - t1);
+    match hash {
+        Some(h) => hprintln!("map_hash {:#018x} (host {:#018x})", h, config::EXPECTED_MAP_HASH),
+        None => hprintln!("map_hash none (streamed, band {} rows: no whole map exists)", config::BAND_ROWS),
+    }
+    hprintln!("instr_parse {}", t0 + setup);
+    hprintln!("instr_load_frame {}", load_frame);
     hprintln!("instr_inference {}", inference);
-    hprintln!("instr_decode {}", t4 - t3);
-    for (i, l) in model.layers().enumerate().filter(|_| single) {
+    hprintln!("instr_decode {}", decode);
+    for (i, l) in model.layers().enumerate().filter(|_| views == 1) {
         let n = per_layer.get(i).copied().unwrap_or(0);
         hprintln!(
             "  layer {} {}x{}x{} -> {}x{}x{}: {} instructions, {:.2} per MAC",
@@ -204,15 +184,136 @@ fn run() -> bool {
     let bss = addr_of!(__ebss) as usize - addr_of!(__sbss) as usize;
     hprintln!("data_bytes {}", data);
     hprintln!(
-        "bss_bytes {} (arena {}, segments {}, TTA accumulator {})",
+        "bss_bytes {} (arena {}, segments {}, TTA accumulator {}, frame {})",
         bss,
         config::ARENA_BYTES,
         core::mem::size_of_val(segments),
-        core::mem::size_of_val(tta)
+        core::mem::size_of_val(tta),
+        config::FRAME_SRAM
     );
     hprintln!("stack_high_water_bytes {}", stack);
     hprintln!("bit_exact={}", if maps_match && segs_match { "yes" } else { "no" });
     hprintln!("instr_per_mac={:.3}", inference as f32 / (views * macs) as f32);
     hprintln!("peak_sram_bytes={}", data + bss + stack);
     maps_match && segs_match
+}
+
+/// What one run measured.
+struct Timing {
+    setup: u64,
+    load_frame: u64,
+    inference: u64,
+    decode: u64,
+    n: usize,
+    /// Hash of the decoded maps (plain runs only).
+    hash: Option<u64>,
+}
+
+/// The plain plan: whole tensors ping-pong in the arena.
+fn plain(
+    model: &Model<'_>,
+    arena: &mut [u8],
+    frame: &[u8],
+    tta: &mut [i16],
+    segments: &mut [Segment],
+    per_layer: &mut [u64; 16],
+) -> Option<Timing> {
+    let t0 = instructions();
+    let mut engine = match Engine::new(model, arena) {
+        Ok(e) => e,
+        Err(e) => {
+            hprintln!("engine: {}", e);
+            return None;
+        }
+    };
+    let t1 = instructions();
+    let single = !config::TTA;
+    // With TTA, `infer` loads each flipped view itself (counted in inference).
+    if single && let Err(e) = engine.load_frame(frame) {
+        hprintln!("frame: {}", e);
+        return None;
+    }
+    let t2 = instructions();
+    let mut last = t2;
+    let maps = if single {
+        // One view: time each layer.
+        Maps::Single(engine.run_observed(|i| {
+            let now = instructions();
+            if let Some(slot) = per_layer.get_mut(i) {
+                *slot = now - last;
+            }
+            last = now;
+        }))
+    } else {
+        match infer(&mut engine, frame, tta) {
+            Ok(m) => m,
+            Err(e) => {
+                hprintln!("frame: {}", e);
+                return None;
+            }
+        }
+    };
+    let t3 = instructions();
+    let n = decode_maps(&maps, &DecodeOptions::default(), &mut [], segments);
+    let t4 = instructions();
+    let hash = match &maps {
+        Maps::Single(m) => fnv1a(m.data),
+        Maps::Tta(_) => {
+            drop(maps);
+            fnv1a_i16(tta)
+        }
+    };
+    Some(Timing {
+        setup: t1 - t0,
+        load_frame: t2 - t1,
+        inference: t3 - t2,
+        decode: t4 - t3,
+        n,
+        hash: Some(hash),
+    })
+}
+
+/// The streamed plan: bands of rows through rolling buffers, decoded as they come.
+fn streamed(
+    model: &Model<'_>,
+    arena: &mut [u8],
+    frame: &[u8],
+    segments: &mut [Segment],
+    per_layer: &mut [u64; 16],
+) -> Option<Timing> {
+    let t0 = instructions();
+    let config = StreamConfig { band_rows: config::BAND_ROWS, tta: config::TTA, top_k: config::TOP_K };
+    let mut engine = match StreamEngine::new(model, arena, config) {
+        Ok(e) => e,
+        Err(e) => {
+            hprintln!("engine: {}", e);
+            return None;
+        }
+    };
+    let t1 = instructions();
+    let mut decode = 0;
+    let mut last = t1;
+    let n = engine.detect_observed(frame, &DecodeOptions::default(), &mut [], segments, |stage| {
+        let now = instructions();
+        match stage {
+            Stage::Layer(i) => {
+                if let Some(slot) = per_layer.get_mut(i) {
+                    *slot += now - last;
+                }
+            }
+            Stage::Decode => decode += now - last,
+        }
+        last = now;
+    });
+    let t2 = instructions();
+    let n = match n {
+        Ok(n) => n,
+        Err(e) => {
+            hprintln!("frame: {}", e);
+            return None;
+        }
+    };
+    // Decoding after the last view (TTA) is counted once the run returns.
+    decode += t2 - last;
+    Some(Timing { setup: t1 - t0, load_frame: 0, inference: t2 - t1 - decode, decode, n, hash: None })
 }
