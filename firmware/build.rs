@@ -71,13 +71,12 @@ fn main() {
     let mut segs = vec![Segment::default(); TOP_K];
     let n = decode_maps(&maps, &DecodeOptions::default(), &mut [], &mut segs);
     // The hash covers what was decoded: the int8 maps, or the TTA sums.
-    let hash = match &maps {
-        Maps::Single(m) => fnv1a(bytemuck::cast_slice(m.data)),
-        Maps::Tta(_) => {
-            drop(maps);
-            fnv1a(bytemuck::cast_slice(&tta_buf))
-        }
+    let single = match &maps {
+        Maps::Single(m) => Some(fnv1a(bytemuck::cast_slice(m.data))),
+        Maps::Tta(_) => None,
     };
+    // The TTA sums, once the accumulator borrowing them is gone.
+    let hash = single.unwrap_or_else(|| fnv1a(bytemuck::cast_slice(&tta_buf)));
 
     let mut rs = String::new();
     writeln!(rs, "/// Arena bytes of the model's plan (plain, or streamed).\npub const ARENA_BYTES: usize = {arena_bytes};")

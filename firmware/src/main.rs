@@ -95,7 +95,9 @@ fn main() -> ! {
     paint_stack();
     let ok = run();
     debug::exit(if ok { debug::EXIT_SUCCESS } else { debug::EXIT_FAILURE });
-    loop {}
+    loop {
+        cortex_m::asm::wfi();
+    }
 }
 
 fn run() -> bool {
@@ -114,13 +116,13 @@ fn run() -> bool {
     let frame_buf = unsafe { &mut *addr_of_mut!(FRAME_BUF) };
     let mut per_layer = [0u64; 16];
     let t1 = instructions();
-    let frame: &[u8] = if config::FRAME_SRAM > 0 {
+    let frame: &[u8] = if config::FRAME_SRAM != 0 {
         frame_buf.copy_from_slice(FRAME);
         frame_buf
     } else {
         FRAME
     };
-    let timing = if config::BAND_ROWS > 0 {
+    let timing = if config::BAND_ROWS != 0 {
         streamed(&model, arena, frame, segments, &mut per_layer)
     } else {
         plain(&model, arena, frame, tta, segments, &mut per_layer)
@@ -256,13 +258,12 @@ fn plain(
     let t3 = instructions();
     let n = decode_maps(&maps, &DecodeOptions::default(), &mut [], segments);
     let t4 = instructions();
-    let hash = match &maps {
-        Maps::Single(m) => fnv1a(m.data),
-        Maps::Tta(_) => {
-            drop(maps);
-            fnv1a_i16(tta)
-        }
+    let single = match &maps {
+        Maps::Single(m) => Some(fnv1a(m.data)),
+        Maps::Tta(_) => None,
     };
+    // The TTA sums, once the accumulator borrowing them is gone.
+    let hash = single.unwrap_or_else(|| fnv1a_i16(tta));
     Some(Timing {
         setup: t1 - t0,
         load_frame: t2 - t1,
