@@ -3,13 +3,15 @@
 use super::detect::{Detector, lsd_segments};
 use super::{collect_images, model_bytes, parse_model};
 use anyhow::Result;
-use milsd_core::DecodeOptions;
+use milsd_core::stream::{StreamConfig, StreamEngine, StreamPlan};
+use milsd_core::{DecodeOptions, Segment};
 use milsd_data::preprocess::{load_image, to_frame, to_gray};
 use std::path::PathBuf;
 use std::time::Instant;
 
 /// Per-stage host timings of detection (resize, int8 inference, decode) beside the
-/// Rust LSD on the same images, in one run; prints the ratio. JPEG decoding is excluded.
+/// Rust LSD on the same images, and the row-band streamed pipeline (inference and
+/// decode interleaved), in one run; prints the ratios. JPEG decoding is excluded.
 ///
 /// Examples:
 ///   milsd bench ../shared/data/photos
@@ -29,6 +31,9 @@ pub struct Args {
     /// Time the four-view TTA pipeline.
     #[arg(long)]
     tta: bool,
+    /// Head rows per band of the streamed run.
+    #[arg(long, default_value_t = 1)]
+    band: usize,
 }
 
 /// Run `milsd bench`.
@@ -36,9 +41,17 @@ pub fn run(a: Args) -> Result<()> {
     let images = collect_images(&a.inputs)?;
     let bytes = model_bytes(a.model.as_deref())?;
     let model = parse_model(&bytes, a.model.as_deref())?;
-    let mut det = Detector::new(&model, a.tta, DecodeOptions { threshold: 0.25, ..Default::default() });
+    let opts = DecodeOptions { threshold: 0.25, ..Default::default() };
+    let mut det = Detector::new(&model, a.tta, opts);
     let iters = a.iters.max(1);
-    let (mut pre, mut inf, mut dec, mut lsd, mut n) = (0.0, 0.0, 0.0, 0.0, 0usize);
+    let config = StreamConfig { band_rows: a.band.max(1), tta: a.tta, top_k: opts.top_k };
+    let mut stream_arena = vec![0u32; StreamPlan::new(&model, config).arena_bytes().div_ceil(4)];
+    let mut streamer = StreamEngine::new(&model, bytemuck::cast_slice_mut(&mut stream_arena), config)
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let head = model.head();
+    let mut linker = vec![0u16; 2 * head.out_h * head.out_w];
+    let mut segs = vec![Segment::default(); opts.top_k];
+    let (mut pre, mut inf, mut dec, mut lsd, mut stream, mut n) = (0.0, 0.0, 0.0, 0.0, 0.0, 0usize);
     for p in &images {
         let gray = to_gray(&load_image(p)?);
         for _ in 0..iters {
@@ -48,6 +61,11 @@ pub fn run(a: Args) -> Result<()> {
             let (_, i, d) = det.run(&frame)?;
             inf += i;
             dec += d;
+            let t2 = Instant::now();
+            std::hint::black_box(
+                streamer.detect(&frame, &opts, &mut linker, &mut segs).map_err(|e| anyhow::anyhow!("{e}"))?,
+            );
+            stream += t2.elapsed().as_secs_f64() * 1e3;
             let t1 = Instant::now();
             std::hint::black_box(lsd_segments(&gray)?);
             lsd += t1.elapsed().as_secs_f64() * 1e3;
@@ -70,6 +88,12 @@ pub fn run(a: Args) -> Result<()> {
     );
     println!("decode            {:>8.2} ms", dec / n);
     println!("milsd total       {:>8.2} ms/frame ({:.1} frames/s)", total, 1e3 / total);
+    println!(
+        "streamed, band {:<3} {:>7.2} ms inference + decode (ratio streamed/plain = {:.2})",
+        config.band_rows,
+        stream / n,
+        (stream / n) / ((inf + dec) / n)
+    );
     println!("lsdetect (LSD)    {:>8.2} ms/frame on the full-resolution image", lsd / n);
     println!("ratio lsd/milsd = {:.2}", (lsd / n) / total);
     Ok(())

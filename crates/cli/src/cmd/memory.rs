@@ -3,6 +3,7 @@
 use super::{model_bytes, parse_model};
 use anyhow::Result;
 use milsd_core::decode::TtaAccumulator;
+use milsd_core::stream::{StreamConfig, StreamPlan};
 use milsd_core::{Plan, Representation, Segment};
 use serde::Serialize;
 use std::path::PathBuf;
@@ -12,11 +13,14 @@ const F746: usize = 320 * 1024;
 /// H7 SRAM (as one region; a real H743's largest block is 512 KB).
 const H7: usize = 1024 * 1024;
 
-/// Per-layer memory of a model's plan and the whole pipeline's peak (KB = 1024 bytes).
+/// Per-layer memory of a model's plain plan, its row-band streamed plan and the whole
+/// pipeline's peak in each (arena, input frame, decode state; KB = 1024 bytes; the
+/// stack is measured on the target by `firmware/run.sh`).
 ///
 /// Examples:
 ///   milsd memory                     the embedded default model
 ///   milsd memory models/milsd-w1-v6.milsd --json
+///   milsd memory --band 4            streamed with 4 head rows per band
 #[derive(clap::Args)]
 #[command(verbatim_doc_comment)]
 pub struct Args {
@@ -28,6 +32,9 @@ pub struct Args {
     /// Segments the decoder keeps (decode state = top-K × segment size).
     #[arg(long, default_value_t = 300)]
     top_k: usize,
+    /// Head rows per band of the streamed plan.
+    #[arg(long, default_value_t = 1)]
+    band: usize,
 }
 
 #[derive(Serialize)]
@@ -40,6 +47,8 @@ struct LayerRow {
     output_bytes: usize,
     scratch_bytes: usize,
     live_bytes: usize,
+    ring_rows: usize,
+    ring_bytes: usize,
     macs: usize,
 }
 
@@ -52,10 +61,16 @@ struct Report {
     arena_bytes: usize,
     decode_state_bytes: usize,
     tta_accumulator_bytes: usize,
+    frame_bytes: usize,
     plain_peak_bytes: usize,
     plain_peak_tta_bytes: usize,
+    band_rows: usize,
+    streamed_arena_bytes: usize,
+    streamed_peak_bytes: usize,
+    streamed_peak_tta_bytes: usize,
     fits_f746: bool,
     fits_h7: bool,
+    streamed_fits_f746: bool,
 }
 
 /// Run `milsd memory`.
@@ -63,6 +78,10 @@ pub fn run(a: Args) -> Result<()> {
     let bytes = model_bytes(a.model.as_deref())?;
     let model = parse_model(&bytes, a.model.as_deref())?;
     let plan = Plan::plain(&model);
+    let band = a.band.max(1);
+    let config = StreamConfig { band_rows: band, tta: false, top_k: a.top_k };
+    let streamed = StreamPlan::new(&model, config);
+    let streamed_tta = StreamPlan::new(&model, StreamConfig { tta: true, ..config });
     let layers: Vec<LayerRow> = model
         .layers()
         .enumerate()
@@ -83,15 +102,24 @@ pub fn run(a: Args) -> Result<()> {
                 output_bytes: l.output_bytes(),
                 scratch_bytes: scratch,
                 live_bytes: l.input_bytes() + l.output_bytes() + scratch,
+                ring_rows: streamed.ring_rows(i + 1),
+                ring_bytes: streamed.ring(i + 1).len,
                 macs: l.macs(),
             }
         })
         .collect();
     let head = model.head();
-    let decode_state = a.top_k * std::mem::size_of::<Segment>()
+    let segments = a.top_k * std::mem::size_of::<Segment>();
+    let decode_state = segments
         + if model.representation() == Representation::Heatmap { 4 * head.out_h * head.out_w } else { 0 };
     let tta = TtaAccumulator::len_for(head.out_h, head.out_w, head.out_c) * 2;
     let arena = plan.arena_bytes();
+    let (h, w) = model.input_size();
+    let frame = h * w;
+    // The plain plan holds the frame in its arena; TTA must keep a copy to reload each
+    // view. The streamed plan reads the caller's frame and holds its own accumulator.
+    let plain_peak = arena + decode_state;
+    let streamed_peak = streamed.arena_bytes() + frame + decode_state;
     let r = Report {
         model: model.name().to_string(),
         parameters: model.parameters(),
@@ -100,10 +128,16 @@ pub fn run(a: Args) -> Result<()> {
         arena_bytes: arena,
         decode_state_bytes: decode_state,
         tta_accumulator_bytes: tta,
-        plain_peak_bytes: arena + decode_state,
-        plain_peak_tta_bytes: arena + decode_state + tta,
-        fits_f746: arena + decode_state <= F746,
-        fits_h7: arena + decode_state <= H7,
+        frame_bytes: frame,
+        plain_peak_bytes: plain_peak,
+        plain_peak_tta_bytes: plain_peak + tta + frame,
+        band_rows: band,
+        streamed_arena_bytes: streamed.arena_bytes(),
+        streamed_peak_bytes: streamed_peak,
+        streamed_peak_tta_bytes: streamed_tta.arena_bytes() + frame + decode_state,
+        fits_f746: plain_peak <= F746,
+        fits_h7: plain_peak <= H7,
+        streamed_fits_f746: streamed_peak <= F746,
     };
     if a.json {
         println!("{}", serde_json::to_string(&r)?);
@@ -112,13 +146,13 @@ pub fn run(a: Args) -> Result<()> {
     let kb = |b: usize| b as f64 / 1024.0;
     println!("{}: {} parameters, {} MACs per frame", r.model, r.parameters, r.macs);
     println!(
-        "{:>3}  {:<28} {:>14} {:>14} {:>9} {:>9} {:>9} {:>12}",
-        "#", "op", "input", "output", "in KB", "out KB", "live KB", "MACs"
+        "{:>3}  {:<28} {:>14} {:>14} {:>9} {:>9} {:>9} {:>11} {:>12}",
+        "#", "op", "input", "output", "in KB", "out KB", "live KB", "ring rows", "MACs"
     );
     for l in &r.layers {
         let shape = |s: [usize; 3]| format!("{}x{}x{}", s[0], s[1], s[2]);
         println!(
-            "{:>3}  {:<28} {:>14} {:>14} {:>9.1} {:>9.1} {:>9.1} {:>12}",
+            "{:>3}  {:<28} {:>14} {:>14} {:>9.1} {:>9.1} {:>9.1} {:>11} {:>12}",
             l.layer,
             l.op,
             shape(l.input),
@@ -126,6 +160,7 @@ pub fn run(a: Args) -> Result<()> {
             kb(l.input_bytes),
             kb(l.output_bytes),
             kb(l.live_bytes),
+            format!("{} ({:.1} KB)", l.ring_rows, kb(l.ring_bytes)),
             l.macs
         );
     }
@@ -143,11 +178,30 @@ pub fn run(a: Args) -> Result<()> {
         fits(r.plain_peak_bytes)
     );
     println!(
-        "peak with TTA accumulator ({} bytes): {} bytes ({:.1} KB): {}",
+        "peak with TTA accumulator ({} bytes) and a frame copy: {} bytes ({:.1} KB): {}",
         tta,
         r.plain_peak_tta_bytes,
         kb(r.plain_peak_tta_bytes),
         fits(r.plain_peak_tta_bytes)
+    );
+    println!(
+        "streamed arena ({} head rows per band; rings, ranking keys, scratch): {} bytes ({:.1} KB)",
+        band,
+        r.streamed_arena_bytes,
+        kb(r.streamed_arena_bytes)
+    );
+    println!(
+        "peak, streamed (arena + {} B frame + decode state): {} bytes ({:.1} KB): {}",
+        frame,
+        r.streamed_peak_bytes,
+        kb(r.streamed_peak_bytes),
+        fits(r.streamed_peak_bytes)
+    );
+    println!(
+        "peak, streamed with TTA: {} bytes ({:.1} KB): {}",
+        r.streamed_peak_tta_bytes,
+        kb(r.streamed_peak_tta_bytes),
+        fits(r.streamed_peak_tta_bytes)
     );
     Ok(())
 }
