@@ -183,11 +183,11 @@ fn memory_json_reports_plain_and_streamed_peaks() {
     assert_eq!(v["plain_peak_bytes"], 262_720 + 6_000);
     assert_eq!(v["fits_f746"], true);
     // Streamed, one head row per band: the rings and buffers counted in
-    // crates/core/tests/streaming.rs (25584) + the caller's 256² frame + decode state.
-    assert_eq!(v["streamed_arena_bytes"], 25_584);
-    assert_eq!(v["streamed_peak_bytes"], 25_584 + 65_536 + 6_000);
+    // crates/core/tests/streaming.rs (23792) + the caller's 256² frame + decode state.
+    assert_eq!(v["streamed_arena_bytes"], 23_792);
+    assert_eq!(v["streamed_peak_bytes"], 23_792 + 65_536 + 6_000);
     // TTA: the accumulator (128²·4 i16) replaces the decoder's rows and ranking keys.
-    assert_eq!(v["streamed_peak_tta_bytes"], 25_584 - 1_536 + 512 - 1_200 + 131_072 + 65_536 + 6_000);
+    assert_eq!(v["streamed_peak_tta_bytes"], 23_792 - 1_536 + 512 - 1_200 + 131_072 + 65_536 + 6_000);
     let band4 = milsd().args(["memory", "--json", "--band", "4"]).output().unwrap();
     let v4: serde_json::Value = serde_json::from_slice(&band4.stdout).unwrap();
     assert!(v4["streamed_peak_bytes"].as_u64() > v["streamed_peak_bytes"].as_u64());

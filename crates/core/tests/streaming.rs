@@ -122,26 +122,26 @@ fn streamed_arena_equals_hand_count_w1() {
     //   layer 0 out (128·8), read by stride-2 L1:   3 × 1024   =  3072
     //   layer 1 out (64·16), read by 3x3 L2:        3 × 1024   =  3072
     //   layer 2, 3 out (64·32), read by 3x3:    2 × 3 × 2048   = 12288
-    //   layer 4 out (64·32), read by the 1x1:       1 × 2048   =  2048
+    //   layer 4 out, fused with the 1x1 after it: one chunk of 8 pixels · 32 = 256
     //   reduce out (64·8), read by the upsampling head: 2 × 512 = 1024
     //   head out (128·4), rows y−1..y+1 for the decoder: 3 × 512 = 1536
     // Ranking keys 300 × 4 = 1200; im2col patch 9·32 i16 = 576.
     let rows: Vec<usize> = (0..plan.ring_count()).map(|i| plan.ring_rows(i)).collect();
-    assert_eq!(rows, [3, 3, 3, 3, 3, 1, 2, 3]);
-    assert_eq!(plan.arena_bytes(), 768 + 3072 + 3072 + 12_288 + 2048 + 1024 + 1536 + 1200 + 576);
-    assert_eq!(plan.arena_bytes(), 25_584);
+    assert_eq!(rows, [3, 3, 3, 3, 3, 0, 2, 3]);
+    assert_eq!(plan.arena_bytes(), 768 + 3072 + 3072 + 12_288 + 256 + 1024 + 1536 + 1200 + 576);
+    assert_eq!(plan.arena_bytes(), 23_792);
     // Two head rows per step. Layer 0 computes two rows at once (frame rows 2r−1..2r+3:
     // 5); layer 1's first band is rows 0–1 (reading rows 0..3: 4); below the head the
-    // demand is one row at a time (two head rows need one new reduce row: 3, 3, 3), but
-    // the first band of the 1x1 is two rows (2); head rows 2k, 2k+1 read reduce rows
+    // demand is one row at a time (two head rows need one new reduce row: 3, 3, 3); the
+    // fused chunk has no rows (0); head rows 2k, 2k+1 read reduce rows
     // k−1..k+1 (3); the decoder holds the band and a row either side (4).
     let band2 = StreamPlan::new(&model, StreamConfig { band_rows: 2, ..Default::default() });
     let rows2: Vec<usize> = (0..band2.ring_count()).map(|i| band2.ring_rows(i)).collect();
-    assert_eq!(rows2, [5, 4, 3, 3, 3, 2, 3, 4]);
+    assert_eq!(rows2, [5, 4, 3, 3, 3, 0, 3, 4]);
     // TTA: the head ring holds one band, the accumulator 128²·4 i16, no ranking keys.
     let tta = StreamPlan::new(&model, StreamConfig { tta: true, ..Default::default() });
     assert_eq!(tta.ring_rows(7), 1);
-    assert_eq!(tta.arena_bytes(), 25_584 - 1536 + 512 - 1200 + 131_072);
+    assert_eq!(tta.arena_bytes(), 23_792 - 1536 + 512 - 1200 + 131_072);
 }
 
 #[test]
@@ -150,8 +150,8 @@ fn streamed_engine_refuses_small_arena() {
     let model = Model::parse(&bytes).unwrap();
     let mut arena = vec![0u32; 100];
     let err = StreamEngine::new(&model, bytemuck::cast_slice_mut(&mut arena), StreamConfig::default()).err();
-    assert_eq!(err, Some(EngineError::ArenaTooSmall { need: 25_584, have: 400 }));
-    let mut arena = vec![0u32; 25_584 / 4];
+    assert_eq!(err, Some(EngineError::ArenaTooSmall { need: 23_792, have: 400 }));
+    let mut arena = vec![0u32; 23_792 / 4];
     let mut engine =
         StreamEngine::new(&model, bytemuck::cast_slice_mut(&mut arena), StreamConfig::default()).unwrap();
     let err = engine.detect(&[0; 100], &DecodeOptions::default(), &mut [], &mut [Segment::default(); 4]);

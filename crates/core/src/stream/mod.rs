@@ -17,7 +17,7 @@ use crate::format::{LayerKind, MAX_LAYERS, Model, Representation};
 use crate::kernels::{optimized, source_rows};
 use crate::plan::Span;
 use plan::{Sink, decoded_rows};
-use schedule::Schedule;
+use schedule::{FUSED_CHUNK, Schedule};
 
 /// A stage of a streamed run, reported to the observer after each piece of work.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -270,21 +270,31 @@ fn run_view(
         }
         let i = work.layer;
         let Some(layer) = model.layer(i) else { return };
-        let (lo, hi) = rings.split_at_mut(i + 1);
-        let (input, output) = (&*lo[i], &mut *hi[0]);
-        let params = model.params(layer);
-        let (in_len, out_len) = (layer.in_w * layer.in_c, layer.out_w * layer.out_c);
-        let (in_rows, out_rows) = (plan.ring_rows(i), plan.ring_rows(i + 1).max(1));
-        for r in work.rows.0..work.rows.1 {
-            let srcs = source_rows(layer, r)
-                .map(|s| s.and_then(|s| slot(input, in_rows, in_len, s)).map(bytemuck::cast_slice));
-            let at = (r % out_rows) * out_len;
-            let Some(out) = output.get_mut(at..at + out_len) else { continue };
-            let out = bytemuck::cast_slice_mut(out);
-            match layer.kind {
-                LayerKind::Conv3x3 => optimized::conv2d_3x3_s8_row(layer, &params, srcs, out, scratch),
-                LayerKind::Conv1x1 => {
-                    optimized::conv2d_1x1_s8(layer, &params, srcs[1].unwrap_or(&[]), out, scratch)
+        if work.fused {
+            let Some(producer) = model.layer(i - 1) else { return };
+            let (lo, hi) = rings.split_at_mut(i);
+            let (Some(input), Some((chunk, hi))) = (lo.last(), hi.split_first_mut()) else { return };
+            let Some(output) = hi.first_mut() else { return };
+            let rows = (plan.ring_rows(i - 1), plan.ring_rows(i + 1).max(1));
+            fused_rows(model, (producer, layer), rows, input, chunk, output, work.rows, scratch);
+            observe(Stage::Layer(i - 1));
+        } else {
+            let (lo, hi) = rings.split_at_mut(i + 1);
+            let (input, output) = (&*lo[i], &mut *hi[0]);
+            let params = model.params(layer);
+            let (in_len, out_len) = (layer.in_w * layer.in_c, layer.out_w * layer.out_c);
+            let (in_rows, out_rows) = (plan.ring_rows(i), plan.ring_rows(i + 1).max(1));
+            for r in work.rows.0..work.rows.1 {
+                let srcs = source_rows(layer, r)
+                    .map(|s| s.and_then(|s| slot(input, in_rows, in_len, s)).map(bytemuck::cast_slice));
+                let at = (r % out_rows) * out_len;
+                let Some(out) = output.get_mut(at..at + out_len) else { continue };
+                let out = bytemuck::cast_slice_mut(out);
+                match layer.kind {
+                    LayerKind::Conv3x3 => optimized::conv2d_3x3_s8_row(layer, &params, srcs, 0, out, scratch),
+                    LayerKind::Conv1x1 => {
+                        optimized::conv2d_1x1_s8(layer, &params, srcs[1].unwrap_or(&[]), out, scratch)
+                    }
                 }
             }
         }
@@ -301,6 +311,41 @@ fn run_view(
             };
             on_head(&maps, work.rows.1);
             observe(Stage::Decode);
+        }
+    }
+}
+
+/// Rows `rows` of a 3x3 and the 1x1 fused after it: per chunk of [`FUSED_CHUNK`]
+/// pixels, the 3x3 writes `chunk` and the 1x1 turns it into its output pixels.
+#[allow(clippy::too_many_arguments)]
+fn fused_rows(
+    model: &Model<'_>,
+    (conv, reduce): (&crate::format::Layer, &crate::format::Layer),
+    (in_rows, out_rows): (usize, usize),
+    input: &[u8],
+    chunk: &mut [u8],
+    output: &mut [u8],
+    rows: (usize, usize),
+    scratch: &mut [i16],
+) {
+    let (pc, pr) = (model.params(conv), model.params(reduce));
+    let (in_len, out_len) = (conv.in_w * conv.in_c, reduce.out_w * reduce.out_c);
+    let chunk: &mut [i8] = bytemuck::cast_slice_mut(chunk);
+    for r in rows.0..rows.1 {
+        let srcs = source_rows(conv, r)
+            .map(|s| s.and_then(|s| slot(input, in_rows, in_len, s)).map(bytemuck::cast_slice));
+        let at = (r % out_rows) * out_len;
+        let Some(out) = output.get_mut(at..at + out_len) else { continue };
+        let out: &mut [i8] = bytemuck::cast_slice_mut(out);
+        for x0 in (0..conv.out_w).step_by(FUSED_CHUNK) {
+            let px = FUSED_CHUNK.min(conv.out_w - x0);
+            let (Some(mid), Some(dst)) =
+                (chunk.get_mut(..px * conv.out_c), out.get_mut(x0 * reduce.out_c..(x0 + px) * reduce.out_c))
+            else {
+                continue;
+            };
+            optimized::conv2d_3x3_s8_row(conv, &pc, srcs, x0, mid, scratch);
+            optimized::conv2d_1x1_s8(reduce, &pr, mid, dst, scratch);
         }
     }
 }

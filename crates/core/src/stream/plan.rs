@@ -1,7 +1,7 @@
 //! The planner of streamed runs: exact arena bytes for a band height, with or without
 //! TTA, from the same [`Schedule`] the engine follows.
 
-use super::schedule::Schedule;
+use super::schedule::{FUSED_CHUNK, Schedule, is_fused};
 use crate::decode::TtaAccumulator;
 use crate::format::{MAX_LAYERS, Model, Representation};
 use crate::kernels::scratch_len;
@@ -64,7 +64,7 @@ impl StreamPlan {
         let mut ring_rows = [0usize; MAX_LAYERS + 1];
         for work in Schedule::new(model, config.band_rows) {
             let i = work.layer;
-            ring_rows[i] = ring_rows[i].max(work.window.1 - work.window.0);
+            ring_rows[work.input] = ring_rows[work.input].max(work.window.1 - work.window.0);
             if i + 1 == n {
                 let (r0, r1) = work.rows;
                 let window = match sink {
@@ -85,7 +85,10 @@ impl StreamPlan {
         let mut rings = [Span::default(); MAX_LAYERS + 1];
         rings[0] = take(ring_rows[0] * w);
         for (i, layer) in model.layers().enumerate() {
-            rings[i + 1] = take(ring_rows[i + 1] * layer.out_w * layer.out_c);
+            // The output of a 3x3 fused with the 1x1 after it is one chunk, not rows.
+            let fused = is_fused(model, i + 1);
+            let row = if fused { FUSED_CHUNK.min(layer.out_w) } else { ring_rows[i + 1] * layer.out_w };
+            rings[i + 1] = take(row * layer.out_c);
         }
         let ranks = take(if sink == Sink::Rows { 4 * config.top_k } else { 0 });
         let tta_len = TtaAccumulator::len_for(head.out_h, head.out_w, head.out_c);
@@ -106,7 +109,7 @@ impl StreamPlan {
     pub fn ring(&self, i: usize) -> Span {
         self.rings.get(i).copied().unwrap_or_default()
     }
-    /// Rows held by ring `i`.
+    /// Rows held by ring `i` (0 for the chunk between a 3x3 and its fused 1x1).
     pub fn ring_rows(&self, i: usize) -> usize {
         self.ring_rows.get(i).copied().unwrap_or(0)
     }

@@ -6,18 +6,35 @@
 //! inputs are not there yet first lets the layer below compute (at most `band` rows
 //! at a time) just what it reads. So every ring holds only the rows one band of its
 //! consumer reads, from the first band on, and nothing is computed twice.
+//!
+//! A 1x1 layer after a 3x3 is fused with it: the 3x3 computes a chunk of
+//! [`FUSED_CHUNK`] pixels, the 1x1 consumes it at once, so the 3x3's output never
+//! exists as a row (at W=4 that row is 8 KB, the chunk 1 KB).
 
-use crate::format::{Layer, MAX_LAYERS, Model};
+use crate::format::{Layer, LayerKind, MAX_LAYERS, Model};
 use crate::kernels::source_rows;
 
-/// One piece of work: layer `layer` computes its output rows `rows`; for layer 0 the
-/// frame rows `frame` are loaded first.
+/// Pixels per chunk between a 3x3 and the 1x1 fused after it.
+pub(crate) const FUSED_CHUNK: usize = 8;
+
+/// Whether layer `i` is a 1x1 fused with the 3x3 before it.
+pub(crate) fn is_fused(model: &Model<'_>, i: usize) -> bool {
+    let kind = |i: usize| model.layer(i).map(|l| l.kind);
+    i > 0 && kind(i) == Some(LayerKind::Conv1x1) && kind(i - 1) == Some(LayerKind::Conv3x3)
+}
+
+/// One piece of work: layer `layer` computes its output rows `rows` (with `fused`, the
+/// 3x3 before it computes them chunk by chunk with it); for layer 0 the frame rows
+/// `frame` are loaded first.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) struct Work {
     pub layer: usize,
+    pub fused: bool,
     pub rows: (usize, usize),
     pub frame: (usize, usize),
-    /// Input rows `window.0..window.1` of the layer must all be in its ring.
+    /// The ring read: `layer`'s input, or with `fused` the 3x3's.
+    pub input: usize,
+    /// Rows `window.0..window.1` of ring `input` must all be there.
     pub window: (usize, usize),
 }
 
@@ -51,26 +68,27 @@ impl Iterator for Schedule<'_> {
     fn next(&mut self) -> Option<Work> {
         let n = self.model.layer_count();
         let mut target = (self.done[n] + self.band).min(self.model.head().out_h);
-        for i in (0..n).rev() {
-            let layer = self.model.layer(i)?;
+        let mut i = n.checked_sub(1)?;
+        loop {
+            let fused = is_fused(self.model, i);
+            let input = if fused { i - 1 } else { i };
+            let reader = self.model.layer(input)?;
             let (r0, r1) = (self.done[i + 1], (self.done[i + 1] + self.band).min(target));
             if r0 >= r1 {
                 return None;
             }
-            let need = input_rows_needed(layer, r1);
-            if i == 0 || self.done[i] >= need {
-                let frame = if i == 0 { (self.done[0], need.max(self.done[0])) } else { (0, 0) };
+            // A fused 1x1 maps row r to row r: the 3x3's rows are the work's rows.
+            let need = input_rows_needed(reader, r1);
+            if input == 0 || self.done[input] >= need {
+                let frame = if input == 0 { (self.done[0], need.max(self.done[0])) } else { (0, 0) };
                 self.done[0] = self.done[0].max(frame.1);
+                self.done[input + 1] = r1;
                 self.done[i + 1] = r1;
-                return Some(Work {
-                    layer: i,
-                    rows: (r0, r1),
-                    frame,
-                    window: (first_input_row(layer, r0), need),
-                });
+                let window = (first_input_row(reader, r0), need);
+                return Some(Work { layer: i, fused, rows: (r0, r1), frame, input, window });
             }
             target = need;
+            i = input - 1;
         }
-        None
     }
 }

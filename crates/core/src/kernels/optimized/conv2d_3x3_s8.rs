@@ -16,13 +16,13 @@ pub fn conv2d_3x3_s8(
     let (in_row, out_row) = (layer.in_w * layer.in_c, layer.out_w * layer.out_c);
     for (oy, out) in output.chunks_exact_mut(out_row).take(layer.out_h).enumerate() {
         let rows = source_rows(layer, oy).map(|r| r.and_then(|r| input.get(r * in_row..(r + 1) * in_row)));
-        conv2d_3x3_s8_row(layer, p, rows, out, scratch);
+        conv2d_3x3_s8_row(layer, p, rows, 0, out, scratch);
     }
 }
 
-/// One output row of the 3x3 convolution. `rows[ky]` is the stored input row that
-/// kernel row `ky` reads (see [`source_rows`]), `None` in the padding; `out` is
-/// `out_w · out_c` bytes.
+/// Output pixels `first_col..` of one row of the 3x3 convolution, as many as `out`
+/// holds (`out_c` bytes each). `rows[ky]` is the stored input row that kernel row `ky`
+/// reads (see [`source_rows`]), `None` in the padding.
 // Same code compiled per ISA level; the dispatcher the macro generates is the only
 // `unsafe` here (calling a `target_feature` function after detecting the feature).
 #[cfg_attr(feature = "std", allow(unsafe_code))]
@@ -38,6 +38,7 @@ pub fn conv2d_3x3_s8_row<'a>(
     layer: &Layer,
     p: &LayerParams<'a>,
     rows: [Option<&[i8]>; 3],
+    first_col: usize,
     out: &mut [i8],
     scratch: &mut [i16],
 ) {
@@ -49,7 +50,9 @@ pub fn conv2d_3x3_s8_row<'a>(
     let shift = layer.upsample as usize;
     let vw = layer.in_w << shift;
     let zp = layer.in_zp as i16;
-    for (ox, o) in out.chunks_exact_mut(layer.out_c).take(layer.out_w).enumerate() {
+    let cols = layer.out_w.saturating_sub(first_col);
+    for (ox, o) in out.chunks_exact_mut(layer.out_c).take(cols).enumerate() {
+        let ox = first_col + ox;
         for (ky, row) in rows.iter().enumerate() {
             for kx in 0..3 {
                 let ix = (ox * layer.stride + kx).wrapping_sub(1);
