@@ -24,7 +24,10 @@ use crate::engine::HeadMaps;
 use crate::format::Representation;
 
 /// A line segment in grid coordinates with its score (a probability in `[0, 1]`).
+/// `repr(C)`: the C interface hands the caller's buffer of the same five floats to
+/// the decoder.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[repr(C)]
 pub struct Segment {
     /// First endpoint x.
     pub x1: f32,
