@@ -158,6 +158,18 @@ fn eval_json_is_one_object_and_bad_predictions_are_named() {
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["sAP10"], 100.0);
     assert_eq!((v["images"].as_u64(), v["gt"].as_u64(), v["pred"].as_u64()), (Some(1), Some(1), Some(1)));
+    // A false positive ranked above the true one: the oracle re-ranks it below.
+    std::fs::write(
+        &pred,
+        r#"[{"filename":"a.png","lines":[[0,60,100,60],[0,0,100,0]],"scores":[0.9,0.1],"width":128,"height":128}]"#,
+    )
+    .unwrap();
+    let run = |extra: &[&str]| {
+        let out = milsd().args(["eval", "--json", "--gt"]).arg(&gt).arg("--pred").arg(&pred).args(extra).output();
+        serde_json::from_slice::<serde_json::Value>(&out.unwrap().stdout).unwrap()["sAP10"].as_f64().unwrap()
+    };
+    assert!((run(&[]) - 50.0).abs() < 1e-9);
+    assert_eq!(run(&["--oracle"]), 100.0);
     std::fs::write(&pred, r#"[{"filename":"b.png","lines":[],"scores":[],"width":128,"height":128}]"#)
         .unwrap();
     let mut c = milsd();

@@ -115,6 +115,45 @@ pub fn sap(images: &[ImageEval], threshold: f64) -> Curve {
     Curve { recall, precision, ap }
 }
 
+/// The oracle: the same candidates re-ranked by their true labels at `threshold`
+/// (every true positive, in its score order, before every false positive), then scored
+/// as usual. It is the ceiling of the candidate set — what a perfect verifier would
+/// reach — and equals 100 × the fraction of GT its true positives recall.
+pub fn oracle(images: &[ImageEval], threshold: f64) -> Curve {
+    let relabelled: Vec<ImageEval> = images
+        .iter()
+        .map(|img| {
+            // Scores are probabilities in [0, 1]: +2 lifts every true positive above
+            // every false positive and keeps the order within each group.
+            let tp = true_positives(img, threshold);
+            let scores = img.scores.iter().zip(&tp).map(|(&s, &t)| if t { s + 2.0 } else { s }).collect();
+            ImageEval { scores, ..img.clone() }
+        })
+        .collect();
+    sap(&relabelled, threshold)
+}
+
+/// Whether each prediction (in file order) is a true positive at `threshold`.
+fn true_positives(img: &ImageEval, threshold: f64) -> Vec<bool> {
+    let mut order: Vec<usize> = (0..img.pred.len()).collect();
+    order.sort_by(|&a, &b| img.scores[b].total_cmp(&img.scores[a]));
+    let mut tp = vec![false; img.pred.len()];
+    for (&i, (_, is_tp)) in order.iter().zip(match_image(img, threshold)) {
+        tp[i] = is_tp;
+    }
+    tp
+}
+
+/// Oracle sAP5/10/15 (see [`oracle`]) and counts.
+pub fn oracle_summary(images: &[ImageEval]) -> Summary {
+    Summary {
+        sap5: oracle(images, 5.0).ap,
+        sap10: oracle(images, 10.0).ap,
+        sap15: oracle(images, 15.0).ap,
+        ..summary(images)
+    }
+}
+
 /// sAP5/10/15 and counts.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Summary {

@@ -70,3 +70,25 @@ fn threshold_is_strict() {
     assert_eq!(sap(&[img(vec![A], vec![(p, 1.0)])], 10.0).ap, 0.0);
     assert_eq!(sap(&[img(vec![A], vec![(p, 1.0)])], 15.0).ap, 100.0);
 }
+
+#[test]
+fn oracle_puts_true_positives_first_and_equals_their_recall() {
+    let g1: Seg = [10.0, 10.0, 50.0, 10.0];
+    let g2: Seg = [10.0, 40.0, 50.0, 40.0];
+    let g3: Seg = [90.0, 90.0, 100.0, 120.0];
+    // Scores put a false positive first; g3 is never found.
+    let a = img(
+        vec![g1, g2, g3],
+        vec![([70.0, 70.0, 80.0, 70.0], 0.9), (g1, 0.5), ([10.0, 41.0, 50.0, 41.0], 0.2), (g1, 0.1)],
+    );
+    let normal = sap(std::slice::from_ref(&a), 10.0).ap;
+    let best = oracle(std::slice::from_ref(&a), 10.0);
+    // Two TPs of three GT: precision 1 up to recall 2/3.
+    assert!((best.ap - 100.0 * 2.0 / 3.0).abs() < 1e-9, "{}", best.ap);
+    assert!(best.ap > normal);
+    assert_eq!(best.precision[..2], [1.0, 1.0]);
+    // At 0.5 the shifted one (distance 2) is no match: only g1 is recalled.
+    assert!((oracle(std::slice::from_ref(&a), 0.5).ap - 100.0 / 3.0).abs() < 1e-9);
+    let s = oracle_summary(&[a]);
+    assert!(s.sap5 <= s.sap10 && s.sap10 <= s.sap15);
+}

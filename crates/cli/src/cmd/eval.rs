@@ -2,7 +2,7 @@
 
 use anyhow::{Context, Result};
 use milsd_data::labels::read_subset;
-use milsd_eval::{match_files, match_image, read_gt, read_pred, sap, summary};
+use milsd_eval::{match_files, match_image, oracle_summary, read_gt, read_pred, sap, summary};
 use std::path::PathBuf;
 
 /// Structural AP (sAP5/10/15, L-CNN protocol, 128x128 space) of predictions against GT.
@@ -11,6 +11,7 @@ use std::path::PathBuf;
 ///   milsd eval --gt york/manhattan.json --pred pred.json --subset york/split.json:test
 ///   milsd eval --gt gt.json --pred pred.json --json
 ///   milsd eval --gt gt.json --pred pred.json --report report/   PR curves + per-image counts
+///   milsd eval --gt gt.json --pred pred.json --oracle    the ceiling of the candidate set
 #[derive(clap::Args)]
 #[command(verbatim_doc_comment)]
 pub struct Args {
@@ -29,6 +30,11 @@ pub struct Args {
     /// Write pr_sap{5,10,15}.csv, pr.png and per_image.csv (TP/FP at each threshold) here.
     #[arg(long)]
     report: Option<PathBuf>,
+    /// Also score the oracle: the same candidates re-ranked by their true labels (all
+    /// true positives first), the ceiling a perfect verifier could reach. With --json
+    /// the object holds the oracle's figures.
+    #[arg(long)]
+    oracle: bool,
 }
 
 /// Run `milsd eval`.
@@ -65,11 +71,15 @@ pub fn run(a: Args) -> Result<()> {
         std::fs::write(&p, per).with_context(|| format!("{}: cannot write", p.display()))?;
         crate::plot::pr_plot(&dir.join("pr.png"), &curves)?;
     }
+    let o = a.oracle.then(|| oracle_summary(&images));
     if a.json {
-        println!("{}", serde_json::to_string(&s)?);
+        println!("{}", serde_json::to_string(&o.unwrap_or(s))?);
     } else {
         println!("images {}  gt {}  pred {}", s.images, s.gt, s.pred);
         println!("sAP5 {:.1}  sAP10 {:.1}  sAP15 {:.1}", s.sap5, s.sap10, s.sap15);
+        if let Some(o) = o {
+            println!("oracle sAP5 {:.1}  sAP10 {:.1}  sAP15 {:.1}", o.sap5, o.sap10, o.sap15);
+        }
     }
     Ok(())
 }
