@@ -165,7 +165,8 @@ fn eval_json_is_one_object_and_bad_predictions_are_named() {
     )
     .unwrap();
     let run = |extra: &[&str]| {
-        let out = milsd().args(["eval", "--json", "--gt"]).arg(&gt).arg("--pred").arg(&pred).args(extra).output();
+        let out =
+            milsd().args(["eval", "--json", "--gt"]).arg(&gt).arg("--pred").arg(&pred).args(extra).output();
         serde_json::from_slice::<serde_json::Value>(&out.unwrap().stdout).unwrap()["sAP10"].as_f64().unwrap()
     };
     assert!((run(&[]) - 50.0).abs() < 1e-9);

@@ -40,6 +40,8 @@ pub enum ModelError {
     HeadMismatch { expected: usize, found: usize },
     /// The arena size recorded in the file disagrees with the planner.
     ArenaMismatch { recorded: usize, planned: usize },
+    /// The LoI verifier section (header flag, record or MLP shapes) is malformed.
+    BadVerifier,
 }
 
 impl fmt::Display for ModelError {
@@ -82,6 +84,7 @@ impl fmt::Display for ModelError {
             ArenaMismatch { recorded, planned } => {
                 write!(f, "recorded arena size {recorded} differs from the planned {planned} bytes")
             }
+            BadVerifier => write!(f, "malformed LoI verifier section"),
         }
     }
 }

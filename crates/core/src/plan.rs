@@ -6,6 +6,9 @@
 //! the bottom of the activation region, odd ones at its top, so a layer's input and
 //! output never overlap; the region is `max_i (in_i + out_i)` bytes. The kernels'
 //! i16 im2col patch follows, 4-byte aligned.
+//!
+//! With an LoI verifier, the last two buffers (the sampled feature map and the head
+//! maps) outlive the run, and the verifier's working vectors go between them.
 
 use crate::format::{MAX_LAYERS, Model};
 use crate::kernels::scratch_len;
@@ -33,20 +36,39 @@ pub struct Plan {
     n_buffers: usize,
     activations: usize,
     scratch: Span,
+    verifier: Span,
+}
+
+/// What the verifier adds to a plain plan: its working bytes (input vector and hidden
+/// activations) and its layers' scratch elements.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct VerifierNeeds {
+    /// Bytes of the MLP's vectors.
+    pub work_bytes: usize,
+    /// Largest kernel scratch of its layers (i16 elements).
+    pub scratch: usize,
 }
 
 impl Plan {
     /// The plain ping-pong plan of a model (the figure recorded in the file).
     pub fn plain(model: &Model<'_>) -> Plan {
         let (h, w) = model.input_size();
-        Plan::from_sizes(h * w, model.layers().map(|l| (l.output_bytes(), scratch_len(l))))
+        let verifier = model.verifier().map(|v| VerifierNeeds {
+            work_bytes: v.work_bytes(),
+            scratch: v.layers().map(scratch_len).max().unwrap_or(0),
+        });
+        Plan::from_sizes(h * w, model.layers().map(|l| (l.output_bytes(), scratch_len(l))), verifier)
     }
 
     /// The plain plan from the input frame bytes and, per layer, its output bytes and
     /// kernel scratch elements (i16). The exporter uses this to record the figure
     /// before a [`Model`] exists. Layers past [`MAX_LAYERS`] are ignored (the parser
     /// rejects such models).
-    pub fn from_sizes(input_bytes: usize, layers: impl Iterator<Item = (usize, usize)>) -> Plan {
+    pub fn from_sizes(
+        input_bytes: usize,
+        layers: impl Iterator<Item = (usize, usize)>,
+        verifier: Option<VerifierNeeds>,
+    ) -> Plan {
         let mut sizes = [0usize; MAX_LAYERS + 1];
         sizes[0] = input_bytes;
         let mut n = 1;
@@ -56,14 +78,22 @@ impl Plan {
             n += 1;
             scratch_elems = scratch_elems.max(scratch);
         }
-        let activations = sizes[..n].windows(2).map(|p| p[0] + p[1]).max().unwrap_or(sizes[0]);
+        let mut activations = sizes[..n].windows(2).map(|p| p[0] + p[1]).max().unwrap_or(sizes[0]);
+        // The verifier's vectors sit above the lower of the last two buffers.
+        let lower = if n % 2 == 0 { sizes[n - 2] } else { sizes[n - 1] };
+        let mut verifier_span = Span::default();
+        if let Some(v) = verifier.filter(|_| n >= 2) {
+            verifier_span = Span { offset: lower.next_multiple_of(4), len: v.work_bytes };
+            activations = activations.max(verifier_span.end() + sizes[n - 1] + sizes[n - 2] - lower);
+            scratch_elems = scratch_elems.max(v.scratch);
+        }
         let mut buffers = [Span::default(); MAX_LAYERS + 1];
         for (i, (b, &len)) in buffers.iter_mut().zip(&sizes[..n]).enumerate() {
             let offset = if i % 2 == 0 { 0 } else { activations - len };
             *b = Span { offset, len };
         }
         let scratch = Span { offset: activations.next_multiple_of(4), len: scratch_elems * 2 };
-        Plan { buffers, n_buffers: n, activations, scratch }
+        Plan { buffers, n_buffers: n, activations, scratch, verifier: verifier_span }
     }
 
     /// Total arena bytes.
@@ -85,5 +115,9 @@ impl Plan {
     /// The kernels' scratch area.
     pub fn scratch(&self) -> Span {
         self.scratch
+    }
+    /// The verifier's vectors (empty without a verifier).
+    pub fn verifier(&self) -> Span {
+        self.verifier
     }
 }

@@ -5,7 +5,7 @@
 //! with a separate `(scale, zero point)` per map — one shared head scale ruins the
 //! angle maps (DESIGN.md, Quantization).
 
-use crate::{ExportError, FloatNetwork};
+use crate::{ExportError, FloatLayer, FloatNetwork};
 use milsd_core::format::INPUT_SCALE;
 use milsd_core::quant::quantize_multiplier;
 use milsd_core::{LayerKind, Representation};
@@ -55,6 +55,26 @@ pub struct QuantizedModel {
     /// Input `(h, w)`.
     pub input: (usize, usize),
     /// Layers.
+    pub layers: Vec<QuantLayer>,
+    /// The optional LoI verifier.
+    pub verifier: Option<QuantVerifier>,
+}
+
+/// A quantized LoI verifier (see `milsd_core::format::Verifier`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct QuantVerifier {
+    /// Candidates re-scored.
+    pub candidates: usize,
+    /// Points per candidate.
+    pub samples: usize,
+    /// Pooling bins.
+    pub bins: usize,
+    /// The sampled backbone layer (the one before the head).
+    pub source_layer: usize,
+    /// Scale of each MLP input (symmetric int8).
+    pub feature_scales: Vec<f32>,
+    /// The MLP as 1x1 layers on a 1x1 input; the first one's weights have the feature
+    /// scales folded in (its input scale is 1).
     pub layers: Vec<QuantLayer>,
 }
 
@@ -148,36 +168,7 @@ pub fn quantize_with_ranges(
             let hi = ranges[i].iter().map(|r| r.1).fold(f32::MIN, f32::max);
             vec![asymmetric(if l.relu { 0.0 } else { lo }, hi); l.out_c]
         };
-        let per = l.weights.len() / l.out_c.max(1);
-        let mut weights = Vec::with_capacity(l.weights.len());
-        let (mut bias, mut multiplier, mut shift, mut weight_scale) = (vec![], vec![], vec![], vec![]);
-        for ((ws_f, &b_f), &(out_s, _)) in l.weights.chunks_exact(per.max(1)).zip(&l.bias).zip(&out_q) {
-            let max_abs = ws_f.iter().fold(0f32, |m, v| m.max(v.abs()));
-            let s_w = if max_abs > 0.0 { max_abs / 127.0 } else { 1.0 };
-            weights.extend(ws_f.iter().map(|v| (v / s_w).round().clamp(-127.0, 127.0) as i8));
-            let b = (b_f as f64 / (in_scale as f64 * s_w as f64)).round();
-            bias.push(b.clamp(i32::MIN as f64, i32::MAX as f64) as i32);
-            let (m, s) = quantize_multiplier(in_scale as f64 * s_w as f64 / out_s as f64);
-            multiplier.push(m);
-            shift.push(s);
-            weight_scale.push(s_w);
-        }
-        layers.push(QuantLayer {
-            kind: l.kind,
-            stride: l.stride,
-            relu: l.relu,
-            upsample: l.upsample,
-            in_c: l.in_c,
-            out_c: l.out_c,
-            in_hw,
-            out_hw: shapes[i],
-            weights,
-            bias,
-            multiplier,
-            shift,
-            weight_scale,
-            out_q: out_q.clone(),
-        });
+        layers.push(quantize_layer(l, in_scale, (in_hw, shapes[i]), out_q.clone()));
         in_scale = out_q[0].0;
         in_hw = shapes[i];
     }
@@ -186,6 +177,87 @@ pub fn quantize_with_ranges(
         width: net.width,
         representation: net.representation,
         input: net.input,
+        layers,
+        verifier: None,
+    })
+}
+
+/// One layer: weights symmetric per output channel, bias at `in_scale · s_w`, the
+/// requantization multiplier for `out_q`.
+fn quantize_layer(
+    l: &FloatLayer,
+    in_scale: f32,
+    (in_hw, out_hw): ((usize, usize), (usize, usize)),
+    out_q: Vec<(f32, i32)>,
+) -> QuantLayer {
+    let per = l.weights.len() / l.out_c.max(1);
+    let mut weights = Vec::with_capacity(l.weights.len());
+    let (mut bias, mut multiplier, mut shift, mut weight_scale) = (vec![], vec![], vec![], vec![]);
+    for ((ws_f, &b_f), &(out_s, _)) in l.weights.chunks_exact(per.max(1)).zip(&l.bias).zip(&out_q) {
+        let max_abs = ws_f.iter().fold(0f32, |m, v| m.max(v.abs()));
+        let s_w = if max_abs > 0.0 { max_abs / 127.0 } else { 1.0 };
+        weights.extend(ws_f.iter().map(|v| (v / s_w).round().clamp(-127.0, 127.0) as i8));
+        let b = (b_f as f64 / (in_scale as f64 * s_w as f64)).round();
+        bias.push(b.clamp(i32::MIN as f64, i32::MAX as f64) as i32);
+        let (m, s) = quantize_multiplier(in_scale as f64 * s_w as f64 / out_s as f64);
+        multiplier.push(m);
+        shift.push(s);
+        weight_scale.push(s_w);
+    }
+    QuantLayer {
+        kind: l.kind,
+        stride: l.stride,
+        relu: l.relu,
+        upsample: l.upsample,
+        in_c: l.in_c,
+        out_c: l.out_c,
+        in_hw,
+        out_hw,
+        weights,
+        bias,
+        multiplier,
+        shift,
+        weight_scale,
+        out_q,
+    }
+}
+
+/// Quantize a float verifier MLP (1x1 layers over real-valued features): fold each
+/// input's scale into the first layer, quantize every layer per output channel, and
+/// give each layer's output the int8 range `ranges[j]` (min, max over calibration).
+pub fn quantize_verifier(
+    mlp: &[FloatLayer],
+    feature_scales: &[f32],
+    ranges: &[(f32, f32)],
+    (candidates, samples, bins, source_layer): (usize, usize, usize, usize),
+) -> Result<QuantVerifier, ExportError> {
+    if mlp.is_empty() || ranges.len() != mlp.len() || mlp[0].in_c != feature_scales.len() {
+        return Err(ExportError::Shape { layer: 0, what: "verifier layers, ranges and features disagree" });
+    }
+    let mut layers = Vec::with_capacity(mlp.len());
+    let mut in_scale = 1.0;
+    for (j, (l, &(lo, hi))) in mlp.iter().zip(ranges).enumerate() {
+        let mut l = l.clone();
+        if j == 0 {
+            for row in l.weights.chunks_exact_mut(l.in_c) {
+                for (w, s) in row.iter_mut().zip(feature_scales) {
+                    *w *= s;
+                }
+            }
+        }
+        if l.weights.iter().chain(&l.bias).any(|v| !v.is_finite()) {
+            return Err(ExportError::NonFinite { layer: j, what: "verifier weights" });
+        }
+        let q = asymmetric(if l.relu { 0.0 } else { lo }, hi);
+        layers.push(quantize_layer(&l, in_scale, ((1, 1), (1, 1)), vec![q; l.out_c]));
+        in_scale = q.0;
+    }
+    Ok(QuantVerifier {
+        candidates,
+        samples,
+        bins,
+        source_layer,
+        feature_scales: feature_scales.to_vec(),
         layers,
     })
 }

@@ -1,9 +1,11 @@
 //! Serialisation to the `.milsd` byte layout (docs/model-format.md).
 
+use crate::QuantLayer;
 use crate::{ExportError, QuantizedModel};
 use milsd_core::format::{
-    CRC_LEN, HEADER_LEN, INPUT_SCALE, INPUT_ZERO_POINT, LAYER_LEN, MAGIC, VERSION, crc32,
+    CRC_LEN, FLAG_VERIFIER, HEADER_LEN, INPUT_SCALE, INPUT_ZERO_POINT, LAYER_LEN, MAGIC, VERSION, crc32,
 };
+use milsd_core::plan::VerifierNeeds;
 use milsd_core::stream::{StreamConfig, StreamPlan};
 use milsd_core::{LayerKind, Model, Plan};
 
@@ -31,26 +33,31 @@ fn le_bytes<T: Copy, const N: usize>(v: &[T], f: impl Fn(T) -> [u8; N]) -> Vec<u
 /// Write a quantized model; the result is parsed back to prove it valid.
 pub fn write_model(q: &QuantizedModel) -> Result<Vec<u8>, ExportError> {
     let n = q.layers.len();
-    let mut out = vec![0u8; HEADER_LEN + n * LAYER_LEN];
+    let v_records = q.verifier.as_ref().map_or(0, |v| 1 + v.layers.len());
+    let mut out = vec![0u8; HEADER_LEN + (n + v_records) * LAYER_LEN];
     out[..8].copy_from_slice(&MAGIC);
     put_u16(&mut out, 8, VERSION as usize);
     put_u16(&mut out, 10, HEADER_LEN);
     out[16] = q.representation.code();
     out[17] = q.width;
     out[18] = n as u8;
+    out[19] = if q.verifier.is_some() { FLAG_VERIFIER } else { 0 };
     put_u16(&mut out, 20, q.input.0);
     put_u16(&mut out, 22, q.input.1);
     put_u32(&mut out, 24, INPUT_SCALE.to_bits());
     put_u32(&mut out, 28, INPUT_ZERO_POINT as u32);
+    let kernel = |l: &QuantLayer| match l.kind {
+        LayerKind::Conv3x3 => 9,
+        LayerKind::Conv1x1 => 1,
+    };
+    let verifier = q.verifier.as_ref().map(|v| VerifierNeeds {
+        work_bytes: v.feature_scales.len() + v.layers.iter().map(|l| l.out_c).sum::<usize>(),
+        scratch: v.layers.iter().map(|l| l.in_c).max().unwrap_or(0),
+    });
     let plan = Plan::from_sizes(
         q.input.0 * q.input.1,
-        q.layers.iter().map(|l| {
-            let k = match l.kind {
-                LayerKind::Conv3x3 => 9,
-                LayerKind::Conv1x1 => 1,
-            };
-            (l.out_hw.0 * l.out_hw.1 * l.out_c, k * l.in_c)
-        }),
+        q.layers.iter().map(|l| (l.out_hw.0 * l.out_hw.1 * l.out_c, kernel(l) * l.in_c)),
+        verifier,
     );
     put_u32(&mut out, 32, plan.arena_bytes() as u32);
     put_u32(&mut out, 36, HEADER_LEN as u32);
@@ -58,29 +65,20 @@ pub fn write_model(q: &QuantizedModel) -> Result<Vec<u8>, ExportError> {
     let keep = name.len().min(23);
     out[40..40 + keep].copy_from_slice(&name[..keep]);
     for (i, l) in q.layers.iter().enumerate() {
-        let r = HEADER_LEN + i * LAYER_LEN;
-        out[r] = match l.kind {
-            LayerKind::Conv3x3 => 0,
-            LayerKind::Conv1x1 => 1,
-        };
-        out[r + 1] = l.stride as u8;
-        out[r + 2] = l.relu as u8 | (l.upsample as u8) << 1;
-        put_u16(&mut out, r + 4, l.in_c);
-        put_u16(&mut out, r + 6, l.out_c);
-        put_u16(&mut out, r + 8, l.in_hw.0);
-        put_u16(&mut out, r + 10, l.in_hw.1);
-        put_u16(&mut out, r + 12, l.out_hw.0);
-        put_u16(&mut out, r + 14, l.out_hw.1);
-        let w = append(&mut out, &le_bytes(&l.weights, i8::to_le_bytes));
-        let b = append(&mut out, &le_bytes(&l.bias, i32::to_le_bytes));
-        let m = append(&mut out, &le_bytes(&l.multiplier, i32::to_le_bytes));
-        let s = append(&mut out, &le_bytes(&l.shift, i32::to_le_bytes));
-        let ws = append(&mut out, &le_bytes(&l.weight_scale, f32::to_le_bytes));
-        let oq: Vec<u8> =
-            l.out_q.iter().flat_map(|&(s, z)| s.to_le_bytes().into_iter().chain(z.to_le_bytes())).collect();
-        let q = append(&mut out, &oq);
-        for (k, off) in [w, b, m, s, ws, q].into_iter().enumerate() {
-            put_u32(&mut out, r + 16 + 4 * k, off as u32);
+        write_layer(&mut out, HEADER_LEN + i * LAYER_LEN, l);
+    }
+    if let Some(v) = &q.verifier {
+        let r = HEADER_LEN + n * LAYER_LEN;
+        out[r] = v.layers.len() as u8;
+        out[r + 1] = v.samples as u8;
+        out[r + 2] = v.bins as u8;
+        out[r + 3] = v.source_layer as u8;
+        put_u16(&mut out, r + 4, v.candidates);
+        put_u16(&mut out, r + 6, v.feature_scales.len());
+        let scales = append(&mut out, &le_bytes(&v.feature_scales, f32::to_le_bytes));
+        put_u32(&mut out, r + 8, scales as u32);
+        for (j, l) in v.layers.iter().enumerate() {
+            write_layer(&mut out, r + (1 + j) * LAYER_LEN, l);
         }
     }
     let total = out.len() + CRC_LEN;
@@ -89,6 +87,33 @@ pub fn write_model(q: &QuantizedModel) -> Result<Vec<u8>, ExportError> {
     out.extend_from_slice(&crc.to_le_bytes());
     Model::parse(&out)?;
     Ok(out)
+}
+
+/// One layer record at `r` and its data arrays at the end of `out`.
+fn write_layer(out: &mut Vec<u8>, r: usize, l: &QuantLayer) {
+    out[r] = match l.kind {
+        LayerKind::Conv3x3 => 0,
+        LayerKind::Conv1x1 => 1,
+    };
+    out[r + 1] = l.stride as u8;
+    out[r + 2] = l.relu as u8 | (l.upsample as u8) << 1;
+    put_u16(out, r + 4, l.in_c);
+    put_u16(out, r + 6, l.out_c);
+    put_u16(out, r + 8, l.in_hw.0);
+    put_u16(out, r + 10, l.in_hw.1);
+    put_u16(out, r + 12, l.out_hw.0);
+    put_u16(out, r + 14, l.out_hw.1);
+    let w = append(out, &le_bytes(&l.weights, i8::to_le_bytes));
+    let b = append(out, &le_bytes(&l.bias, i32::to_le_bytes));
+    let m = append(out, &le_bytes(&l.multiplier, i32::to_le_bytes));
+    let s = append(out, &le_bytes(&l.shift, i32::to_le_bytes));
+    let ws = append(out, &le_bytes(&l.weight_scale, f32::to_le_bytes));
+    let oq: Vec<u8> =
+        l.out_q.iter().flat_map(|&(s, z)| s.to_le_bytes().into_iter().chain(z.to_le_bytes())).collect();
+    let q = append(out, &oq);
+    for (k, off) in [w, b, m, s, ws, q].into_iter().enumerate() {
+        put_u32(out, r + 16 + 4 * k, off as u32);
+    }
 }
 
 /// The model as a C header: a `const` byte array (aligned for the engine) and its

@@ -33,6 +33,12 @@ pub const INPUT_ZERO_POINT: i32 = -128;
 pub const INPUT_SCALE: f32 = 1.0 / 255.0;
 /// Bytes of the trailing CRC-32.
 pub const CRC_LEN: usize = 4;
+/// Header flag (byte 19): an LoI verifier section follows the layer table.
+pub const FLAG_VERIFIER: u8 = 1;
+/// Most fully connected layers of a verifier.
+pub const MAX_VERIFIER_LAYERS: usize = 4;
+/// Most candidates a verifier re-scores.
+pub const MAX_CANDIDATES: usize = 1024;
 
 /// Output representation of the head (the paper's v1, v2 and v6).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -196,6 +202,41 @@ pub struct Model<'a> {
     recorded_arena: usize,
     layers: [Option<Layer>; MAX_LAYERS],
     n_layers: usize,
+    verifier: Option<Verifier>,
+}
+
+/// The optional Line-of-Interest verifier: how candidates are pooled from the maps and
+/// the int8 MLP that scores them (layers are 1x1 convolutions on a 1x1 "image").
+#[derive(Debug, Clone, Copy)]
+pub struct Verifier {
+    /// Candidates re-scored (the decoder's best).
+    pub candidates: usize,
+    /// Points sampled along each candidate.
+    pub samples: usize,
+    /// Max-pooling bins along the candidate (`samples / bins` points each).
+    pub bins: usize,
+    /// The layer whose output feature map is sampled (the one before the head).
+    pub source_layer: usize,
+    /// MLP inputs: `(source channels + head maps) · bins + 4` geometry values.
+    pub features: usize,
+    scales: usize,
+    layers: [Option<Layer>; MAX_VERIFIER_LAYERS],
+    n: usize,
+}
+
+impl Verifier {
+    /// Scale of MLP input `j` (the real feature is `scale · q`, symmetric int8).
+    pub fn feature_scales<'a>(&self, model: &Model<'a>) -> LeF32s<'a> {
+        LeF32s::new(model.bytes.get(self.scales..self.scales + 4 * self.features).unwrap_or(&[]))
+    }
+    /// The MLP's layers in order; the last has one output, the verification logit.
+    pub fn layers(&self) -> impl Iterator<Item = &Layer> + '_ {
+        self.layers.iter().take(self.n).flatten()
+    }
+    /// Bytes the MLP needs for its input vector and every hidden activation.
+    pub fn work_bytes(&self) -> usize {
+        self.features + self.layers().map(|l| l.out_c).sum::<usize>()
+    }
 }
 
 fn u16_at(b: &[u8], o: usize) -> usize {
@@ -269,6 +310,11 @@ impl<'a> Model<'a> {
         if c != representation.maps() {
             return Err(ModelError::HeadMismatch { expected: representation.maps(), found: c });
         }
+        let verifier = match bytes[19] {
+            0 => None,
+            FLAG_VERIFIER => Some(parse_verifier(bytes, body, &layers[..n_layers])?),
+            _ => return Err(ModelError::BadVerifier),
+        };
         let model = Model {
             bytes,
             representation,
@@ -281,6 +327,7 @@ impl<'a> Model<'a> {
             recorded_arena,
             layers,
             n_layers,
+            verifier,
         };
         let planned = Plan::plain(&model).arena_bytes();
         if planned != recorded_arena {
@@ -334,6 +381,10 @@ impl<'a> Model<'a> {
     pub fn head(&self) -> &Layer {
         // n_layers ≥ 1 is validated, so the last slot is filled.
         self.layers[..self.n_layers].iter().rev().flatten().next().unwrap_or_else(|| unreachable_layer())
+    }
+    /// The LoI verifier section, if the file has one.
+    pub fn verifier(&self) -> Option<&Verifier> {
+        self.verifier.as_ref()
     }
     /// Total multiply-accumulates per frame.
     pub fn macs(&self) -> usize {
@@ -471,6 +522,61 @@ fn parse_layer(
         wscale,
         outq,
     })
+}
+
+/// The verifier record after the layer table and its MLP layer records after it.
+fn parse_verifier(b: &[u8], body: usize, backbone: &[Option<Layer>]) -> Result<Verifier, ModelError> {
+    let n = backbone.len();
+    let r = HEADER_LEN + n * LAYER_LEN;
+    let bad = ModelError::BadVerifier;
+    if r + LAYER_LEN > body {
+        return Err(ModelError::Truncated { need: r + LAYER_LEN + CRC_LEN, have: b.len() });
+    }
+    let (m, samples, bins, source_layer) =
+        (b[r] as usize, b[r + 1] as usize, b[r + 2] as usize, b[r + 3] as usize);
+    let (candidates, features) = (u16_at(b, r + 4), u16_at(b, r + 6));
+    if !(1..=MAX_VERIFIER_LAYERS).contains(&m)
+        || !(1..=8).contains(&bins)
+        || !(2..=64).contains(&samples)
+        || !samples.is_multiple_of(bins)
+        || !(1..=MAX_CANDIDATES).contains(&candidates)
+        || b[r + 12..r + LAYER_LEN].iter().any(|&x| x != 0)
+    {
+        return Err(bad);
+    }
+    // The sampled map must be the one before the head: both outlive the plain run.
+    let (Some(Some(src)), Some(Some(head))) = (backbone.get(source_layer), backbone.last()) else {
+        return Err(bad);
+    };
+    if source_layer + 2 != n || features != (src.out_c + head.out_c) * bins + 4 {
+        return Err(bad);
+    }
+    let scales = check_range(n, body, le::u32_at(b, r + 8) as usize, 4 * features)?;
+    if (0..features).any(|j| !scale_ok(le::f32_at(b, scales + 4 * j))) {
+        return Err(bad);
+    }
+    let end = r + (1 + m) * LAYER_LEN;
+    if end > body {
+        return Err(ModelError::Truncated { need: end + CRC_LEN, have: b.len() });
+    }
+    let mut layers = [None; MAX_VERIFIER_LAYERS];
+    // Inputs are symmetric int8 with their scales folded into the first layer's weights.
+    let (mut c, mut zp, mut scale) = (features, 0, 1.0);
+    for (j, slot) in layers.iter_mut().enumerate().take(m) {
+        let i = n + 1 + j;
+        let layer = parse_layer(b, body, i, (1, 1, c), (zp, scale))?;
+        if layer.kind != LayerKind::Conv1x1 {
+            return Err(bad);
+        }
+        let p = layer_params_of(b, &layer);
+        validate_quant(&layer, &p, i, false)?;
+        (c, zp, scale) = (layer.out_c, p.out_zp(0), p.out_scale(0));
+        *slot = Some(layer);
+    }
+    if c != 1 {
+        return Err(bad);
+    }
+    Ok(Verifier { candidates, samples, bins, source_layer, features, scales, layers, n: m })
 }
 
 fn layer_params_of<'a>(b: &'a [u8], l: &Layer) -> LayerParams<'a> {
