@@ -62,7 +62,7 @@ fn main() {
     let plain_bytes = Plan::plain(&model).arena_bytes();
     let arena_bytes = match band {
         0 => plain_bytes,
-        b => StreamPlan::new(&model, StreamConfig { band_rows: b, tta, top_k: TOP_K }).arena_bytes(),
+        b => StreamPlan::new(&model, StreamConfig { band_rows: b, tta, top_k: TOP_K, verify: false }).arena_bytes(),
     };
     let mut arena = vec![0u32; plain_bytes.div_ceil(4)];
     let mut tta_buf = vec![0i16; tta_len];

@@ -283,7 +283,7 @@ fn streamed(
     per_layer: &mut [u64; 16],
 ) -> Option<Timing> {
     let t0 = instructions();
-    let config = StreamConfig { band_rows: config::BAND_ROWS, tta: config::TTA, top_k: config::TOP_K };
+    let config = StreamConfig { band_rows: config::BAND_ROWS, tta: config::TTA, top_k: config::TOP_K, verify: false };
     let mut engine = match StreamEngine::new(model, arena, config) {
         Ok(e) => e,
         Err(e) => {

@@ -1,11 +1,13 @@
 //! The inference engine: runs a validated model over a caller-provided arena.
 //! It allocates nothing; all buffers are the spans of the [`Plan`].
 
-use crate::decode::View;
+use crate::decode::{Segment, View};
 use crate::error::EngineError;
-use crate::format::{Model, Representation};
+use crate::format::{Layer, Model, Representation};
 use crate::kernels::{KernelSet, run_layer};
 use crate::plan::Plan;
+use crate::plan::Span;
+use crate::verify::{GEOMETRY, Grid, POOL_START, Sampling, pool_int8, score, sort_best_first};
 
 /// A statically allocatable, 16-byte aligned arena: `static mut` or a stack value.
 #[repr(C, align(16))]
@@ -140,6 +142,70 @@ impl<'m, 'a> Engine<'m, 'a> {
         self.head_maps()
     }
 
+    /// Re-score the best `n` segments of `out` (decoded from this engine's last run)
+    /// with the model's LoI verifier, sampling that run's feature map and head maps;
+    /// returns how many remain (at most the verifier's candidates), best first.
+    /// Without a verifier, `n` is returned as is.
+    pub fn verify(&mut self, out: &mut [Segment], n: usize) -> usize {
+        let model = self.model;
+        let Some(v) = model.verifier() else {
+            return n;
+        };
+        let k = n.min(v.candidates).min(out.len());
+        let plan = &self.plan;
+        let nb = plan.buffer_count();
+        let (Some(src), Some(work_span)) = (model.layer(v.source_layer), Some(plan.verifier())) else {
+            return n;
+        };
+        let acts = plan.activation_bytes();
+        // The vectors lie between the two surviving buffers; the scratch after them all.
+        let (lo, rest) = self.arena.split_at_mut(work_span.offset.min(self.arena.len()));
+        let (work, rest) = rest.split_at_mut(work_span.len.min(rest.len()));
+        let (mid, tail) = rest.split_at_mut(acts.saturating_sub(work_span.end()).min(rest.len()));
+        let view = |span: Span| -> &[i8] {
+            let bytes = if span.end() <= work_span.offset {
+                lo.get(span.offset..span.end())
+            } else {
+                mid.get(
+                    span.offset.saturating_sub(work_span.end())..span.end().saturating_sub(work_span.end()),
+                )
+            };
+            bytemuck::cast_slice(bytes.unwrap_or(&[]))
+        };
+        let sp = plan.scratch();
+        let scratch: &mut [i16] = tail
+            .get_mut(sp.offset.saturating_sub(acts)..sp.end().saturating_sub(acts))
+            .and_then(|s| bytemuck::try_cast_slice_mut(s).ok())
+            .unwrap_or(&mut []);
+        let work: &mut [i8] = bytemuck::cast_slice_mut(work);
+        let whole = [src.out_h, model.head().out_h];
+        let [feature, maps] =
+            loi_grids(model, src, (view(plan.buffer(nb - 2)), view(plan.buffer(nb - 1))), whole);
+        let sampling = Sampling::of(model, v);
+        let scales = v.feature_scales(model);
+        let n_pooled = v.features - GEOMETRY;
+        let rows = [&(0..feature.height), &(0..maps.height)];
+        for seg in out[..k].iter_mut() {
+            let Some(pooled) = work.get_mut(..n_pooled) else { break };
+            pooled.fill(POOL_START);
+            pool_int8(sampling, seg, [&feature, &maps], rows, &|j| scales.get(j), pooled);
+            seg.score *= score(model, v, seg, work, scratch);
+        }
+        sort_best_first(&mut out[..k]);
+        k
+    }
+
+    /// The whole feature map before the head and the head maps of the last run, as a
+    /// verifier samples them (`None` for a one-layer model). The host uses this to
+    /// train verifiers.
+    pub fn loi_grids(&self) -> Option<[Grid<'_>; 2]> {
+        let src = self.model.layer(self.model.layer_count().checked_sub(2)?)?;
+        let nb = self.plan.buffer_count();
+        let view = |span: Span| -> &[i8] { bytemuck::cast_slice(&self.arena[span.offset..span.end()]) };
+        let bytes = (view(self.plan.buffer(nb - 2)), view(self.plan.buffer(nb - 1)));
+        Some(loi_grids(self.model, src, bytes, [src.out_h, self.model.head().out_h]))
+    }
+
     /// The head maps of the last run.
     pub fn head_maps(&self) -> HeadMaps<'_> {
         let span = self.plan.buffer(self.plan.buffer_count() - 1);
@@ -154,6 +220,38 @@ impl<'m, 'a> Engine<'m, 'a> {
             representation: self.model.representation(),
         }
     }
+}
+
+/// The sampled feature map (output of `src`) and the head maps as verifier grids,
+/// whole or (streamed) rings of `ring_rows` rows.
+pub(crate) fn loi_grids<'g>(
+    model: &Model<'_>,
+    src: &Layer,
+    (feature, maps): (&'g [i8], &'g [i8]),
+    ring_rows: [usize; 2],
+) -> [Grid<'g>; 2] {
+    let p = model.params(src);
+    let head = model.head();
+    [
+        Grid {
+            data: feature,
+            ring_rows: ring_rows[0],
+            height: src.out_h,
+            width: src.out_w,
+            channels: src.out_c,
+            quant: [(p.out_scale(0), p.out_zp(0)); 8],
+            uniform: true,
+        },
+        Grid {
+            data: maps,
+            ring_rows: ring_rows[1],
+            height: head.out_h,
+            width: head.out_w,
+            channels: head.out_c,
+            quant: head_quant(model),
+            uniform: false,
+        },
+    ]
 }
 
 /// Per-map `(scale, zero point)` of the head's output.

@@ -34,6 +34,7 @@ pub mod pipeline;
 pub mod plan;
 pub mod quant;
 pub mod stream;
+pub mod verify;
 
 pub use decode::{DecodeOptions, Segment, decode};
 pub use engine::{Arena, Engine, HeadMaps};

@@ -21,19 +21,17 @@ pub fn infer<'a>(
     pixels: &[u8],
     tta: &'a mut [i16],
 ) -> Result<Maps<'a>, EngineError> {
-    engine.load_frame(pixels)?;
-    let shape = {
-        let m = engine.run();
-        (m.height, m.width, m.maps)
+    let like = engine.head_maps();
+    let acc = (tta.len() >= TtaAccumulator::len_for(like.height, like.width, like.maps))
+        .then(|| TtaAccumulator::new(tta, &like))
+        .flatten();
+    let Some(mut acc) = acc else {
+        engine.load_frame(pixels)?;
+        return Ok(Maps::Single(engine.run()));
     };
-    if tta.len() < TtaAccumulator::len_for(shape.0, shape.1, shape.2) {
-        return Ok(Maps::Single(engine.head_maps()));
-    }
-    let Some(mut acc) = TtaAccumulator::new(tta, &engine.head_maps()) else {
-        return Ok(Maps::Single(engine.head_maps()));
-    };
-    acc.add(View::Original, &engine.head_maps());
-    for view in [View::FlipH, View::FlipV, View::FlipHV] {
+    // The original view runs last, so that its feature map and head maps are what the
+    // LoI verifier samples; the sums do not depend on the order.
+    for view in [View::FlipH, View::FlipV, View::FlipHV, View::Original] {
         engine.load_frame_view(pixels, view)?;
         acc.add(view, &engine.run());
     }
@@ -59,5 +57,6 @@ pub fn detect(
     out: &mut [Segment],
 ) -> Result<usize, EngineError> {
     let maps = infer(engine, pixels, tta)?;
-    Ok(decode_maps(&maps, opts, linker, out))
+    let n = decode_maps(&maps, opts, linker, out);
+    Ok(if opts.verify { engine.verify(out, n) } else { n })
 }

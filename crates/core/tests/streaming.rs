@@ -59,7 +59,7 @@ fn check(bytes: &[u8], bands: &[usize], tta: bool, opts: &DecodeOptions) -> usiz
     let pixels = frame(3);
     let want = plain(&model, &pixels, opts, tta);
     for &band in bands {
-        let config = StreamConfig { band_rows: band, tta, top_k: opts.top_k };
+        let config = StreamConfig { band_rows: band, tta, top_k: opts.top_k, verify: opts.verify };
         let got = streamed(&model, &pixels, opts, config);
         assert_eq!(got, want, "band {band}, tta {tta}: {} segments against {}", got.len(), want.len());
     }

@@ -60,6 +60,11 @@ typedef struct {
    * Most segments returned (default 300).
    */
   uint32_t top_k;
+  /**
+   * Non-zero: re-score the best candidates with the model's LoI verifier when the
+   * model has one (a second streamed pass; at most its candidate count returned).
+   */
+  uint32_t verify;
 } MilsdConfig;
 
 /**
@@ -94,7 +99,7 @@ extern "C" {
 #endif // __cplusplus
 
 /**
- * The default configuration: band 1, no TTA, threshold 0.06, top-300.
+ * The default configuration: band 1, no TTA, threshold 0.06, top-300, no verifier.
  */
 MilsdConfig milsd_default_config(void);
 

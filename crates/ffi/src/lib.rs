@@ -41,6 +41,9 @@ pub struct MilsdConfig {
     pub threshold: f32,
     /// Most segments returned (default 300).
     pub top_k: u32,
+    /// Non-zero: re-score the best candidates with the model's LoI verifier when the
+    /// model has one (a second streamed pass; at most its candidate count returned).
+    pub verify: u32,
 }
 
 /// Status codes (`milsd_detect` returns a count ≥ 0 or one of these).
@@ -63,11 +66,11 @@ pub enum MilsdStatus {
     InvalidConfig = -6,
 }
 
-/// The default configuration: band 1, no TTA, threshold 0.06, top-300.
+/// The default configuration: band 1, no TTA, threshold 0.06, top-300, no verifier.
 #[unsafe(no_mangle)]
 pub extern "C" fn milsd_default_config() -> MilsdConfig {
     let d = DecodeOptions::default();
-    MilsdConfig { band_rows: 1, tta: 0, threshold: d.threshold, top_k: d.top_k as u32 }
+    MilsdConfig { band_rows: 1, tta: 0, threshold: d.threshold, top_k: d.top_k as u32, verify: 0 }
 }
 
 /// Borrow `len` bytes at `ptr`; `None` for a null pointer.
@@ -87,10 +90,19 @@ fn parse<'m>(
     if !(0.0..=1.0).contains(&config.threshold) {
         return Err(MilsdStatus::InvalidConfig);
     }
-    let opts =
-        DecodeOptions { threshold: config.threshold, top_k: config.top_k as usize, ..Default::default() };
-    let stream =
-        StreamConfig { band_rows: config.band_rows.max(1) as usize, tta: config.tta != 0, top_k: opts.top_k };
+    let verify = config.verify != 0;
+    let opts = DecodeOptions {
+        threshold: config.threshold,
+        top_k: config.top_k as usize,
+        verify,
+        ..Default::default()
+    };
+    let stream = StreamConfig {
+        band_rows: config.band_rows.max(1) as usize,
+        tta: config.tta != 0,
+        top_k: opts.top_k,
+        verify,
+    };
     Ok((model, stream, opts))
 }
 

@@ -44,7 +44,7 @@ pub fn run(a: Args) -> Result<()> {
     let opts = DecodeOptions { threshold: 0.25, ..Default::default() };
     let mut det = Detector::new(&model, a.tta, opts);
     let iters = a.iters.max(1);
-    let config = StreamConfig { band_rows: a.band.max(1), tta: a.tta, top_k: opts.top_k };
+    let config = StreamConfig { band_rows: a.band.max(1), tta: a.tta, top_k: opts.top_k, verify: false };
     let mut stream_arena = vec![0u32; StreamPlan::new(&model, config).arena_bytes().div_ceil(4)];
     let mut streamer = StreamEngine::new(&model, bytemuck::cast_slice_mut(&mut stream_arena), config)
         .map_err(|e| anyhow::anyhow!("{e}"))?;

@@ -274,7 +274,8 @@ pub fn run(a: Args) -> Result<()> {
         Method::Lsd => "lsd".to_string(),
         Method::Milsd => model.name().to_string(),
     };
-    let opts = DecodeOptions { threshold, top_k: a.top_k, subpixel: true, segment_nms: a.dedup };
+    let opts =
+        DecodeOptions { threshold, top_k: a.top_k, subpixel: true, segment_nms: a.dedup, verify: false };
     let mut detector = Detector::new(&model, a.tta, opts);
     let bar = if images.len() > 8 {
         indicatif::ProgressBar::new(images.len() as u64)

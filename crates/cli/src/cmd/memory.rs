@@ -79,7 +79,7 @@ pub fn run(a: Args) -> Result<()> {
     let model = parse_model(&bytes, a.model.as_deref())?;
     let plan = Plan::plain(&model);
     let band = a.band.max(1);
-    let config = StreamConfig { band_rows: band, tta: false, top_k: a.top_k };
+    let config = StreamConfig { band_rows: band, tta: false, top_k: a.top_k, verify: false };
     let streamed = StreamPlan::new(&model, config);
     let streamed_tta = StreamPlan::new(&model, StreamConfig { tta: true, ..config });
     let layers: Vec<LayerRow> = model

@@ -53,11 +53,13 @@ pub struct DecodeOptions {
     /// Segment NMS: drop a segment whose endpoints are both within this squared
     /// distance of a higher-scored one. `None` (off) for sAP evaluation.
     pub segment_nms: Option<f32>,
+    /// Re-score the best candidates with the model's LoI verifier (when it has one).
+    pub verify: bool,
 }
 
 impl Default for DecodeOptions {
     fn default() -> Self {
-        DecodeOptions { threshold: 0.06, top_k: 300, subpixel: true, segment_nms: None }
+        DecodeOptions { threshold: 0.06, top_k: 300, subpixel: true, segment_nms: None, verify: false }
     }
 }
 

@@ -11,11 +11,12 @@ mod schedule;
 pub use plan::{StreamConfig, StreamPlan};
 
 use crate::decode::{DecodeOptions, MapSource, RowDecoder, Segment, TtaAccumulator, View, decode_any};
-use crate::engine::{head_quant, load_row};
+use crate::engine::{head_quant, load_row, loi_grids};
 use crate::error::EngineError;
 use crate::format::{LayerKind, MAX_LAYERS, Model, Representation};
 use crate::kernels::{optimized, source_rows};
 use crate::plan::Span;
+use crate::verify::{GEOMETRY, POOL_START, Sampling, pool_int8, score, sort_best_first};
 use plan::{Sink, decoded_rows};
 use schedule::{FUSED_CHUNK, Schedule};
 
@@ -64,9 +65,11 @@ impl MapSource for RingMaps<'_> {
 
 /// The arena cut into the plan's spans.
 struct Parts<'x> {
-    rings: [&'x mut [u8]; MAX_LAYERS + 1],
+    rings: Rings<'x>,
     ranks: &'x mut [i32],
-    tta: &'x mut [i16],
+    tta: &'x mut [u8],
+    /// The verifier's spans when they are not inside the TTA accumulator.
+    loi: &'x mut [u8],
     scratch: &'x mut [i16],
 }
 
@@ -136,6 +139,7 @@ impl<'m, 'a> StreamEngine<'m, 'a> {
         }
         let (model, plan) = (self.model, &self.plan);
         let mut parts = carve(self.arena, plan);
+        let n_layers = model.layer_count();
         let head = model.head();
         let quant = head_quant(model);
         let probe = RingMaps {
@@ -147,93 +151,167 @@ impl<'m, 'a> StreamEngine<'m, 'a> {
             quant,
             representation: model.representation(),
         };
-        match plan.sink {
+        let scratch = &mut *parts.scratch;
+        let n = match plan.sink {
             Sink::Rows => {
                 let mut decoder = RowDecoder::new(&probe, opts, out, parts.ranks);
+                let mut on_rows = |layer: usize, rows: (usize, usize), rings: &Rings<'_>| {
+                    if layer + 1 == n_layers {
+                        decoder.rows(&ring_maps(rings, plan, &probe), decoded_rows(rows.1, head.out_h));
+                    }
+                };
                 run_view(
                     model,
                     plan,
                     &mut parts.rings,
-                    parts.scratch,
+                    scratch,
                     pixels,
                     View::Original,
-                    &mut |maps, rows| decoder.rows(maps, decoded_rows(rows, maps.height)),
+                    &mut on_rows,
                     &mut observe,
                 );
-                Ok(decoder.finish())
+                decoder.finish()
             }
             Sink::Whole => {
-                let mut rows = 0;
                 run_view(
                     model,
                     plan,
                     &mut parts.rings,
-                    parts.scratch,
+                    scratch,
                     pixels,
                     View::Original,
-                    &mut |_, r| rows = r,
+                    &mut |_, _, _| {},
                     &mut observe,
                 );
-                let maps = RingMaps {
-                    data: bytemuck::cast_slice(&*parts.rings[head_ring(plan)]),
-                    ring_rows: rows.max(1),
-                    ..probe
-                };
-                Ok(decode_any(&maps, opts, linker, out))
+                decode_any(&ring_maps(&parts.rings, plan, &probe), opts, linker, out)
             }
             Sink::Tta => {
                 let shape = (head.out_h, head.out_w, head.out_c);
-                let Some(mut acc) =
-                    TtaAccumulator::with_shape(parts.tta, shape, quant, model.representation())
+                let sums = bytemuck::try_cast_slice_mut(&mut *parts.tta).unwrap_or(&mut []);
+                let Some(mut acc) = TtaAccumulator::with_shape(sums, shape, quant, model.representation())
                 else {
                     return Ok(0);
                 };
                 for view in View::ALL {
-                    let mut done = 0;
+                    let mut on_rows = |layer: usize, rows: (usize, usize), rings: &Rings<'_>| {
+                        if layer + 1 != n_layers {
+                            return;
+                        }
+                        let maps = ring_maps(rings, plan, &probe);
+                        let len = maps.width * maps.maps;
+                        for y in rows.0..rows.1 {
+                            let at = (y % maps.ring_rows) * len;
+                            if let Some(row) = maps.data.get(at..at + len) {
+                                acc.add_row(view, y, row);
+                            }
+                        }
+                    };
                     run_view(
                         model,
                         plan,
                         &mut parts.rings,
-                        parts.scratch,
+                        scratch,
                         pixels,
                         view,
-                        &mut |maps, rows| {
-                            for y in done..rows {
-                                let at = (y % maps.ring_rows) * maps.width * maps.maps;
-                                if let Some(row) = maps.data.get(at..at + maps.width * maps.maps) {
-                                    acc.add_row(view, y, row);
-                                }
-                            }
-                            done = rows;
-                        },
+                        &mut on_rows,
                         &mut observe,
                     );
                     acc.end_view();
                 }
-                Ok(decode_any(&acc, opts, linker, out))
+                decode_any(&acc, opts, linker, out)
             }
+        };
+        observe(Stage::Decode);
+        let Some(v) = model.verifier().filter(|_| opts.verify && plan.config().verify) else {
+            return Ok(n);
+        };
+        // Second pass over the original view: pool the candidates' features as the
+        // feature map's and the head's rows go by, then run the MLP on each.
+        let k = n.min(v.candidates).min(out.len());
+        let (pooled, work) = loi_parts(parts.tta, parts.loi, plan);
+        let per = v.features - GEOMETRY;
+        pooled.fill(POOL_START);
+        let sampling = Sampling::of(model, v);
+        let scales = v.feature_scales(model);
+        let Some(src) = model.layer(v.source_layer) else {
+            return Ok(n);
+        };
+        let cands = &out[..k];
+        let mut on_rows = |layer: usize, rows: (usize, usize), rings: &Rings<'_>| {
+            // Only the rows this piece of work added count: of the feature map (grid 0)
+            // or of the head (grid 1).
+            let ranges = match layer {
+                l if l == v.source_layer => [rows.0..rows.1, 0..0],
+                l if l + 1 == n_layers => [0..0, rows.0..rows.1],
+                _ => return,
+            };
+            let bytes =
+                (bytemuck::cast_slice(&*rings[v.source_layer + 1]), bytemuck::cast_slice(&*rings[n_layers]));
+            let ring_rows = [plan.ring_rows(v.source_layer + 1), plan.ring_rows(n_layers)];
+            let [feature, maps] = loi_grids(model, src, bytes, ring_rows);
+            for (seg, p) in cands.iter().zip(pooled.chunks_exact_mut(per)) {
+                pool_int8(sampling, seg, [&feature, &maps], [&ranges[0], &ranges[1]], &|j| scales.get(j), p);
+            }
+        };
+        run_view(model, plan, &mut parts.rings, scratch, pixels, View::Original, &mut on_rows, &mut observe);
+        for (seg, p) in out[..k].iter_mut().zip(pooled.chunks_exact(per)) {
+            work[..per].copy_from_slice(p);
+            seg.score *= score(model, v, seg, work, scratch);
         }
+        sort_best_first(&mut out[..k]);
+        observe(Stage::Decode);
+        Ok(k)
     }
 }
 
-/// Index of the head's ring.
-fn head_ring(plan: &StreamPlan) -> usize {
-    plan.ring_count() - 1
+/// The head rows in `rings`, shaped like `probe`.
+fn ring_maps<'r>(rings: &'r Rings<'_>, plan: &StreamPlan, probe: &RingMaps<'_>) -> RingMaps<'r> {
+    let n = plan.ring_count() - 1;
+    RingMaps { data: bytemuck::cast_slice(&*rings[n]), ring_rows: plan.ring_rows(n).max(1), ..*probe }
+}
+
+/// The rings of a run.
+type Rings<'x> = [&'x mut [u8]; MAX_LAYERS + 1];
+
+/// What a run reports after each piece of work: the layer, its new rows, the rings.
+type OnRows<'f> = dyn FnMut(usize, (usize, usize), &Rings<'_>) + 'f;
+
+/// The verifier's pooled features and MLP vectors: inside the TTA accumulator when the
+/// plan put them there, else their own spans.
+fn loi_parts<'x>(tta: &'x mut [u8], loi: &'x mut [u8], plan: &StreamPlan) -> (&'x mut [i8], &'x mut [i8]) {
+    let (pooled, work) = (plan.pooled(), plan.work());
+    let (region, base) =
+        if pooled.offset >= plan.tta().offset && pooled.end() <= plan.tta().end() && plan.tta().len > 0 {
+            (tta, plan.tta().offset)
+        } else {
+            (loi, pooled.offset)
+        };
+    let (a, b) = region.split_at_mut((work.offset - base).min(region.len()));
+    let p = a.get_mut(pooled.offset - base..pooled.end() - base).unwrap_or(&mut []);
+    let w = b.get_mut(..work.len).unwrap_or(&mut []);
+    (bytemuck::cast_slice_mut(p), bytemuck::cast_slice_mut(w))
 }
 
 fn carve<'x>(arena: &'x mut [u8], plan: &StreamPlan) -> Parts<'x> {
     let (mut rest, mut at) = (arena, 0);
-    let mut rings: [&mut [u8]; MAX_LAYERS + 1] = Default::default();
+    let mut rings: Rings<'x> = Default::default();
     for (i, ring) in rings.iter_mut().enumerate().take(plan.ring_count()) {
         *ring = split_off(&mut rest, &mut at, plan.ring(i));
     }
     let ranks = split_off(&mut rest, &mut at, plan.ranks());
     let tta = split_off(&mut rest, &mut at, plan.tta());
+    let (pooled, work) = (plan.pooled(), plan.work());
+    let loi = if pooled.offset >= at && pooled.len > 0 {
+        split_off(&mut rest, &mut at, Span { offset: pooled.offset, len: work.end() - pooled.offset })
+    } else {
+        &mut []
+    };
     let scratch = split_off(&mut rest, &mut at, plan.scratch());
     Parts {
         rings,
         ranks: bytemuck::try_cast_slice_mut(ranks).unwrap_or(&mut []),
-        tta: bytemuck::try_cast_slice_mut(tta).unwrap_or(&mut []),
+        tta,
+        loi,
         scratch: bytemuck::try_cast_slice_mut(scratch).unwrap_or(&mut []),
     }
 }
@@ -244,23 +322,21 @@ fn slot(ring: &[u8], rows: usize, len: usize, r: usize) -> Option<&[u8]> {
     ring.get(at..at + len)
 }
 
-/// One view of the frame through the network, step by step; after each step
-/// `on_head(maps, rows)` sees the head rows `..rows` that the ring still holds.
+/// One view of the frame through the network, piece by piece; after each piece of
+/// work `on_rows(layer, rows, rings)` sees the rings with that layer's new rows.
 #[allow(clippy::too_many_arguments)]
 fn run_view(
     model: &Model<'_>,
     plan: &StreamPlan,
-    rings: &mut [&mut [u8]; MAX_LAYERS + 1],
+    rings: &mut Rings<'_>,
     scratch: &mut [i16],
     pixels: &[u8],
     view: View,
-    on_head: &mut dyn FnMut(&RingMaps<'_>, usize),
+    on_rows: &mut OnRows<'_>,
     observe: &mut dyn FnMut(Stage),
 ) {
     let (h, w) = model.input_size();
     let n = model.layer_count();
-    let head = model.head();
-    let quant = head_quant(model);
     for work in Schedule::new(model, plan.config().band_rows) {
         for y in work.frame.0..work.frame.1 {
             let at = (y % plan.ring_rows(0).max(1)) * w;
@@ -299,17 +375,8 @@ fn run_view(
             }
         }
         observe(Stage::Layer(i));
+        on_rows(i, work.rows, rings);
         if i + 1 == n {
-            let maps = RingMaps {
-                data: bytemuck::cast_slice(&*rings[n]),
-                ring_rows: plan.ring_rows(n).max(1),
-                height: head.out_h,
-                width: head.out_w,
-                maps: head.out_c,
-                quant,
-                representation: model.representation(),
-            };
-            on_head(&maps, work.rows.1);
             observe(Stage::Decode);
         }
     }

@@ -6,6 +6,7 @@ use crate::decode::TtaAccumulator;
 use crate::format::{MAX_LAYERS, Model, Representation};
 use crate::kernels::scratch_len;
 use crate::plan::Span;
+use crate::verify::GEOMETRY;
 
 /// How a streamed run is executed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -17,11 +18,14 @@ pub struct StreamConfig {
     pub tta: bool,
     /// Segments the row decoder keeps (its ranking keys live in the arena).
     pub top_k: usize,
+    /// Re-score candidates with the model's LoI verifier (when it has one): a second
+    /// streamed pass over the original view pools their features.
+    pub verify: bool,
 }
 
 impl Default for StreamConfig {
     fn default() -> Self {
-        StreamConfig { band_rows: 1, tta: false, top_k: 300 }
+        StreamConfig { band_rows: 1, tta: false, top_k: 300, verify: false }
     }
 }
 
@@ -46,6 +50,8 @@ pub struct StreamPlan {
     n_buffers: usize,
     ranks: Span,
     tta: Span,
+    pooled: Span,
+    work: Span,
     scratch: Span,
     pub(crate) sink: Sink,
 }
@@ -61,10 +67,18 @@ impl StreamPlan {
             (false, Representation::Heatmap) => Sink::Whole,
             _ => Sink::Rows,
         };
+        let verifier = model.verifier().filter(|_| config.verify);
         let mut ring_rows = [0usize; MAX_LAYERS + 1];
         for work in Schedule::new(model, config.band_rows) {
             let i = work.layer;
             ring_rows[work.input] = ring_rows[work.input].max(work.window.1 - work.window.0);
+            // The verifier's pass samples rows r and r − 1 of the feature map and the
+            // head as each band arrives.
+            if let Some(v) = verifier
+                && (i == v.source_layer || i + 1 == n)
+            {
+                ring_rows[i + 1] = ring_rows[i + 1].max(work.rows.1 - work.rows.0 + 1);
+            }
             if i + 1 == n {
                 let (r0, r1) = work.rows;
                 let window = match sink {
@@ -93,8 +107,19 @@ impl StreamPlan {
         let ranks = take(if sink == Sink::Rows { 4 * config.top_k } else { 0 });
         let tta_len = TtaAccumulator::len_for(head.out_h, head.out_w, head.out_c);
         let tta = take(if sink == Sink::Tta { 2 * tta_len } else { 0 });
-        let scratch = take(2 * model.layers().map(scratch_len).max().unwrap_or(0));
-        StreamPlan { config, rings, ring_rows, n_buffers: n + 1, ranks, tta, scratch, sink }
+        // The verifier's pooled features and vectors: inside the TTA accumulator when
+        // they fit (it is dead once the four views are decoded), else after it.
+        let (pooled_len, work_len) =
+            verifier.map_or((0, 0), |v| (v.candidates * (v.features - GEOMETRY), v.work_bytes()));
+        let (pooled, work) = if pooled_len + work_len + 4 <= tta.len {
+            let pooled = Span { offset: tta.offset, len: pooled_len };
+            (pooled, Span { offset: pooled.end().next_multiple_of(4), len: work_len })
+        } else {
+            (take(pooled_len), take(work_len))
+        };
+        let fc_scratch = verifier.and_then(|v| v.layers().map(scratch_len).max()).unwrap_or(0);
+        let scratch = take(2 * model.layers().map(scratch_len).max().unwrap_or(0).max(fc_scratch));
+        StreamPlan { config, rings, ring_rows, n_buffers: n + 1, ranks, tta, pooled, work, scratch, sink }
     }
 
     /// Total arena bytes.
@@ -124,6 +149,14 @@ impl StreamPlan {
     /// The TTA accumulator (i16; empty without TTA).
     pub fn tta(&self) -> Span {
         self.tta
+    }
+    /// The verifier's pooled features (`candidates × pooled` int8; empty without it).
+    pub fn pooled(&self) -> Span {
+        self.pooled
+    }
+    /// The verifier's MLP vectors.
+    pub fn work(&self) -> Span {
+        self.work
     }
     /// The kernels' scratch.
     pub fn scratch(&self) -> Span {
