@@ -6,7 +6,8 @@
 //! `MILSD_FRAME` (a 65,536-byte frame from `milsd frame`; default: a built-in test
 //! pattern), `MILSD_PROFILE` (`f746`, `h7`, `large` or `tiny`; default `f746`),
 //! `MILSD_TTA` (`1`: four-view flip TTA through the same arena; default off),
-//! `MILSD_BAND` (head rows per band: run row-band streamed; default: the plain plan).
+//! `MILSD_BAND` (head rows per band: run row-band streamed; default: the plain plan),
+//! `MILSD_VERIFY` (`1`: re-score with the model's LoI verifier).
 //! The expectation is always the host's plain run, so a streamed firmware proves the
 //! streamed execution bit-identical to the plain one.
 
@@ -26,7 +27,7 @@ fn fnv1a(bytes: &[u8]) -> u64 {
 
 fn main() {
     let out = PathBuf::from(std::env::var("OUT_DIR").unwrap());
-    for v in ["MILSD_MODEL", "MILSD_FRAME", "MILSD_PROFILE", "MILSD_TTA", "MILSD_BAND"] {
+    for v in ["MILSD_MODEL", "MILSD_FRAME", "MILSD_PROFILE", "MILSD_TTA", "MILSD_BAND", "MILSD_VERIFY"] {
         println!("cargo:rerun-if-env-changed={v}");
     }
     let profile = std::env::var("MILSD_PROFILE").unwrap_or_else(|_| "f746".into());
@@ -59,10 +60,14 @@ fn main() {
         Ok(v) => v.parse().unwrap_or_else(|_| panic!("MILSD_BAND {v:?}: a number of rows")),
         Err(_) => 0,
     };
+    let verify = std::env::var("MILSD_VERIFY").is_ok_and(|v| v == "1");
+    if verify && model.verifier().is_none() {
+        panic!("MILSD_VERIFY=1: {model_path} has no LoI verifier section");
+    }
     let plain_bytes = Plan::plain(&model).arena_bytes();
     let arena_bytes = match band {
         0 => plain_bytes,
-        b => StreamPlan::new(&model, StreamConfig { band_rows: b, tta, top_k: TOP_K, verify: false }).arena_bytes(),
+        b => StreamPlan::new(&model, StreamConfig { band_rows: b, tta, top_k: TOP_K, verify }).arena_bytes(),
     };
     let mut arena = vec![0u32; plain_bytes.div_ceil(4)];
     let mut tta_buf = vec![0i16; tta_len];
@@ -77,6 +82,7 @@ fn main() {
     };
     // The TTA sums, once the accumulator borrowing them is gone.
     let hash = single.unwrap_or_else(|| fnv1a(bytemuck::cast_slice(&tta_buf)));
+    let n = if verify { engine.verify(&mut segs, n) } else { n };
 
     let mut rs = String::new();
     writeln!(rs, "/// Arena bytes of the model's plan (plain, or streamed).\npub const ARENA_BYTES: usize = {arena_bytes};")
@@ -90,6 +96,7 @@ fn main() {
     writeln!(rs, "/// Capacity of the segment buffer.\npub const TOP_K: usize = {TOP_K};").unwrap();
     writeln!(rs, "/// Memory profile.\npub const PROFILE: &str = {profile:?};").unwrap();
     writeln!(rs, "/// Four-view TTA.\npub const TTA: bool = {tta};").unwrap();
+    writeln!(rs, "/// LoI verifier.\npub const VERIFY: bool = {verify};").unwrap();
     // The streamed plan holds the accumulator in its arena; the plain run takes a buffer.
     let static_tta = if band == 0 { tta_len } else { 0 };
     writeln!(

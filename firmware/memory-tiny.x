@@ -8,7 +8,8 @@ MEMORY
 
 /* Reserve the stack inside RAM, after .bss/.uninit: a program whose static data and
    stack do not fit fails to link with "region RAM overflowed by N bytes". */
-_stack_reserve = 24K;
+/* The measured high-water mark is under 8 KB; 16 KB leaves twice that. */
+_stack_reserve = 16K;
 SECTIONS
 {
   .stack_reserve (NOLOAD) : ALIGN(8)

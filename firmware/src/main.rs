@@ -149,7 +149,8 @@ fn run() -> bool {
         );
     }
     let macs = model.macs() as u64;
-    let views = if config::TTA { 4 } else { 1 };
+    // Network passes: four views with TTA, and the verifier's pass when streamed.
+    let views = if config::TTA { 4 } else { 1 } + (config::VERIFY && config::BAND_ROWS != 0) as u64;
     hprintln!(
         "model {} ({} parameters, {} MACs), profile {}",
         model.name(),
@@ -256,14 +257,17 @@ fn plain(
         }
     };
     let t3 = instructions();
-    let n = decode_maps(&maps, &DecodeOptions::default(), &mut [], segments);
-    let t4 = instructions();
+    let mut n = decode_maps(&maps, &DecodeOptions::default(), &mut [], segments);
     let single = match &maps {
         Maps::Single(m) => Some(fnv1a(m.data)),
         Maps::Tta(_) => None,
     };
     // The TTA sums, once the accumulator borrowing them is gone.
     let hash = single.unwrap_or_else(|| fnv1a_i16(tta));
+    if config::VERIFY {
+        n = engine.verify(segments, n);
+    }
+    let t4 = instructions();
     Some(Timing {
         setup: t1 - t0,
         load_frame: t2 - t1,
@@ -283,7 +287,12 @@ fn streamed(
     per_layer: &mut [u64; 16],
 ) -> Option<Timing> {
     let t0 = instructions();
-    let config = StreamConfig { band_rows: config::BAND_ROWS, tta: config::TTA, top_k: config::TOP_K, verify: false };
+    let config = StreamConfig {
+        band_rows: config::BAND_ROWS,
+        tta: config::TTA,
+        top_k: config::TOP_K,
+        verify: config::VERIFY,
+    };
     let mut engine = match StreamEngine::new(model, arena, config) {
         Ok(e) => e,
         Err(e) => {
@@ -294,7 +303,8 @@ fn streamed(
     let t1 = instructions();
     let mut decode = 0;
     let mut last = t1;
-    let n = engine.detect_observed(frame, &DecodeOptions::default(), &mut [], segments, |stage| {
+    let opts = DecodeOptions { verify: config::VERIFY, ..Default::default() };
+    let n = engine.detect_observed(frame, &opts, &mut [], segments, |stage| {
         let now = instructions();
         match stage {
             Stage::Layer(i) => {

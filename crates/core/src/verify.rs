@@ -87,6 +87,13 @@ fn samples_on(
     let per_bin = s.samples.div_ceil(s.bins);
     // Grid cells are `head_width / width` segment units wide; centres at +0.5.
     let unit = w as f32 / s.head_width as f32;
+    // Rows are visited in bands: skip a candidate whose samples all lie elsewhere (the
+    // lower bilinear row of any sample is within one row of its endpoints' rows).
+    let row_of = |y: f32| (y * unit - 0.5).clamp(0.0, (h - 1) as f32) as usize;
+    let (ra, rb) = (row_of(seg.y1), row_of(seg.y2));
+    if ra.min(rb) > rows.end || ra.max(rb) + 1 < rows.start {
+        return;
+    }
     for k in 0..s.samples {
         let t = k as f32 / (s.samples - 1) as f32;
         let u = ((seg.x1 + t * (seg.x2 - seg.x1)) * unit - 0.5).clamp(0.0, (w - 1) as f32);

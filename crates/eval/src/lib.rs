@@ -134,7 +134,7 @@ pub fn oracle(images: &[ImageEval], threshold: f64) -> Curve {
 }
 
 /// Whether each prediction (in file order) is a true positive at `threshold`.
-fn true_positives(img: &ImageEval, threshold: f64) -> Vec<bool> {
+pub fn true_positives(img: &ImageEval, threshold: f64) -> Vec<bool> {
     let mut order: Vec<usize> = (0..img.pred.len()).collect();
     order.sort_by(|&a, &b| img.scores[b].total_cmp(&img.scores[a]));
     let mut tp = vec![false; img.pred.len()];

@@ -60,6 +60,49 @@ pub struct QuantizedModel {
     pub verifier: Option<QuantVerifier>,
 }
 
+impl QuantizedModel {
+    /// The quantized model stored in a parsed file (every value is kept exactly), so
+    /// that a file can be rewritten with a verifier section added.
+    pub fn from_model(model: &milsd_core::Model<'_>) -> QuantizedModel {
+        let layer = |l: &milsd_core::Layer| {
+            let p = model.params(l);
+            let c = l.out_c;
+            QuantLayer {
+                kind: l.kind,
+                stride: l.stride,
+                relu: l.relu,
+                upsample: l.upsample,
+                in_c: l.in_c,
+                out_c: c,
+                in_hw: (l.in_h, l.in_w),
+                out_hw: (l.out_h, l.out_w),
+                weights: p.weights.to_vec(),
+                bias: (0..c).map(|i| p.bias.get(i)).collect(),
+                multiplier: (0..c).map(|i| p.multiplier.get(i)).collect(),
+                shift: (0..c).map(|i| p.shift.get(i)).collect(),
+                weight_scale: (0..c).map(|i| p.weight_scale.get(i)).collect(),
+                out_q: (0..c).map(|i| (p.out_scale(i), p.out_zp(i))).collect(),
+            }
+        };
+        let verifier = model.verifier().map(|v| QuantVerifier {
+            candidates: v.candidates,
+            samples: v.samples,
+            bins: v.bins,
+            source_layer: v.source_layer,
+            feature_scales: (0..v.features).map(|j| v.feature_scales(model).get(j)).collect(),
+            layers: v.layers().map(layer).collect(),
+        });
+        QuantizedModel {
+            name: model.name().to_string(),
+            width: model.width(),
+            representation: model.representation(),
+            input: model.input_size(),
+            layers: model.layers().map(layer).collect(),
+            verifier,
+        }
+    }
+}
+
 /// A quantized LoI verifier (see `milsd_core::format::Verifier`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct QuantVerifier {

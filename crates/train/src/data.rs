@@ -79,6 +79,26 @@ pub fn real_frame(r: &RealImage) -> Frame {
     Frame { pixels: to_frame(&r.gray), lines: to_grid(&r.lines, r.gray.width(), r.gray.height()) }
 }
 
+/// A frame and its three flips (h, v, both), labels moved with the pixels.
+pub fn flips(f: &Frame) -> [Frame; 4] {
+    let side = INPUT_SIZE as usize;
+    let h = |f: &Frame| {
+        let mut g = f.clone();
+        flip_frame_h(&mut g.pixels, side);
+        flip_lines_h(&mut g.lines, GRID);
+        g
+    };
+    let v = |f: &Frame| {
+        let mut g = f.clone();
+        flip_frame_v(&mut g.pixels, side);
+        flip_lines_v(&mut g.lines, GRID);
+        g
+    };
+    let fh = h(f);
+    let fhv = v(&fh);
+    [f.clone(), fh, v(f), fhv]
+}
+
 impl TrainSet {
     /// One augmented sample.
     pub fn sample(&self, rng: &mut StdRng) -> Frame {

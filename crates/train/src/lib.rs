@@ -10,6 +10,8 @@
 //! - [`training`]: the loop (Adam, cosine schedule), checkpoints every epoch and on
 //!   Ctrl-C with exact resume, progress bar, CSV log and PNG loss plot;
 //! - [`export`]: BN folding, calibration and the `.milsd` file;
+//! - [`verifier`]: the LoI verifier trained on a frozen int8 backbone and exported
+//!   into its `.milsd` file;
 //! - [`evaluate`]: decoding the float or fake-quant model's maps with the core decoder
 //!   and scoring sAP.
 
@@ -21,6 +23,7 @@ pub mod model;
 pub mod plot;
 pub mod quant;
 pub mod training;
+pub mod verifier;
 
 pub use burn::tensor::Device;
 

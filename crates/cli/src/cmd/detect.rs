@@ -37,7 +37,8 @@ pub struct Args {
     /// Four-view flip test-time augmentation (4x the inference time).
     #[arg(long)]
     tta: bool,
-    /// Re-score candidates with the model's LoI verifier section.
+    /// Re-score the best candidates with the model's LoI verifier section (see
+    /// `milsd train-verifier`); --threshold then applies to verifier × center score.
     #[arg(long)]
     verify: bool,
     /// Minimum final score (a probability). Default 0.25, or 0.01 with --format lcnn
@@ -116,6 +117,8 @@ pub struct Detector<'m> {
     tta: Vec<i16>,
     linker: Vec<u16>,
     opts: DecodeOptions,
+    /// Final score threshold and count (after the verifier).
+    keep: (f32, usize),
 }
 
 impl<'m> Detector<'m> {
@@ -129,8 +132,16 @@ impl<'m> Detector<'m> {
             arena: vec![0u32; Plan::plain(model).arena_bytes().div_ceil(4)],
             tta: vec![0i16; tta_len],
             linker: vec![0u16; 2 * head.out_h * head.out_w],
+            keep: (opts.threshold, opts.top_k),
             opts,
         }
+    }
+
+    /// Keep, after decoding (and the verifier), the best `top_k` segments scoring at
+    /// least `threshold`.
+    pub fn keep(mut self, threshold: f32, top_k: usize) -> Self {
+        self.keep = (threshold, top_k);
+        self
     }
 
     /// Segments (grid coordinates) of a 256² frame, with inference and decode times in ms.
@@ -141,8 +152,13 @@ impl<'m> Detector<'m> {
         let maps = infer(&mut engine, frame, &mut self.tta).map_err(|e| anyhow::anyhow!("{e}"))?;
         let t1 = Instant::now();
         let mut out = vec![Segment::default(); self.opts.top_k];
-        let n = decode_maps(&maps, &self.opts, &mut self.linker, &mut out);
+        let mut n = decode_maps(&maps, &self.opts, &mut self.linker, &mut out);
+        if self.opts.verify {
+            n = engine.verify(&mut out, n);
+        }
         out.truncate(n);
+        out.retain(|s| s.score >= self.keep.0);
+        out.truncate(self.keep.1);
         let t2 = Instant::now();
         Ok((out, (t1 - t0).as_secs_f64() * 1e3, (t2 - t1).as_secs_f64() * 1e3))
     }
@@ -224,11 +240,6 @@ fn write_svg(img_path: &Path, w: u32, h: u32, segs: &[Seg], path: &Path) -> Resu
 
 /// Run `milsd detect`.
 pub fn run(a: Args) -> Result<()> {
-    if a.verify {
-        bail!(
-            "--verify: this model file has no LoI verifier section (the verifier is not part of this release)"
-        );
-    }
     if a.top_k == 0 {
         bail!("--top-k must be at least 1");
     }
@@ -274,9 +285,23 @@ pub fn run(a: Args) -> Result<()> {
         Method::Lsd => "lsd".to_string(),
         Method::Milsd => model.name().to_string(),
     };
-    let opts =
-        DecodeOptions { threshold, top_k: a.top_k, subpixel: true, segment_nms: a.dedup, verify: false };
-    let mut detector = Detector::new(&model, a.tta, opts);
+    let opts = match (a.verify, model.verifier()) {
+        (false, _) => DecodeOptions { threshold, top_k: a.top_k, segment_nms: a.dedup, ..Default::default() },
+        (true, None) => bail!(
+            "--verify: model {} has no LoI verifier section (add one with `milsd train-verifier`)",
+            a.model.as_deref().map_or_else(|| model.name().to_string(), |p| p.display().to_string())
+        ),
+        // The threshold applies to the final score: decode the verifier's candidates
+        // at the decoder's own threshold, keep those that pass after re-scoring.
+        (true, Some(v)) => DecodeOptions {
+            threshold: DecodeOptions::default().threshold.min(threshold),
+            top_k: v.candidates,
+            segment_nms: a.dedup,
+            verify: true,
+            ..Default::default()
+        },
+    };
+    let mut detector = Detector::new(&model, a.tta, opts).keep(threshold, a.top_k);
     let bar = if images.len() > 8 {
         indicatif::ProgressBar::new(images.len() as u64)
     } else {

@@ -68,6 +68,9 @@ struct Report {
     streamed_arena_bytes: usize,
     streamed_peak_bytes: usize,
     streamed_peak_tta_bytes: usize,
+    /// With the LoI verifier (when the model has one), without and with TTA.
+    streamed_peak_verify_bytes: Option<usize>,
+    streamed_peak_tta_verify_bytes: Option<usize>,
     fits_f746: bool,
     fits_h7: bool,
     streamed_fits_f746: bool,
@@ -82,6 +85,11 @@ pub fn run(a: Args) -> Result<()> {
     let config = StreamConfig { band_rows: band, tta: false, top_k: a.top_k, verify: false };
     let streamed = StreamPlan::new(&model, config);
     let streamed_tta = StreamPlan::new(&model, StreamConfig { tta: true, ..config });
+    let verified = |tta: bool| {
+        model
+            .verifier()
+            .map(|_| StreamPlan::new(&model, StreamConfig { tta, verify: true, ..config }).arena_bytes())
+    };
     let layers: Vec<LayerRow> = model
         .layers()
         .enumerate()
@@ -135,6 +143,8 @@ pub fn run(a: Args) -> Result<()> {
         streamed_arena_bytes: streamed.arena_bytes(),
         streamed_peak_bytes: streamed_peak,
         streamed_peak_tta_bytes: streamed_tta.arena_bytes() + frame + decode_state,
+        streamed_peak_verify_bytes: verified(false).map(|b| b + frame + decode_state),
+        streamed_peak_tta_verify_bytes: verified(true).map(|b| b + frame + decode_state),
         fits_f746: plain_peak <= F746,
         fits_h7: plain_peak <= H7,
         streamed_fits_f746: streamed_peak <= F746,
@@ -203,5 +213,12 @@ pub fn run(a: Args) -> Result<()> {
         kb(r.streamed_peak_tta_bytes),
         fits(r.streamed_peak_tta_bytes)
     );
+    for (what, b) in
+        [("LoI", r.streamed_peak_verify_bytes), ("TTA and LoI", r.streamed_peak_tta_verify_bytes)]
+    {
+        if let Some(b) = b {
+            println!("peak, streamed with {what}: {b} bytes ({:.1} KB): {}", kb(b), fits(b));
+        }
+    }
     Ok(())
 }

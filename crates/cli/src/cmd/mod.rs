@@ -9,6 +9,7 @@ pub mod memory;
 pub mod score;
 pub mod synth;
 pub mod train;
+pub mod train_verifier;
 
 use anyhow::{Context, Result, bail};
 use std::path::{Path, PathBuf};

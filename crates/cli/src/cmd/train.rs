@@ -26,21 +26,8 @@ pub struct Args {
     /// Continue the run in --out from its last checkpoint (its config.json wins).
     #[arg(long)]
     resume: bool,
-    /// York Urban root (images/, line-segment.json, manhattan.json, split.json); its train split is used.
-    #[arg(long)]
-    york: Option<PathBuf>,
-    /// York Urban labels to train on: line-segment (dense) or manhattan.
-    #[arg(long, default_value = "line-segment")]
-    york_gt: String,
-    /// An L-CNN label file (e.g. Wireframe train.json) ...
-    #[arg(long, requires = "images")]
-    lcnn: Option<PathBuf>,
-    /// ... and the directory of its images.
-    #[arg(long)]
-    images: Option<PathBuf>,
-    /// A folder of images each with a same-named .json holding {"lines": [...]}.
-    #[arg(long)]
-    folder: Option<PathBuf>,
+    #[command(flatten)]
+    data: DataArgs,
     /// Real images held out (not trained on) for the held-out loss, taken from the end.
     #[arg(long, default_value_t = 6)]
     heldout: usize,
@@ -85,7 +72,52 @@ pub struct Args {
     max_steps: Option<u64>,
 }
 
-fn report_skipped(skipped: &[Skipped]) {
+/// The labelled training images, from any of the supported layouts.
+#[derive(clap::Args)]
+pub struct DataArgs {
+    /// York Urban root (images/, line-segment.json, manhattan.json, split.json); its train split is used.
+    #[arg(long)]
+    york: Option<PathBuf>,
+    /// York Urban labels to train on: line-segment (dense) or manhattan.
+    #[arg(long, default_value = "line-segment")]
+    york_gt: String,
+    /// An L-CNN label file (e.g. Wireframe train.json) ...
+    #[arg(long, requires = "images")]
+    lcnn: Option<PathBuf>,
+    /// ... and the directory of its images.
+    #[arg(long)]
+    images: Option<PathBuf>,
+    /// A folder of images each with a same-named .json holding {"lines": [...]}.
+    #[arg(long)]
+    folder: Option<PathBuf>,
+}
+
+impl DataArgs {
+    /// Every labelled sample given, and those left out (with the reason).
+    pub fn samples(&self) -> Result<(Vec<Sample>, Vec<Skipped>)> {
+        let mut samples: Vec<Sample> = Vec::new();
+        let mut skipped = Vec::new();
+        if let Some(y) = &self.york {
+            let (s, k) = load_york(y, &self.york_gt, "train")?;
+            samples.extend(s);
+            skipped.extend(k);
+        }
+        if let (Some(l), Some(i)) = (&self.lcnn, &self.images) {
+            let (s, k) = load_lcnn(l, i, None)?;
+            samples.extend(s);
+            skipped.extend(k);
+        }
+        if let Some(f) = &self.folder {
+            let (s, k) = load_folder(f)?;
+            samples.extend(s);
+            skipped.extend(k);
+        }
+        Ok((samples, skipped))
+    }
+}
+
+/// Print each skipped sample with its reason, and the count.
+pub fn report_skipped(skipped: &[Skipped]) {
     for s in skipped {
         eprintln!("skipped {}: {}", s.path, s.reason);
     }
@@ -128,23 +160,7 @@ pub fn run(a: Args) -> Result<()> {
             scheme: QuantScheme { bits: a.bits, deployed: !a.per_tensor },
         }
     };
-    let mut samples: Vec<Sample> = Vec::new();
-    let mut skipped = Vec::new();
-    if let Some(y) = &a.york {
-        let (s, k) = load_york(y, &a.york_gt, "train")?;
-        samples.extend(s);
-        skipped.extend(k);
-    }
-    if let (Some(l), Some(i)) = (&a.lcnn, &a.images) {
-        let (s, k) = load_lcnn(l, i, None)?;
-        samples.extend(s);
-        skipped.extend(k);
-    }
-    if let Some(f) = &a.folder {
-        let (s, k) = load_folder(f)?;
-        samples.extend(s);
-        skipped.extend(k);
-    }
+    let (mut samples, mut skipped) = a.data.samples()?;
     if samples.is_empty() && config.synth_count == 0 {
         bail!("no training data: give --york, --lcnn/--images, --folder or --synth N");
     }

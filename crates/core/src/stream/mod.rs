@@ -375,8 +375,9 @@ fn run_view(
             }
         }
         observe(Stage::Layer(i));
+        // What consumes the rows (decoder, TTA sums, verifier pooling) counts as decoding.
         on_rows(i, work.rows, rings);
-        if i + 1 == n {
+        if i + 1 == n || plan.config().verify {
             observe(Stage::Decode);
         }
     }
