@@ -208,10 +208,46 @@ fn memory_json_reports_plain_and_streamed_peaks() {
 
 #[test]
 fn every_subcommand_has_help_with_examples() {
-    for sub in ["detect", "eval", "train", "score-run", "synth", "export", "frame", "memory", "bench"] {
+    for sub in ["detect", "eval", "train", "train-verifier", "score-run", "synth", "export", "frame", "memory", "bench"] {
         let out = milsd().args([sub, "--help"]).output().unwrap();
         assert!(out.status.success(), "{sub}");
         let text = String::from_utf8_lossy(&out.stdout);
         assert!(text.contains("Example"), "{sub} --help has no examples:\n{text}");
     }
+}
+
+#[test]
+fn train_verifier_writes_a_model_that_detect_verify_uses() {
+    let d = tmp("verifier");
+    let out = d.join("v.milsd");
+    let status = milsd()
+        .args(["train-verifier", "--synth", "6", "--epochs", "2", "--candidates", "50", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(status.status.success(), "{}", String::from_utf8_lossy(&status.stderr));
+    let bytes = std::fs::read(&out).unwrap();
+    let model = milsd_core::Model::parse(&bytes).unwrap();
+    assert_eq!(model.verifier().map(|v| v.candidates), Some(50));
+    // It is not overwritten without --force.
+    let mut again = milsd();
+    again.args(["train-verifier", "--synth", "2", "--out"]).arg(&out);
+    assert_one_line_error(again, "exists");
+    let photo = shared().join("photos/building.jpg");
+    let det = milsd().arg("detect").arg(&photo).args(["--verify", "--model"]).arg(&out).output().unwrap();
+    assert!(det.status.success(), "{}", String::from_utf8_lossy(&det.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&det.stdout).unwrap();
+    let n = v["segments"].as_array().unwrap().len();
+    assert!(n > 0 && n <= 50, "{n}");
+    // A model without the section: --verify says so.
+    let mut plain = bytes.clone();
+    plain.truncate(plain.len() - 4);
+    plain[19] = 0;
+    let crc = milsd_core::format::crc32(&plain);
+    plain.extend_from_slice(&crc.to_le_bytes());
+    let bare = d.join("bare.milsd");
+    std::fs::write(&bare, &plain).unwrap();
+    let mut c = milsd();
+    c.arg("detect").arg(&photo).args(["--verify", "--model"]).arg(&bare);
+    assert_one_line_error(c, "has no LoI verifier section");
 }
