@@ -208,7 +208,18 @@ fn memory_json_reports_plain_and_streamed_peaks() {
 
 #[test]
 fn every_subcommand_has_help_with_examples() {
-    for sub in ["detect", "eval", "train", "train-verifier", "score-run", "synth", "export", "frame", "memory", "bench"] {
+    for sub in [
+        "detect",
+        "eval",
+        "train",
+        "train-verifier",
+        "score-run",
+        "synth",
+        "export",
+        "frame",
+        "memory",
+        "bench",
+    ] {
         let out = milsd().args([sub, "--help"]).output().unwrap();
         assert!(out.status.success(), "{sub}");
         let text = String::from_utf8_lossy(&out.stdout);

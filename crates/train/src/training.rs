@@ -43,6 +43,10 @@ pub struct TrainConfig {
     pub qat_epochs: usize,
     /// Fake-quant scheme of QAT.
     pub scheme: QuantScheme,
+    /// Start from the weights of another run's last checkpoint (same network), e.g.
+    /// QAT fine-tuning of a float run: `--init RUN --qat-epochs E --epochs E`.
+    #[serde(default)]
+    pub init: Option<PathBuf>,
 }
 
 impl Default for TrainConfig {
@@ -58,8 +62,28 @@ impl Default for TrainConfig {
             synth_count: 2000,
             qat_epochs: 10,
             scheme: QuantScheme::DEPLOYED,
+            init: None,
         }
     }
+}
+
+/// The weights of run `from`'s last checkpoint, which must hold the same network.
+fn init_from(from: &Path, net: &NetConfig, model: MilsdNet) -> Result<MilsdNet, TrainError> {
+    let cfg_path = from.join("config.json");
+    let text = std::fs::read_to_string(&cfg_path).map_err(|e| ck_err(from, e))?;
+    let theirs: TrainConfig = serde_json::from_str(&text).map_err(|e| ck_err(&cfg_path, e))?;
+    if theirs.net != *net {
+        return Err(TrainError::Config(format!(
+            "{}: its network (width {}, {:?}) differs from this run's (width {}, {:?})",
+            from.display(),
+            theirs.net.width,
+            theirs.net.repr,
+            net.width,
+            net.repr
+        )));
+    }
+    let file = from.join("checkpoint").join("model.bpk");
+    model.try_load_file(&file).map_err(|e| ck_err(&file, format!("{e:?}")))
 }
 
 /// Where the run's state lives, and what was trained on.
@@ -161,6 +185,9 @@ impl Run {
             let text = std::fs::read_to_string(dir.join("state.json")).map_err(|e| ck_err(&dir, e))?;
             state = serde_json::from_str(&text).map_err(|e| ck_err(&dir, e))?;
         } else {
+            if let Some(from) = &cfg.init {
+                model = init_from(from, &cfg.net, model)?;
+            }
             std::fs::create_dir_all(&self.dir).map_err(|e| ck_err(&self.dir, e))?;
             let json = serde_json::to_vec_pretty(cfg).map_err(|e| ck_err(&self.dir, e))?;
             std::fs::write(self.dir.join("config.json"), json).map_err(|e| ck_err(&self.dir, e))?;

@@ -151,6 +151,17 @@ fn resume_runs(base: &std::path::Path, device: &burn::tensor::Device, go: impl F
         assert_eq!(qa, qb);
     }
     assert!(base.join("part1/metrics.csv").is_file() && base.join("part1/loss.png").is_file());
+    // QAT fine-tuning from a finished run starts from exactly its weights.
+    let mut fine = tiny_run(&base.join("fine"));
+    fine.config.init = Some(base.join("full"));
+    fine.config.qat_epochs = fine.config.epochs;
+    let (f, _, _) = fine.train(&device, false, Some(0), go(), false).unwrap();
+    assert!(weights(&a) == weights(&f), "--init did not load the run's weights");
+    let mut wrong = tiny_run(&base.join("wrong"));
+    wrong.config.net.width = 2;
+    wrong.config.init = Some(base.join("full"));
+    let err = wrong.train(&device, false, Some(0), go(), false).err().unwrap().to_string();
+    assert!(err.contains("differs from this run's"), "{err}");
 }
 
 #[test]

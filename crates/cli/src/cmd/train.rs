@@ -17,6 +17,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 ///   milsd train --lcnn wireframe/train.json --images wireframe/images --out runs/wf
 ///   milsd train --folder my_images/ --width 4 --out runs/mine
 ///   milsd train --out runs/w1 --resume
+///   milsd train --york ../shared/data/york-urban --init runs/float --epochs 8 --qat-epochs 8 \
+///       --lr 1e-4 --out runs/qat                  QAT fine-tuning of a float run
 #[derive(clap::Args)]
 #[command(verbatim_doc_comment)]
 pub struct Args {
@@ -26,6 +28,10 @@ pub struct Args {
     /// Continue the run in --out from its last checkpoint (its config.json wins).
     #[arg(long)]
     resume: bool,
+    /// Start from another run's last checkpoint (same --width and --repr): QAT
+    /// fine-tuning of a float run with --qat-epochs equal to --epochs and a small --lr.
+    #[arg(long)]
+    init: Option<PathBuf>,
     #[command(flatten)]
     data: DataArgs,
     /// Real images held out (not trained on) for the held-out loss, taken from the end.
@@ -158,6 +164,7 @@ pub fn run(a: Args) -> Result<()> {
             synth_count: a.synth,
             qat_epochs: a.qat_epochs.min(a.epochs),
             scheme: QuantScheme { bits: a.bits, deployed: !a.per_tensor },
+            init: a.init.clone(),
         }
     };
     let (mut samples, mut skipped) = a.data.samples()?;
