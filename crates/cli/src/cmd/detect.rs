@@ -59,6 +59,9 @@ pub struct Args {
     /// Overwrite existing output files.
     #[arg(long)]
     force: bool,
+    /// Place each segment at its peak cell's centre (no parabolic sub-pixel refinement).
+    #[arg(long)]
+    no_subpixel: bool,
     /// Remove near-duplicate segments (squared endpoint distance below this, in the 128 grid).
     #[arg(long)]
     dedup: Option<f32>,
@@ -285,8 +288,11 @@ pub fn run(a: Args) -> Result<()> {
         Method::Lsd => "lsd".to_string(),
         Method::Milsd => model.name().to_string(),
     };
+    let subpixel = !a.no_subpixel;
     let opts = match (a.verify, model.verifier()) {
-        (false, _) => DecodeOptions { threshold, top_k: a.top_k, segment_nms: a.dedup, ..Default::default() },
+        (false, _) => {
+            DecodeOptions { threshold, top_k: a.top_k, segment_nms: a.dedup, subpixel, ..Default::default() }
+        }
         (true, None) => bail!(
             "--verify: model {} has no LoI verifier section (add one with `milsd train-verifier`)",
             a.model.as_deref().map_or_else(|| model.name().to_string(), |p| p.display().to_string())
@@ -298,6 +304,7 @@ pub fn run(a: Args) -> Result<()> {
             top_k: v.candidates,
             segment_nms: a.dedup,
             verify: true,
+            subpixel,
             ..Default::default()
         },
     };
