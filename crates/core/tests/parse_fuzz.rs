@@ -1,11 +1,14 @@
 //! The parser never panics: mutated, truncated and extended model files are either
 //! rejected with a `ModelError` or run without panicking. Mutations are tried both
 //! raw (the CRC catches them) and with the CRC and length re-sealed, so that the
-//! structural validation behind the checksum is exercised too.
+//! structural validation behind the checksum is exercised too. The file carries an LoI
+//! verifier section, and accepted files are run plain and streamed with the verifier.
 
 use milsd_core::format::{CRC_LEN, crc32};
-use milsd_core::{Engine, Model, Plan, Representation};
-use milsd_export::{FloatNetwork, quantize, write_model};
+use milsd_core::pipeline::detect;
+use milsd_core::stream::{StreamConfig, StreamEngine, StreamPlan};
+use milsd_core::{DecodeOptions, Engine, LayerKind, Model, Plan, Representation, Segment};
+use milsd_export::{FloatLayer, FloatNetwork, quantize, quantize_verifier, write_model};
 use proptest::prelude::*;
 use std::sync::OnceLock;
 
@@ -16,7 +19,22 @@ fn valid() -> &'static [u8] {
         let mut net = FloatNetwork::milsd_random(1, Representation::FClip, 3);
         net.input = (32, 32);
         let frame: Vec<u8> = (0..32 * 32).map(|i| (i * 7 % 256) as u8).collect();
-        write_model(&quantize(&net, &[frame], "fuzz").unwrap()).unwrap()
+        let mut q = quantize(&net, &[frame], "fuzz").unwrap();
+        // A verifier: (8 + 4 maps) · 4 bins + 4 geometry inputs → 6 → 1.
+        let dense = |in_c: usize, out_c: usize, relu: bool| FloatLayer {
+            kind: LayerKind::Conv1x1,
+            stride: 1,
+            relu,
+            upsample: false,
+            in_c,
+            out_c,
+            weights: (0..in_c * out_c).map(|i| ((i * 37 % 19) as f32 - 9.0) / 20.0).collect(),
+            bias: vec![0.1; out_c],
+        };
+        let mlp = [dense(52, 6, true), dense(6, 1, false)];
+        let v = quantize_verifier(&mlp, &[0.02; 52], &[(0.0, 4.0), (-3.0, 3.0)], (20, 8, 4, 5)).unwrap();
+        q.verifier = Some(v);
+        write_model(&q).unwrap()
     })
 }
 
@@ -42,9 +60,21 @@ fn parse_and_maybe_run(bytes: &[u8]) {
         let mut arena = vec![0u32; need.div_ceil(4)];
         let mut engine = Engine::new(&model, bytemuck::cast_slice_mut(&mut arena)).unwrap();
         let (h, w) = model.input_size();
-        engine.load_frame(&vec![77u8; h * w]).unwrap();
+        let pixels: Vec<u8> = (0..h * w).map(|i| (i * 13 % 251) as u8).collect();
+        engine.load_frame(&pixels).unwrap();
         let maps = engine.run();
         assert_eq!(maps.data.len(), maps.height * maps.width * maps.maps);
+        let opts = DecodeOptions { threshold: 0.0, top_k: 30, verify: true, ..Default::default() };
+        let mut out = vec![Segment::default(); 30];
+        let mut linker = vec![0u16; 2 * maps.height * maps.width];
+        let n = detect(&mut engine, &pixels, &opts, &mut [], &mut linker, &mut out).unwrap();
+        assert!(n <= 30);
+        let config = StreamConfig { top_k: 30, verify: true, ..Default::default() };
+        let need = StreamPlan::new(&model, config).arena_bytes();
+        let mut arena = vec![0u32; need.div_ceil(4)];
+        let mut streamed = StreamEngine::new(&model, bytemuck::cast_slice_mut(&mut arena), config).unwrap();
+        let m = streamed.detect(&pixels, &opts, &mut linker, &mut out).unwrap();
+        assert!(m <= 30);
     }
 }
 
@@ -79,7 +109,7 @@ proptest! {
     }
 
     #[test]
-    fn header_and_table_mutations_never_panic(at in 0usize..(64 + 7 * 48), v in any::<u8>()) {
+    fn header_and_table_mutations_never_panic(at in 0usize..(64 + 10 * 48), v in any::<u8>()) {
         let mut b = valid().to_vec();
         b[at] = v;
         parse_and_maybe_run(&reseal(b));
