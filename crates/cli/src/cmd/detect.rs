@@ -305,7 +305,6 @@ pub fn run(a: Args) -> Result<()> {
             segment_nms: a.dedup,
             verify: true,
             subpixel,
-            ..Default::default()
         },
     };
     let mut detector = Detector::new(&model, a.tta, opts).keep(threshold, a.top_k);
