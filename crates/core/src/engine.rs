@@ -26,11 +26,14 @@ impl<const N: usize> Default for Arena<N> {
     }
 }
 
-/// The head's output maps after a run, borrowed from the arena.
+/// The head's output maps after a run, borrowed from the arena: the whole grid, or
+/// (streamed) a ring of its last `rows` rows.
 #[derive(Debug, Clone, Copy)]
 pub struct HeadMaps<'a> {
-    /// `[height, width, maps]` int8.
+    /// `[rows, width, maps]` int8; row `y` of the grid is stored row `y % rows`.
     pub data: &'a [i8],
+    /// Rows stored: `height` for whole maps.
+    pub rows: usize,
     /// Grid height.
     pub height: usize,
     /// Grid width.
@@ -47,6 +50,7 @@ impl HeadMaps<'_> {
     /// Map `m` at cell `(y, x)` as stored (int8).
     #[inline(always)]
     pub fn q(&self, y: usize, x: usize, m: usize) -> i8 {
+        let y = if y < self.rows { y } else { y % self.rows.max(1) };
         self.data.get((y * self.width + x) * self.maps + m).copied().unwrap_or(i8::MIN)
     }
     /// Map `m` at cell `(y, x)` dequantized.
@@ -213,6 +217,7 @@ impl<'m, 'a> Engine<'m, 'a> {
         let quant = head_quant(self.model);
         HeadMaps {
             data: bytemuck::cast_slice(&self.arena[span.offset..span.end()]),
+            rows: head.out_h,
             height: head.out_h,
             width: head.out_w,
             maps: head.out_c,

@@ -3,23 +3,12 @@
 
 use milsd_core::{Engine, KernelSet, Model, Plan, Representation};
 use milsd_export::{FloatNetwork, quantize, write_model};
+use support::{frame, random_model};
 
-/// A deterministic test frame: gradients, a bright box and a few lines.
-fn frame(seed: u32) -> Vec<u8> {
-    (0..256 * 256)
-        .map(|i| {
-            let (y, x) = ((i / 256) as u32, (i % 256) as u32);
-            let boxv = if (60..180).contains(&x) && (80..200).contains(&y) { 90 } else { 0 };
-            let line = if (x + 2 * y + seed) % 97 < 3 { 120 } else { 0 };
-            ((x + y + seed * 13) / 4 + boxv + line).min(255) as u8
-        })
-        .collect()
-}
+mod support;
 
 fn w1_model() -> Vec<u8> {
-    let net = FloatNetwork::milsd_random(1, Representation::FClip, 7);
-    let q = quantize(&net, &[frame(0), frame(5)], "random-w1").expect("quantize");
-    write_model(&q).expect("write")
+    random_model(1, Representation::FClip, 7)
 }
 
 fn run(bytes: &[u8], pixels: &[u8], set: KernelSet) -> Vec<i8> {

@@ -7,8 +7,11 @@
 use milsd_core::format::{CRC_LEN, crc32};
 use milsd_core::pipeline::detect;
 use milsd_core::stream::{StreamConfig, StreamEngine, StreamPlan};
-use milsd_core::{DecodeOptions, Engine, LayerKind, Model, Plan, Representation, Segment};
-use milsd_export::{FloatLayer, FloatNetwork, quantize, quantize_verifier, write_model};
+use milsd_core::{DecodeOptions, Engine, Model, Plan, Representation, Segment};
+use milsd_export::{FloatNetwork, quantize, quantize_verifier, write_model};
+use support::dense;
+
+mod support;
 use proptest::prelude::*;
 use std::sync::OnceLock;
 
@@ -21,17 +24,8 @@ fn valid() -> &'static [u8] {
         let frame: Vec<u8> = (0..32 * 32).map(|i| (i * 7 % 256) as u8).collect();
         let mut q = quantize(&net, &[frame], "fuzz").unwrap();
         // A verifier: (8 + 4 maps) · 4 bins + 4 geometry inputs → 6 → 1.
-        let dense = |in_c: usize, out_c: usize, relu: bool| FloatLayer {
-            kind: LayerKind::Conv1x1,
-            stride: 1,
-            relu,
-            upsample: false,
-            in_c,
-            out_c,
-            weights: (0..in_c * out_c).map(|i| ((i * 37 % 19) as f32 - 9.0) / 20.0).collect(),
-            bias: vec![0.1; out_c],
-        };
-        let mlp = [dense(52, 6, true), dense(6, 1, false)];
+        let mut seed = 3;
+        let mlp = [dense(52, 6, true, &mut seed), dense(6, 1, false, &mut seed)];
         let v = quantize_verifier(&mlp, &[0.02; 52], &[(0.0, 4.0), (-3.0, 3.0)], (20, 8, 4, 5)).unwrap();
         q.verifier = Some(v);
         write_model(&q).unwrap()

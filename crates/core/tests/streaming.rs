@@ -6,26 +6,9 @@ use milsd_core::decode::TtaAccumulator;
 use milsd_core::pipeline::detect;
 use milsd_core::stream::{StreamConfig, StreamEngine, StreamPlan};
 use milsd_core::{DecodeOptions, Engine, EngineError, Model, Plan, Representation, Segment};
-use milsd_export::{FloatNetwork, quantize, write_model};
+use support::{frame, random_model};
 
-/// A deterministic test frame: gradients, a bright box and a few lines.
-fn frame(seed: u32) -> Vec<u8> {
-    (0..256 * 256)
-        .map(|i| {
-            let (y, x) = ((i / 256) as u32, (i % 256) as u32);
-            let boxv = if (60..180).contains(&x) && (80..200).contains(&y) { 90 } else { 0 };
-            let line = if (x + 2 * y + seed) % 97 < 3 { 120 } else { 0 };
-            let diag = if (3 * x).abs_diff(y * 2 + seed) < 4 { 100 } else { 0 };
-            ((x + y + seed * 13) / 4 + boxv + line + diag).min(255) as u8
-        })
-        .collect()
-}
-
-fn random_model(width: u8, repr: Representation, seed: u64) -> Vec<u8> {
-    let net = FloatNetwork::milsd_random(width, repr, seed);
-    let q = quantize(&net, &[frame(0), frame(5)], "random").expect("quantize");
-    write_model(&q).expect("write")
-}
+mod support;
 
 fn bits(segs: &[Segment]) -> Vec<[u32; 5]> {
     segs.iter().map(|s| [s.x1, s.y1, s.x2, s.y2, s.score].map(f32::to_bits)).collect()

@@ -6,39 +6,11 @@ use milsd_core::decode::TtaAccumulator;
 use milsd_core::pipeline::detect;
 use milsd_core::stream::{StreamConfig, StreamEngine, StreamPlan};
 use milsd_core::verify::{GEOMETRY, Sampling, features_f32, quantize};
-use milsd_core::{DecodeOptions, Engine, LayerKind, Model, Plan, Representation, Segment};
-use milsd_export::{FloatLayer, FloatNetwork, quantize as quantize_net, quantize_verifier, write_model};
+use milsd_core::{DecodeOptions, Engine, Model, Plan, Representation, Segment};
+use milsd_export::{FloatLayer, QuantizedModel, quantize_verifier, write_model};
+use support::{dense, frame, random_model};
 
-fn frame(seed: u32) -> Vec<u8> {
-    (0..256 * 256)
-        .map(|i| {
-            let (y, x) = ((i / 256) as u32, (i % 256) as u32);
-            let boxv = if (60..180).contains(&x) && (80..200).contains(&y) { 90 } else { 0 };
-            let line = if (x + 2 * y + seed) % 97 < 3 { 120 } else { 0 };
-            ((x + y + seed * 13) / 4 + boxv + line).min(255) as u8
-        })
-        .collect()
-}
-
-/// A small deterministic generator for the MLP's weights.
-fn lcg(state: &mut u64) -> f32 {
-    *state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-    ((*state >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
-}
-
-fn dense(in_c: usize, out_c: usize, relu: bool, seed: &mut u64) -> FloatLayer {
-    let k = 1.5 / (in_c as f32).sqrt();
-    FloatLayer {
-        kind: LayerKind::Conv1x1,
-        stride: 1,
-        relu,
-        upsample: false,
-        in_c,
-        out_c,
-        weights: (0..in_c * out_c).map(|_| k * lcg(seed)).collect(),
-        bias: (0..out_c).map(|_| 0.1 * lcg(seed)).collect(),
-    }
-}
+mod support;
 
 fn forward(mlp: &[FloatLayer], x: &[f32]) -> Vec<Vec<f32>> {
     let mut acts = vec![x.to_vec()];
@@ -59,10 +31,9 @@ const CANDIDATES: usize = 40;
 
 /// A random W=1 backbone with a random verifier calibrated on its own candidates.
 fn model_with_verifier() -> (Vec<u8>, Vec<FloatLayer>) {
-    let net = FloatNetwork::milsd_random(1, Representation::FClip, 11);
-    let mut q = quantize_net(&net, &[frame(0), frame(5)], "random-loi").unwrap();
-    let backbone = write_model(&q).unwrap();
+    let backbone = random_model(1, Representation::FClip, 11);
     let model = Model::parse(&backbone).unwrap();
+    let mut q = QuantizedModel::from_model(&model);
     let mut arena = vec![0u32; Plan::plain(&model).arena_bytes() / 4];
     let mut engine = Engine::new(&model, bytemuck::cast_slice_mut(&mut arena)).unwrap();
     let opts = DecodeOptions { threshold: 0.0, ..Default::default() };

@@ -42,6 +42,7 @@ fn round_trip(repr: Representation, scenes: &[Vec<Line>]) -> f64 {
             let (data, quant) = to_int8(&t.maps, repr.maps());
             let maps = HeadMaps {
                 data: &data,
+                rows: 128,
                 height: 128,
                 width: 128,
                 maps: repr.maps(),

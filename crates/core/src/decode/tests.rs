@@ -19,7 +19,7 @@ fn blank(repr: Representation) -> Vec<i8> {
 fn maps(data: &[i8], repr: Representation) -> HeadMaps<'_> {
     let mut quant = [(0.05f32, 0i32); 8];
     quant[0] = (0.1, 0); // center logits in [−12.8, 12.7]
-    HeadMaps { data, height: H, width: W, maps: repr.maps(), quant, representation: repr }
+    HeadMaps { data, rows: H, height: H, width: W, maps: repr.maps(), quant, representation: repr }
 }
 
 fn set(d: &mut [i8], repr: Representation, y: usize, x: usize, m: usize, v: i8) {

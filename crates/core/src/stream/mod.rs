@@ -10,10 +10,10 @@ mod schedule;
 
 pub use plan::{StreamConfig, StreamPlan};
 
-use crate::decode::{DecodeOptions, MapSource, RowDecoder, Segment, TtaAccumulator, View, decode_any};
-use crate::engine::{head_quant, load_row, loi_grids};
+use crate::decode::{DecodeOptions, RowDecoder, Segment, TtaAccumulator, View, decode_any};
+use crate::engine::{HeadMaps, head_quant, load_row, loi_grids};
 use crate::error::EngineError;
-use crate::format::{LayerKind, MAX_LAYERS, Model, Representation};
+use crate::format::{LayerKind, MAX_LAYERS, Model};
 use crate::kernels::{optimized, source_rows};
 use crate::plan::Span;
 use crate::verify::{GEOMETRY, POOL_START, Sampling, pool_int8, score, sort_best_first};
@@ -27,40 +27,6 @@ pub enum Stage {
     Layer(usize),
     /// The head rows of a step were decoded (or accumulated, under TTA).
     Decode,
-}
-
-/// Head rows in a ring: a [`MapSource`] valid for the rows the ring still holds.
-struct RingMaps<'r> {
-    data: &'r [i8],
-    ring_rows: usize,
-    height: usize,
-    width: usize,
-    maps: usize,
-    quant: [(f32, i32); 8],
-    representation: Representation,
-}
-
-impl MapSource for RingMaps<'_> {
-    fn height(&self) -> usize {
-        self.height
-    }
-    fn width(&self) -> usize {
-        self.width
-    }
-    fn maps(&self) -> usize {
-        self.maps
-    }
-    fn representation(&self) -> Representation {
-        self.representation
-    }
-    #[inline(always)]
-    fn value(&self, y: usize, x: usize, m: usize) -> i32 {
-        let i = ((y % self.ring_rows.max(1)) * self.width + x) * self.maps + m;
-        self.data.get(i).copied().unwrap_or(i8::MIN) as i32
-    }
-    fn quant(&self, m: usize) -> (f32, i32) {
-        self.quant.get(m).copied().unwrap_or((1.0, 0))
-    }
 }
 
 /// The arena cut into the plan's spans.
@@ -142,9 +108,9 @@ impl<'m, 'a> StreamEngine<'m, 'a> {
         let n_layers = model.layer_count();
         let head = model.head();
         let quant = head_quant(model);
-        let probe = RingMaps {
+        let probe = HeadMaps {
             data: &[],
-            ring_rows: 1,
+            rows: 1,
             height: head.out_h,
             width: head.out_w,
             maps: head.out_c,
@@ -152,6 +118,7 @@ impl<'m, 'a> StreamEngine<'m, 'a> {
             representation: model.representation(),
         };
         let scratch = &mut *parts.scratch;
+        let pass = Pass { model, plan, pixels };
         let n = match plan.sink {
             Sink::Rows => {
                 let mut decoder = RowDecoder::new(&probe, opts, out, parts.ranks);
@@ -160,29 +127,11 @@ impl<'m, 'a> StreamEngine<'m, 'a> {
                         decoder.rows(&ring_maps(rings, plan, &probe), decoded_rows(rows.1, head.out_h));
                     }
                 };
-                run_view(
-                    model,
-                    plan,
-                    &mut parts.rings,
-                    scratch,
-                    pixels,
-                    View::Original,
-                    &mut on_rows,
-                    &mut observe,
-                );
+                run_view(pass, (&mut parts.rings, scratch), View::Original, &mut on_rows, &mut observe);
                 decoder.finish()
             }
             Sink::Whole => {
-                run_view(
-                    model,
-                    plan,
-                    &mut parts.rings,
-                    scratch,
-                    pixels,
-                    View::Original,
-                    &mut |_, _, _| {},
-                    &mut observe,
-                );
+                run_view(pass, (&mut parts.rings, scratch), View::Original, &mut |_, _, _| {}, &mut observe);
                 decode_any(&ring_maps(&parts.rings, plan, &probe), opts, linker, out)
             }
             Sink::Tta => {
@@ -200,22 +149,13 @@ impl<'m, 'a> StreamEngine<'m, 'a> {
                         let maps = ring_maps(rings, plan, &probe);
                         let len = maps.width * maps.maps;
                         for y in rows.0..rows.1 {
-                            let at = (y % maps.ring_rows) * len;
+                            let at = (y % maps.rows) * len;
                             if let Some(row) = maps.data.get(at..at + len) {
                                 acc.add_row(view, y, row);
                             }
                         }
                     };
-                    run_view(
-                        model,
-                        plan,
-                        &mut parts.rings,
-                        scratch,
-                        pixels,
-                        view,
-                        &mut on_rows,
-                        &mut observe,
-                    );
+                    run_view(pass, (&mut parts.rings, scratch), view, &mut on_rows, &mut observe);
                     acc.end_view();
                 }
                 decode_any(&acc, opts, linker, out)
@@ -253,7 +193,7 @@ impl<'m, 'a> StreamEngine<'m, 'a> {
                 pool_int8(sampling, seg, [&feature, &maps], [&ranges[0], &ranges[1]], &|j| scales.get(j), p);
             }
         };
-        run_view(model, plan, &mut parts.rings, scratch, pixels, View::Original, &mut on_rows, &mut observe);
+        run_view(pass, (&mut parts.rings, scratch), View::Original, &mut on_rows, &mut observe);
         for (seg, p) in out[..k].iter_mut().zip(pooled.chunks_exact(per)) {
             work[..per].copy_from_slice(p);
             seg.score *= score(model, v, seg, work, scratch);
@@ -265,9 +205,9 @@ impl<'m, 'a> StreamEngine<'m, 'a> {
 }
 
 /// The head rows in `rings`, shaped like `probe`.
-fn ring_maps<'r>(rings: &'r Rings<'_>, plan: &StreamPlan, probe: &RingMaps<'_>) -> RingMaps<'r> {
+fn ring_maps<'r>(rings: &'r Rings<'_>, plan: &StreamPlan, probe: &HeadMaps<'_>) -> HeadMaps<'r> {
     let n = plan.ring_count() - 1;
-    RingMaps { data: bytemuck::cast_slice(&*rings[n]), ring_rows: plan.ring_rows(n).max(1), ..*probe }
+    HeadMaps { data: bytemuck::cast_slice(&*rings[n]), rows: plan.ring_rows(n).max(1), ..*probe }
 }
 
 /// The rings of a run.
@@ -322,15 +262,19 @@ fn slot(ring: &[u8], rows: usize, len: usize, r: usize) -> Option<&[u8]> {
     ring.get(at..at + len)
 }
 
+/// What every pass of one frame shares: the model, the plan and the frame.
+#[derive(Clone, Copy)]
+struct Pass<'p> {
+    model: &'p Model<'p>,
+    plan: &'p StreamPlan,
+    pixels: &'p [u8],
+}
+
 /// One view of the frame through the network, piece by piece; after each piece of
 /// work `on_rows(layer, rows, rings)` sees the rings with that layer's new rows.
-#[allow(clippy::too_many_arguments)]
 fn run_view(
-    model: &Model<'_>,
-    plan: &StreamPlan,
-    rings: &mut Rings<'_>,
-    scratch: &mut [i16],
-    pixels: &[u8],
+    Pass { model, plan, pixels }: Pass<'_>,
+    (rings, scratch): (&mut Rings<'_>, &mut [i16]),
     view: View,
     on_rows: &mut OnRows<'_>,
     observe: &mut dyn FnMut(Stage),

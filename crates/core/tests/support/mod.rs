@@ -1,0 +1,36 @@
+//! Inputs shared by the whole-network tests.
+#![allow(dead_code)] // each test file uses its own part
+
+use milsd_core::{LayerKind, Representation};
+use milsd_export::{FloatLayer, FloatNetwork, quantize, write_model};
+
+/// A deterministic 256² test frame: gradients, a bright box and a few lines.
+pub fn frame(seed: u32) -> Vec<u8> {
+    (0..256 * 256)
+        .map(|i| {
+            let (y, x) = ((i / 256) as u32, (i % 256) as u32);
+            let boxv = if (60..180).contains(&x) && (80..200).contains(&y) { 90 } else { 0 };
+            let line = if (x + 2 * y + seed) % 97 < 3 { 120 } else { 0 };
+            ((x + y + seed * 13) / 4 + boxv + line).min(255) as u8
+        })
+        .collect()
+}
+
+/// A randomly initialised MiLSD network, quantized on two frames, as `.milsd` bytes.
+pub fn random_model(width: u8, repr: Representation, seed: u64) -> Vec<u8> {
+    let net = FloatNetwork::milsd_random(width, repr, seed);
+    write_model(&quantize(&net, &[frame(0), frame(5)], "random").expect("quantize")).expect("write")
+}
+
+/// A fully connected layer as a 1x1 layer with deterministic weights of about
+/// `±1.5 / √in_c` (a small LCG on `seed`).
+pub fn dense(in_c: usize, out_c: usize, relu: bool, seed: &mut u64) -> FloatLayer {
+    let mut next = || {
+        *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        ((*seed >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+    };
+    let k = 1.5 / (in_c as f32).sqrt();
+    let weights = (0..in_c * out_c).map(|_| k * next()).collect();
+    let bias = (0..out_c).map(|_| 0.1 * next()).collect();
+    FloatLayer { kind: LayerKind::Conv1x1, stride: 1, relu, upsample: false, in_c, out_c, weights, bias }
+}
