@@ -120,6 +120,10 @@ fn bad_inputs_give_one_line_errors() {
     let mut c = milsd();
     c.arg("detect").arg("--model").arg(d.join("flipped.milsd")).arg(&photo);
     assert_one_line_error(c, "CRC-32");
+    let mut c = milsd();
+    c.args(["train", "--synth", "2", "--device", "tpu", "--out"]).arg(d.join("run"));
+    assert_one_line_error(c, "unknown device \"tpu\"");
+    assert!(!d.join("run").exists(), "a refused run wrote nothing");
 }
 
 fn milsd_cli_default_model(d: &Path) -> PathBuf {

@@ -32,6 +32,30 @@ pub fn cpu_device() -> Device {
     Device::flex().autodiff()
 }
 
+#[allow(dead_code)] // unused when both GPU features are on
+fn not_built(name: &str) -> TrainError {
+    TrainError::Config(format!(
+        "the {name} backend is not in this build: rebuild with `cargo build --release -p milsd-cli --features {name}`"
+    ))
+}
+
+/// The training device named `name`: `cpu` (flex), or `wgpu` / `cuda` when this build
+/// has that cargo feature (`--features wgpu` or `cuda`).
+pub fn device(name: &str) -> Result<Device, TrainError> {
+    match name {
+        "cpu" => Ok(cpu_device()),
+        #[cfg(feature = "wgpu")]
+        "wgpu" => Ok(Device::wgpu(Default::default()).autodiff()),
+        #[cfg(feature = "cuda")]
+        "cuda" => Ok(Device::cuda(Default::default()).autodiff()),
+        #[cfg(not(feature = "wgpu"))]
+        "wgpu" => Err(not_built(name)),
+        #[cfg(not(feature = "cuda"))]
+        "cuda" => Err(not_built(name)),
+        other => Err(TrainError::Config(format!("unknown device {other:?} (cpu, wgpu or cuda)"))),
+    }
+}
+
 /// Errors of training and export.
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {

@@ -73,6 +73,10 @@ pub struct Args {
     /// Seed of initialisation and batches.
     #[arg(long, default_value_t = 42)]
     seed: u64,
+    /// Training device: cpu (burn's flex backend), or wgpu / cuda in a build with
+    /// `--features wgpu` / `cuda`.
+    #[arg(long, default_value = "cpu")]
+    device: String,
     /// Stop after this many steps (the run can be resumed).
     #[arg(long)]
     max_steps: Option<u64>,
@@ -167,6 +171,7 @@ pub fn run(a: Args) -> Result<()> {
             init: a.init.clone(),
         }
     };
+    let device = milsd_train::device(&a.device)?;
     let (mut samples, mut skipped) = a.data.samples()?;
     if samples.is_empty() && config.synth_count == 0 {
         bail!("no training data: give --york, --lcnn/--images, --folder or --synth N");
@@ -194,7 +199,6 @@ pub fn run(a: Args) -> Result<()> {
     let flag = stop.clone();
     ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))
         .context("cannot install the Ctrl-C handler")?;
-    let device = milsd_train::cpu_device();
     let (model, quant, complete) = run.train(&device, a.resume, a.max_steps, stop, true)?;
     if !complete {
         eprintln!(
