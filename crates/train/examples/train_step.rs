@@ -1,0 +1,46 @@
+//! Times MiLSD's training step on this machine: the network at `--width` (default 1),
+//! batch `--batch` (16) of 256x256 synthetic frames, forward, loss (BCE on the center
+//! + 2 × L1 on the geometry), backward and an Adam update, on burn's flex CPU backend.
+//! `bench/train_throughput` runs it beside the same step in PyTorch.
+//!
+//! Usage: cargo run --release -p milsd-train --example train_step -- [--width W] [--batch B] [--steps N]
+
+use burn::optim::{AdamConfig, GradientsParams};
+use milsd_train::data::{render_synth, tensors};
+use milsd_train::loss::loss;
+use milsd_train::model::{NetConfig, ReprName};
+use std::time::Instant;
+
+fn arg(name: &str, default: usize) -> usize {
+    let args: Vec<String> = std::env::args().collect();
+    args.iter()
+        .position(|a| a == name)
+        .and_then(|i| args.get(i + 1))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
+}
+
+fn main() {
+    let (width, batch, steps, warmup) =
+        (arg("--width", 1), arg("--batch", 16), arg("--steps", 20), arg("--warmup", 3));
+    let device = milsd_train::cpu_device();
+    device.seed(42);
+    let net = NetConfig { width, repr: ReprName::V6 };
+    let mut model = net.init(&device);
+    let mut optim = AdamConfig::new().init();
+    let frames = render_synth(7, batch * 2);
+    let mut timed = 0.0;
+    for step in 0..warmup + steps {
+        let chunk = &frames[(step % 2) * batch..(step % 2 + 1) * batch];
+        let t0 = Instant::now();
+        let (x, t) = tensors(chunk, net.repr.repr(), &device);
+        let parts = loss(model.forward(x), t);
+        let grads = GradientsParams::from_grads(parts.total.backward(), &model);
+        model = optim.step(1e-3, model, grads);
+        if step >= warmup {
+            timed += t0.elapsed().as_secs_f64();
+        }
+    }
+    println!("milsd (burn {} flex): W={width} batch {batch}, {steps} steps", "0.22.1");
+    println!("images_per_s={:.2}", (steps * batch) as f64 / timed);
+}
