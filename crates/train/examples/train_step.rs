@@ -1,7 +1,7 @@
 //! Times MiLSD's training step on this machine: the network at `--width` (default 1),
 //! batch `--batch` (16) of 256x256 synthetic frames, forward, loss (BCE on the center
-//! + 2 × L1 on the geometry), backward and an Adam update, on burn's flex CPU backend.
-//! `bench/train_throughput` runs it beside the same step in PyTorch.
+//! plus 2 × L1 on the geometry), backward and an Adam update, on burn's flex CPU
+//! backend. `bench/train_throughput` runs it beside the same step in PyTorch.
 //!
 //! Usage: cargo run --release -p milsd-train --example train_step -- [--width W] [--batch B] [--steps N]
 
@@ -41,6 +41,6 @@ fn main() {
             timed += t0.elapsed().as_secs_f64();
         }
     }
-    println!("milsd (burn {} flex): W={width} batch {batch}, {steps} steps", "0.22.1");
+    println!("milsd (burn 0.22.1 flex): W={width} batch {batch}, {steps} steps");
     println!("images_per_s={:.2}", (steps * batch) as f64 / timed);
 }
