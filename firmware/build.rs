@@ -121,4 +121,57 @@ fn main() {
     }
     writeln!(rs, "];").unwrap();
     std::fs::write(out.join("config.rs"), rs).unwrap();
+    conformance_models(&out.join("conformance.bin"), arena_bytes);
+}
+
+/// Random small networks (odd and multiple-of-4 channel counts, both strides, 1x1 and
+/// 3x3, the fused upsample) for the on-target check that the optimised (DSP) kernels
+/// equal the reference kernels. Written as `[u32 length][model]…`; each one's plain
+/// plan fits the firmware's arena, which it reuses after the main run.
+fn conformance_models(path: &std::path::Path, arena_bytes: usize) {
+    use milsd_core::{LayerKind, Representation};
+    use milsd_export::{FloatLayer, FloatNetwork, quantize, write_model};
+    let mut state = 0x4D49_4C53_445F_4B31u64;
+    let mut next = move |n: u64| {
+        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (state >> 33) % n
+    };
+    let mut blob = Vec::new();
+    let mut made = 0;
+    while made < 8 {
+        let (h, w) = (8 + next(17) as usize, 8 + next(17) as usize);
+        let depth = 2 + next(4) as usize;
+        let mut layers = Vec::new();
+        let mut c = 1;
+        for i in 0..depth {
+            let last = i + 1 == depth;
+            let kind = if next(10) < 7 || c == 1 { LayerKind::Conv3x3 } else { LayerKind::Conv1x1 };
+            let three = kind == LayerKind::Conv3x3;
+            let stride = if three && next(3) == 0 { 2 } else { 1 };
+            let upsample = three && stride == 1 && next(5) == 0;
+            let out_c = if last { 4 } else { 1 + next(20) as usize };
+            let fan_in = kind.kernel() * kind.kernel() * c;
+            let scale = (6.0 / fan_in as f32).sqrt();
+            let weights = (0..out_c * fan_in).map(|_| (next(2001) as f32 / 1000.0 - 1.0) * scale).collect();
+            let bias = (0..out_c).map(|_| next(201) as f32 / 1000.0 - 0.1).collect();
+            layers.push(FloatLayer { kind, stride, relu: !last, upsample, in_c: c, out_c, weights, bias });
+            c = out_c;
+        }
+        let net = FloatNetwork { input: (h, w), width: 1, representation: Representation::FClip, layers };
+        let frames: Vec<Vec<u8>> =
+            (0..2u64).map(|k| (0..h * w).map(|_| next(256) as u8 + k as u8).collect()).collect();
+        let Ok(bytes) = quantize(&net, &frames, "conformance").and_then(|q| write_model(&q)) else {
+            continue;
+        };
+        let fits = Model::parse(&bytes).is_ok_and(|m| Plan::plain(&m).arena_bytes() <= arena_bytes);
+        if fits {
+            blob.extend_from_slice(&(bytes.len() as u32).to_le_bytes());
+            blob.extend_from_slice(&bytes);
+            while blob.len() % 4 != 0 {
+                blob.push(0);
+            }
+            made += 1;
+        }
+    }
+    std::fs::write(path, blob).unwrap();
 }

@@ -10,7 +10,7 @@ use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
 use milsd_core::pipeline::{Maps, decode_maps, infer};
 use milsd_core::stream::{Stage, StreamConfig, StreamEngine};
-use milsd_core::{Arena, DecodeOptions, Engine, Model, Segment};
+use milsd_core::{Arena, DecodeOptions, Engine, KernelSet, Model, Segment};
 use panic_semihosting as _;
 
 mod config {
@@ -22,6 +22,8 @@ struct Aligned<T: ?Sized>(T);
 
 static MODEL: &Aligned<[u8]> = &Aligned(*include_bytes!(concat!(env!("OUT_DIR"), "/model.milsd")));
 static FRAME: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/frame.raw"));
+/// Random small networks for the kernel conformance check (`[u32 length][model]…`).
+static CONFORMANCE: &Aligned<[u8]> = &Aligned(*include_bytes!(concat!(env!("OUT_DIR"), "/conformance.bin")));
 
 /// The activation arena, sized at build time from the model's plan.
 static mut ARENA: Arena<{ config::ARENA_BYTES }> = Arena::new();
@@ -93,7 +95,7 @@ fn fnv1a_i16(v: &[i16]) -> u64 {
 #[entry]
 fn main() -> ! {
     paint_stack();
-    let ok = run();
+    let ok = run() & conformance();
     debug::exit(if ok { debug::EXIT_SUCCESS } else { debug::EXIT_FAILURE });
     loop {
         cortex_m::asm::wfi();
@@ -327,4 +329,50 @@ fn streamed(
     // Decoding after the last view (TTA) is counted once the run returns.
     decode += t2 - last;
     Some(Timing { setup: t1 - t0, load_frame: 0, inference: t2 - t1 - decode, decode, n, hash: None })
+}
+
+/// On the target: every random network of `CONFORMANCE`, run with the reference
+/// kernels and with the optimised (DSP) kernels in the main arena, must give the same
+/// head maps byte for byte.
+fn conformance() -> bool {
+    let (mut at, mut networks, mut layers, mut ok) = (0usize, 0usize, 0usize, true);
+    let blob = &CONFORMANCE.0;
+    while let Some(len) = blob.get(at..at + 4).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize)
+    {
+        let Some(bytes) = blob.get(at + 4..at + 4 + len) else { break };
+        at = (at + 4 + len).next_multiple_of(4);
+        let Ok(model) = Model::parse(bytes) else {
+            hprintln!("conformance model {} rejected", networks);
+            return false;
+        };
+        let (h, w) = model.input_size();
+        let mut hashes = [0u64; 2];
+        for (hash, set) in hashes.iter_mut().zip([KernelSet::Reference, KernelSet::Optimized]) {
+            // SAFETY: the main run is over; this is the only reference to ARENA now.
+            let arena = unsafe { &mut (*addr_of_mut!(ARENA)).0 };
+            let Ok(engine) = Engine::new(&model, arena) else {
+                hprintln!("conformance model {}: arena too small", networks);
+                return false;
+            };
+            let mut engine = engine.with_kernels(set);
+            let mut pixels = [0u8; 32 * 32];
+            for (i, p) in pixels.iter_mut().enumerate().take(h * w) {
+                *p = (i * 97 % 251) as u8;
+            }
+            if engine.load_frame(&pixels[..h * w]).is_err() {
+                return false;
+            }
+            *hash = fnv1a(engine.run().data);
+        }
+        ok &= hashes[0] == hashes[1];
+        networks += 1;
+        layers += model.layer_count();
+    }
+    hprintln!(
+        "kernel_conformance={} ({} random networks, {} layers: reference == DSP-optimised)",
+        if ok && networks > 0 { "yes" } else { "no" },
+        networks,
+        layers
+    );
+    ok && networks > 0
 }
