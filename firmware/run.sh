@@ -4,7 +4,8 @@
 # --band runs the row-band streamed plan (ROWS head rows per band) instead of the plain one.
 # The image (any photo) is preprocessed to 256x256 by `milsd frame`, as `milsd detect`
 # does. Ends with machine-readable lines: bit_exact=, instr_per_mac=, peak_sram_bytes=,
-# flash_bytes=. Exit code 0 only when the firmware's maps and segments equal the host's.
+# kernel_conformance=, flash_bytes=. Exit code 0 only when the firmware's maps and segments
+# equal the host's and its DSP kernels equal the reference kernels on random networks.
 set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)
 [ $# -ge 2 ] || { echo "usage: $0 MODEL IMAGE [--profile f746|h7|large|tiny] [--band ROWS]" >&2; exit 2; }
