@@ -33,7 +33,8 @@ fn case() -> impl Strategy<Value = Case> {
         any::<bool>(),
         (1usize..=9, 1usize..=9, 1usize..=19),
         1usize..=11,
-        -128i32..=127,
+        // −128 (every MiLSD layer's input) takes the u8 VNNI path where the CPU has it.
+        prop_oneof![Just(-128i32), -128i32..=127],
     )
         .prop_flat_map(|(kind, stride, relu, upsample, (h, w, c), out_c, in_zp)| {
             let (stride, upsample) = if kind == LayerKind::Conv1x1 { (1, false) } else { (stride, upsample) };

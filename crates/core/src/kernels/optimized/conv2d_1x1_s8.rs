@@ -21,6 +21,15 @@ pub fn conv2d_1x1_s8<'a>(
     scratch: &mut [i16],
 ) {
     let c = layer.in_c;
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    if let Some(patch) = super::vnni_patch(layer, scratch, c) {
+        for (src, out) in input.chunks_exact(c).zip(output.chunks_exact_mut(layer.out_c)) {
+            super::vnni::widen(patch, src);
+            // SAFETY: `vnni_patch` checked the CPU features.
+            unsafe { super::vnni::channels(layer, p, patch, out) };
+        }
+        return;
+    }
     let Some(patch) = scratch.get_mut(..c) else {
         return;
     };

@@ -44,28 +44,59 @@ pub fn conv2d_3x3_s8_row<'a>(
 ) {
     let c = layer.in_c;
     let kc = 9 * c;
+    #[cfg(all(feature = "std", target_arch = "x86_64"))]
+    if let Some(patch) = super::vnni_patch(layer, scratch, kc) {
+        return each_pixel(layer, rows, first_col, out, patch, super::vnni::widen, |patch, o| {
+            // SAFETY: `vnni_patch` checked the CPU features.
+            unsafe { super::vnni::channels(layer, p, patch, o) }
+        });
+    }
     let Some(patch) = scratch.get_mut(..kc) else {
         return;
     };
+    let zp = layer.in_zp as i16;
+    each_pixel(
+        layer,
+        rows,
+        first_col,
+        out,
+        patch,
+        |d, s| widen_minus_zp(d, s, zp),
+        |patch, o| channels_from_patch(layer, p, patch, o),
+    );
+}
+
+/// For each output pixel from `first_col` (as many as `out` holds): fill its im2col
+/// `patch` (`widen` converts an input run, padding stays zero) and compute its
+/// channels with `channels`.
+#[inline(always)]
+fn each_pixel<T: Copy + Default>(
+    layer: &Layer,
+    rows: [Option<&[i8]>; 3],
+    first_col: usize,
+    out: &mut [i8],
+    patch: &mut [T],
+    widen: impl Fn(&mut [T], &[i8]),
+    mut channels: impl FnMut(&[T], &mut [i8]),
+) {
+    let c = layer.in_c;
     let shift = layer.upsample as usize;
     let vw = layer.in_w << shift;
-    let zp = layer.in_zp as i16;
     let cols = layer.out_w.saturating_sub(first_col);
     for (ox, o) in out.chunks_exact_mut(layer.out_c).take(cols).enumerate() {
         let ox = first_col + ox;
         for (ky, row) in rows.iter().enumerate() {
             for kx in 0..3 {
                 let ix = (ox * layer.stride + kx).wrapping_sub(1);
-                let dst = &mut patch[(ky * 3 + kx) * c..][..c];
+                let Some(dst) = patch.get_mut((ky * 3 + kx) * c..(ky * 3 + kx + 1) * c) else { return };
                 // wrapping_sub turns −1 into usize::MAX, so one compare covers both edges.
                 let at = (ix >> shift) * c;
-                let src = row.filter(|_| ix < vw).and_then(|r| r.get(at..at + c));
-                match src {
-                    Some(src) => widen_minus_zp(dst, src, zp),
-                    None => dst.fill(0),
+                match row.filter(|_| ix < vw).and_then(|r| r.get(at..at + c)) {
+                    Some(src) => widen(dst, src),
+                    None => dst.fill(T::default()),
                 }
             }
         }
-        channels_from_patch(layer, p, patch, o);
+        channels(patch, o);
     }
 }

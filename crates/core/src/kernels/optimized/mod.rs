@@ -1,18 +1,33 @@
 //! Portable optimised kernels: im2col of one output pixel into an i16 patch with the
 //! zero point already subtracted (so padding is plain zeros), then one dot product
 //! per output channel over contiguous memory. The i16×i8→i32 dot is the shape that
-//! LLVM vectorises to `pmaddwd` on x86 and that maps to SMLAD on Cortex-M.
+//! LLVM vectorises to `pmaddwd` on x86 and that maps to SMLAD on Cortex-M. With `std`
+//! on x86-64 CPUs with AVX-512 VNNI, layers whose input zero point is −128 use a u8
+//! patch and `vpdpbusd` instead (`vnni.rs`), chosen at run time.
 
 mod conv2d_1x1_s8;
 mod conv2d_3x3_s8;
 #[cfg(all(feature = "dsp", target_arch = "arm"))]
 mod dsp;
+#[cfg(all(feature = "std", target_arch = "x86_64"))]
+mod vnni;
 
 pub use conv2d_1x1_s8::conv2d_1x1_s8;
 pub use conv2d_3x3_s8::{conv2d_3x3_s8, conv2d_3x3_s8_row};
 
 use crate::format::{Layer, LayerParams};
 use crate::kernels::requant_channel;
+
+/// The u8 patch of the VNNI path, when this CPU and layer can take it (input zero
+/// point −128): `scratch` (i16 elements) reinterpreted as `len` bytes.
+#[cfg(all(feature = "std", target_arch = "x86_64"))]
+#[inline(always)]
+fn vnni_patch<'s>(layer: &Layer, scratch: &'s mut [i16], len: usize) -> Option<&'s mut [u8]> {
+    if layer.in_zp != -128 || !vnni::available() {
+        return None;
+    }
+    bytemuck::cast_slice_mut::<i16, u8>(scratch).get_mut(..len)
+}
 
 /// Sum of `patch[i] · w[i]` in i32. Both slices have the same length.
 #[inline(always)]
