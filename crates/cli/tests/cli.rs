@@ -266,3 +266,34 @@ fn train_verifier_writes_a_model_that_detect_verify_uses() {
     c.arg("detect").arg(&photo).args(["--verify", "--model"]).arg(&bare);
     assert_one_line_error(c, "has no LoI verifier section");
 }
+
+#[test]
+fn resume_trains_on_the_images_the_run_started_with() {
+    let d = tmp("resume");
+    let s = d.join("scenes");
+    assert!(milsd().args(["synth", "--count", "3", "--out"]).arg(&s).output().unwrap().status.success());
+    let run = d.join("run");
+    let start = milsd()
+        .args(["train", "--synth", "2", "--epochs", "2", "--epoch-samples", "1", "--batch", "1"])
+        .args(["--qat-epochs", "0", "--max-steps", "1", "--heldout", "0", "--lcnn"])
+        .arg(s.join("train.json"))
+        .arg("--images")
+        .arg(s.join("images"))
+        .arg("--out")
+        .arg(&run)
+        .output()
+        .unwrap();
+    assert!(start.status.success(), "{}", String::from_utf8_lossy(&start.stderr));
+    let recorded: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run.join("data.json")).unwrap()).unwrap();
+    assert!(recorded["lcnn"].as_str().unwrap().ends_with("train.json"));
+    // Other images on resume are refused; no data options resume on the recorded ones.
+    let mut other = milsd();
+    other.args(["train", "--resume", "--folder"]).arg(&d).arg("--out").arg(&run);
+    assert_one_line_error(other, "this run trains on other images");
+    let resumed =
+        milsd().args(["train", "--resume", "--max-steps", "1", "--out"]).arg(&run).output().unwrap();
+    assert!(resumed.status.success(), "{}", String::from_utf8_lossy(&resumed.stderr));
+    let err = String::from_utf8_lossy(&resumed.stderr);
+    assert!(err.contains("training on 3 real images"), "{err}");
+}

@@ -82,8 +82,9 @@ pub struct Args {
     max_steps: Option<u64>,
 }
 
-/// The labelled training images, from any of the supported layouts.
-#[derive(clap::Args)]
+/// The labelled training images, from any of the supported layouts. A run keeps them
+/// in `data.json`, so that `--resume` trains on the same images.
+#[derive(clap::Args, Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DataArgs {
     /// York Urban root (images/, line-segment.json, manhattan.json, split.json); its train split is used.
     #[arg(long)]
@@ -103,6 +104,11 @@ pub struct DataArgs {
 }
 
 impl DataArgs {
+    /// Whether no image source is given.
+    fn is_empty(&self) -> bool {
+        self.york.is_none() && self.lcnn.is_none() && self.folder.is_none()
+    }
+
     /// Every labelled sample given, and those left out (with the reason).
     pub fn samples(&self) -> Result<(Vec<Sample>, Vec<Skipped>)> {
         let mut samples: Vec<Sample> = Vec::new();
@@ -134,6 +140,31 @@ pub fn report_skipped(skipped: &[Skipped]) {
     if !skipped.is_empty() {
         eprintln!("{} samples skipped", skipped.len());
     }
+}
+
+/// The images of this run: those given, recorded in `data.json` for a new run; on
+/// `--resume` the recorded ones (given ones must then be the same).
+fn run_data(a: &Args) -> Result<DataArgs> {
+    let path = a.out.join("data.json");
+    if !a.resume {
+        std::fs::create_dir_all(&a.out).with_context(|| format!("{}: cannot create", a.out.display()))?;
+        let json = serde_json::to_vec_pretty(&a.data)?;
+        std::fs::write(&path, json).with_context(|| format!("{}: cannot write", path.display()))?;
+        return Ok(a.data.clone());
+    }
+    let Ok(text) = std::fs::read_to_string(&path) else {
+        return Ok(a.data.clone()); // a run from before data.json: what is given now
+    };
+    let stored: DataArgs =
+        serde_json::from_str(&text).with_context(|| format!("{}: invalid run data", path.display()))?;
+    if !a.data.is_empty() && a.data != stored {
+        bail!(
+            "{}: this run trains on other images ({}); resume without data options, or start a new run",
+            a.out.display(),
+            path.display()
+        );
+    }
+    Ok(stored)
 }
 
 /// Run `milsd train`.
@@ -172,7 +203,8 @@ pub fn run(a: Args) -> Result<()> {
         }
     };
     let device = milsd_train::device(&a.device)?;
-    let (mut samples, mut skipped) = a.data.samples()?;
+    let data = run_data(&a)?;
+    let (mut samples, mut skipped) = data.samples()?;
     if samples.is_empty() && config.synth_count == 0 {
         bail!("no training data: give --york, --lcnn/--images, --folder or --synth N");
     }
