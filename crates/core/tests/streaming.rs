@@ -96,6 +96,17 @@ fn streamed_equals_plain_default_model() {
 }
 
 #[test]
+fn streamed_equals_plain_shipped_models_with_the_verifier() {
+    for name in ["milsd-w1-v6.milsd", "milsd-w4-v6.milsd"] {
+        let path = format!("{}/../../models/{name}", env!("CARGO_MANIFEST_DIR"));
+        let bytes = std::fs::read(&path).unwrap();
+        let opts = DecodeOptions { verify: true, ..Default::default() };
+        assert!(check(&bytes, &[1, 3], false, &opts) > 10, "{name}");
+        assert!(check(&bytes, &[1], true, &opts) > 10, "{name} with TTA");
+    }
+}
+
+#[test]
 fn streamed_arena_equals_hand_count_w1() {
     let bytes = random_model(1, Representation::FClip, 7);
     let model = Model::parse(&bytes).unwrap();
