@@ -25,7 +25,8 @@ pub struct Args {
     /// Run directory (config, checkpoints, metrics.csv, loss.png, model.milsd).
     #[arg(long)]
     out: PathBuf,
-    /// Continue the run in --out from its last checkpoint (its config.json wins).
+    /// Continue the run in --out from its last checkpoint, on its recorded settings and
+    /// images (config.json, data.json).
     #[arg(long)]
     resume: bool,
     /// Start from another run's last checkpoint (same --width and --repr): QAT
