@@ -295,21 +295,20 @@ fn run_view(
             let (lo, hi) = rings.split_at_mut(i);
             let (Some(input), Some((chunk, hi))) = (lo.last(), hi.split_first_mut()) else { return };
             let Some(output) = hi.first_mut() else { return };
-            let rows = (plan.ring_rows(i - 1), plan.ring_rows(i + 1).max(1));
+            let rows = (plan.ring_rows(i - 1), plan.ring_rows(i + 1));
             fused_rows(model, (producer, layer), rows, input, chunk, output, work.rows, scratch);
             observe(Stage::Layer(i - 1));
         } else {
             let (lo, hi) = rings.split_at_mut(i + 1);
             let (input, output) = (&*lo[i], &mut *hi[0]);
             let params = model.params(layer);
-            let (in_len, out_len) = (layer.in_w * layer.in_c, layer.out_w * layer.out_c);
-            let (in_rows, out_rows) = (plan.ring_rows(i), plan.ring_rows(i + 1).max(1));
+            let (in_rows, out_rows) = (plan.ring_rows(i), plan.ring_rows(i + 1));
             for r in work.rows.0..work.rows.1 {
-                let srcs = source_rows(layer, r)
-                    .map(|s| s.and_then(|s| slot(input, in_rows, in_len, s)).map(bytemuck::cast_slice));
-                let at = (r % out_rows) * out_len;
-                let Some(out) = output.get_mut(at..at + out_len) else { continue };
-                let out = bytemuck::cast_slice_mut(out);
+                let out_len = layer.out_w * layer.out_c;
+                let Some((srcs, out)) = row_io(layer, r, (input, in_rows), (&mut *output, out_rows), out_len)
+                else {
+                    continue;
+                };
                 match layer.kind {
                     LayerKind::Conv3x3 => optimized::conv2d_3x3_s8_row(layer, &params, srcs, 0, out, scratch),
                     LayerKind::Conv1x1 => {
@@ -327,6 +326,26 @@ fn run_view(
     }
 }
 
+/// The stored input rows one output row reads (`None`: padding), as the row kernels take them.
+type InputRows<'i> = [Option<&'i [i8]>; 3];
+
+/// For output row `r` of `reader`: the stored input rows it reads from the ring `input`
+/// (of `in_rows` rows; `None` in the padding), and the slot of `out_len` bytes it writes
+/// in the ring `output` (of `out_rows` rows).
+fn row_io<'i, 'o>(
+    reader: &crate::format::Layer,
+    r: usize,
+    (input, in_rows): (&'i [u8], usize),
+    (output, out_rows): (&'o mut [u8], usize),
+    out_len: usize,
+) -> Option<(InputRows<'i>, &'o mut [i8])> {
+    let in_len = reader.in_w * reader.in_c;
+    let srcs = source_rows(reader, r)
+        .map(|s| s.and_then(|s| slot(input, in_rows, in_len, s)).map(bytemuck::cast_slice));
+    let at = (r % out_rows.max(1)) * out_len;
+    Some((srcs, bytemuck::cast_slice_mut(output.get_mut(at..at + out_len)?)))
+}
+
 /// Rows `rows` of a 3x3 and the 1x1 fused after it: per chunk of [`FUSED_CHUNK`]
 /// pixels, the 3x3 writes `chunk` and the 1x1 turns it into its output pixels.
 #[allow(clippy::too_many_arguments)]
@@ -341,14 +360,12 @@ fn fused_rows(
     scratch: &mut [i16],
 ) {
     let (pc, pr) = (model.params(conv), model.params(reduce));
-    let (in_len, out_len) = (conv.in_w * conv.in_c, reduce.out_w * reduce.out_c);
     let chunk: &mut [i8] = bytemuck::cast_slice_mut(chunk);
     for r in rows.0..rows.1 {
-        let srcs = source_rows(conv, r)
-            .map(|s| s.and_then(|s| slot(input, in_rows, in_len, s)).map(bytemuck::cast_slice));
-        let at = (r % out_rows) * out_len;
-        let Some(out) = output.get_mut(at..at + out_len) else { continue };
-        let out: &mut [i8] = bytemuck::cast_slice_mut(out);
+        let out_len = reduce.out_w * reduce.out_c;
+        let Some((srcs, out)) = row_io(conv, r, (input, in_rows), (&mut *output, out_rows), out_len) else {
+            continue;
+        };
         for x0 in (0..conv.out_w).step_by(FUSED_CHUNK) {
             let px = FUSED_CHUNK.min(conv.out_w - x0);
             let (Some(mid), Some(dst)) =
