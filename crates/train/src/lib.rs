@@ -32,7 +32,7 @@ pub fn cpu_device() -> Device {
     Device::flex().autodiff()
 }
 
-#[allow(dead_code)] // unused when both GPU features are on
+#[cfg(any(not(feature = "wgpu"), not(feature = "cuda")))]
 fn not_built(name: &str) -> TrainError {
     TrainError::Config(format!(
         "the {name} backend is not in this build: rebuild with `cargo build --release -p milsd-cli --features {name}`"
