@@ -9,37 +9,40 @@
 
 /// `(a · b · 2) >> 32` with round-to-nearest and saturation of the one overflowing case,
 /// gemmlowp's `SaturatingRoundingDoublingHighMul`.
+///
+/// gemmlowp adds a sign-dependent nudge (`2^30`, or `1 − 2^30` for a negative product)
+/// and divides by `2^31` truncating toward zero. For a negative product `p`, truncation
+/// of `p + 1 − 2^30` equals the floor of `p + 1 − 2^30 + (2^31 − 1) = p + 2^30`, the same
+/// expression as for a positive one, so one add and one arithmetic shift give exactly
+/// gemmlowp's result (a few instructions on a Cortex-M7 instead of a branchy division).
+/// The only result outside `i32` is `a = b = i32::MIN` (2^31), saturated to `i32::MAX`.
 #[inline(always)]
 pub fn saturating_rounding_doubling_high_mul(a: i32, b: i32) -> i32 {
-    if a == i32::MIN && b == i32::MIN {
-        return i32::MAX;
-    }
-    let ab = a as i64 * b as i64;
-    let nudge: i64 = if ab >= 0 { 1 << 30 } else { 1 - (1 << 30) };
-    // Division (not shift): C++ integer division truncates toward zero.
-    ((ab + nudge) / (1i64 << 31)) as i32
+    let v = (a as i64 * b as i64 + (1 << 30)) >> 31;
+    v.min(i32::MAX as i64) as i32
 }
 
 /// `x / 2^exponent` rounded to nearest, ties away from zero (gemmlowp `RoundingDivideByPOT`).
 /// `exponent` must be in `0..=31`.
+///
+/// gemmlowp rounds up when the remainder exceeds `mask / 2` (`+ 1` for negative `x`).
+/// That is adding a nudge of `(mask + [x ≥ 0]) / 2` before the shift; the nudge is added
+/// to the remainder only (in u32, where it cannot overflow) and the carry joins `x >> e`.
 #[inline(always)]
 pub fn rounding_divide_by_pot(x: i32, exponent: u32) -> i32 {
-    let mask = ((1i64 << exponent) - 1) as i32;
-    let remainder = x & mask;
-    let threshold = (mask >> 1) + (x < 0) as i32;
-    (x >> exponent) + (remainder > threshold) as i32
+    let e = exponent & 31;
+    let mask = ((1u64 << e) - 1) as u32;
+    let nudge = (mask + (x >= 0) as u32) >> 1;
+    (x >> e) + (((x as u32 & mask) + nudge) >> e) as i32
 }
 
 /// TFLite's `MultiplyByQuantizedMultiplier(x, multiplier, shift)`.
 /// `shift` is in `-31..=30` (validated when a model is parsed).
 #[inline(always)]
 pub fn multiply_by_quantized_multiplier(x: i32, multiplier: i32, shift: i32) -> i32 {
-    let left = if shift > 0 { shift as u32 } else { 0 };
-    let right = if shift > 0 { 0 } else { (-shift) as u32 };
-    rounding_divide_by_pot(
-        saturating_rounding_doubling_high_mul(x.wrapping_mul(1i32 << left), multiplier),
-        right,
-    )
+    let left = shift.max(0) as u32;
+    let right = shift.min(0).unsigned_abs();
+    rounding_divide_by_pot(saturating_rounding_doubling_high_mul(x.wrapping_shl(left), multiplier), right)
 }
 
 /// Requantize an i32 accumulator to int8 with output zero point and clamp
@@ -47,7 +50,8 @@ pub fn multiply_by_quantized_multiplier(x: i32, multiplier: i32, shift: i32) -> 
 #[inline(always)]
 pub fn requantize(acc: i32, multiplier: i32, shift: i32, out_zp: i32, act_min: i32) -> i8 {
     let v = multiply_by_quantized_multiplier(acc, multiplier, shift).saturating_add(out_zp);
-    v.clamp(act_min, 127) as i8
+    // max/min rather than clamp: no panic path when act_min > 127 (never for a valid model).
+    v.max(act_min).min(127) as i8
 }
 
 /// TFLite's `QuantizeMultiplier`: a real multiplier as a Q31 mantissa and a power-of-two
@@ -105,6 +109,52 @@ mod tests {
         (q + up as i64) as i32
     }
 
+    /// gemmlowp's own formulations, as written there (nudge, truncating division; mask
+    /// and threshold), to check the shorter forms above on every input.
+    fn gemmlowp_srdhm(a: i32, b: i32) -> i32 {
+        if a == i32::MIN && b == i32::MIN {
+            return i32::MAX;
+        }
+        let ab = a as i64 * b as i64;
+        let nudge: i64 = if ab >= 0 { 1 << 30 } else { 1 - (1 << 30) };
+        ((ab + nudge) / (1i64 << 31)) as i32
+    }
+
+    fn gemmlowp_rounding_divide_by_pot(x: i32, exponent: u32) -> i32 {
+        let mask = ((1i64 << exponent) - 1) as i32;
+        let remainder = x & mask;
+        let threshold = (mask >> 1) + (x < 0) as i32;
+        (x >> exponent) + (remainder > threshold) as i32
+    }
+
+    #[test]
+    fn short_forms_match_gemmlowp_at_the_edges() {
+        let edges = [
+            i32::MIN,
+            i32::MIN + 1,
+            -(1 << 30) - 1,
+            -(1 << 30),
+            -3,
+            -2,
+            -1,
+            0,
+            1,
+            2,
+            3,
+            1 << 30,
+            i32::MAX - 1,
+            i32::MAX,
+        ];
+        for &a in &edges {
+            for &b in &edges {
+                assert_eq!(saturating_rounding_doubling_high_mul(a, b), gemmlowp_srdhm(a, b), "{a} {b}");
+            }
+            for e in 0..=31 {
+                assert_eq!(rounding_divide_by_pot(a, e), gemmlowp_rounding_divide_by_pot(a, e), "{a} {e}");
+            }
+        }
+    }
+
     #[test]
     fn golden_vectors_derived_by_hand() {
         // m = 2^30 is 0.5 in Q31. 100 · 0.5 = 50 exactly.
@@ -144,6 +194,16 @@ mod tests {
     }
 
     proptest! {
+        #[test]
+        fn srdhm_matches_gemmlowp(a in any::<i32>(), b in any::<i32>()) {
+            prop_assert_eq!(saturating_rounding_doubling_high_mul(a, b), gemmlowp_srdhm(a, b));
+        }
+
+        #[test]
+        fn rounding_divide_matches_gemmlowp(x in any::<i32>(), e in 0u32..=31) {
+            prop_assert_eq!(rounding_divide_by_pot(x, e), gemmlowp_rounding_divide_by_pot(x, e));
+        }
+
         #[test]
         fn matches_straightforward_64bit(x in any::<i32>(), m in (1i32 << 30)..=i32::MAX, shift in -31i32..=0) {
             prop_assert_eq!(multiply_by_quantized_multiplier(x, m, shift), reference_64bit(x, m, shift));

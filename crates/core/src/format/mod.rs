@@ -186,6 +186,14 @@ impl<'a> LayerParams<'a> {
     pub fn out_zp(&self, c: usize) -> i32 {
         le::i32_at(self.out_q, c * 8 + 4)
     }
+    /// Output zero points of channels `c..c + 4` with one bounds check.
+    #[inline(always)]
+    pub fn out_zp4(&self, c: usize) -> [i32; 4] {
+        match self.out_q.get(c * 8..c * 8 + 32) {
+            Some(b) => core::array::from_fn(|k| le::i32_at(b, 8 * k + 4)),
+            None => [0; 4],
+        }
+    }
 }
 
 /// A parsed, validated `.milsd` model. Borrows the file bytes; copies nothing large.

@@ -77,7 +77,7 @@ fn each_pixel<T: Copy + Default>(
     out: &mut [i8],
     patch: &mut [T],
     widen: impl Fn(&mut [T], &[i8]),
-    mut channels: impl FnMut(&[T], &mut [i8]),
+    mut channels: impl FnMut(&mut [T], &mut [i8]),
 ) {
     let c = layer.in_c;
     let shift = layer.upsample as usize;
@@ -85,6 +85,20 @@ fn each_pixel<T: Copy + Default>(
     let cols = layer.out_w.saturating_sub(first_col);
     for (ox, o) in out.chunks_exact_mut(layer.out_c).take(cols).enumerate() {
         let ox = first_col + ox;
+        // Inside the image (no upsample), a kernel row's three taps are one contiguous
+        // run of the input row and of the patch: one conversion instead of three.
+        let ix0 = (ox * layer.stride).wrapping_sub(1);
+        if shift == 0 && ix0.saturating_add(3) <= layer.in_w {
+            for (ky, row) in rows.iter().enumerate() {
+                let Some(dst) = patch.get_mut(ky * 3 * c..(ky + 1) * 3 * c) else { return };
+                match row.and_then(|r| r.get(ix0 * c..(ix0 + 3) * c)) {
+                    Some(src) => widen(dst, src),
+                    None => dst.fill(T::default()),
+                }
+            }
+            channels(patch, o);
+            continue;
+        }
         for (ky, row) in rows.iter().enumerate() {
             for kx in 0..3 {
                 let ix = (ox * layer.stride + kx).wrapping_sub(1);

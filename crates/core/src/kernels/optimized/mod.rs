@@ -35,30 +35,55 @@ fn dot(patch: &[i16], w: &[i8]) -> i32 {
     patch.iter().zip(w).map(|(&a, &b)| a as i32 * b as i32).sum()
 }
 
-/// Compute every output channel of one pixel from its patch.
+/// Compute every output channel of one pixel from its patch. On the Cortex-M7 DSP path
+/// a patch whose taps do not come in fours of channels (the first layer's single
+/// channel) is put into SMLAD order here, hence `&mut`.
 #[inline(always)]
-fn channels_from_patch(layer: &Layer, p: &LayerParams<'_>, patch: &[i16], out: &mut [i8]) {
+fn channels_from_patch(layer: &Layer, p: &LayerParams<'_>, patch: &mut [i16], out: &mut [i8]) {
     let kc = patch.len();
     #[cfg(all(feature = "dsp", target_arch = "arm"))]
-    if let (true, Ok(words)) = (kc.is_multiple_of(4), bytemuck::try_cast_slice::<i16, u32>(patch)) {
-        let full = out.len() / 4 * 4;
-        let (head, tail) = out.split_at_mut(full);
-        for (b, (o4, w4)) in head.chunks_exact_mut(4).zip(p.weights.chunks_exact(4 * kc)).enumerate() {
-            for (k, (o, a)) in o4.iter_mut().zip(dsp::dot4(words, w4, kc)).enumerate() {
-                let oc = b * 4 + k;
-                *o = requant_channel(layer, p, oc, p.bias.get(oc).wrapping_add(a));
+    {
+        if !layer.in_c.is_multiple_of(4) {
+            dsp::order_for_smlad(patch);
+        }
+        let patch = &*patch;
+        if let Ok(words) = bytemuck::try_cast_slice::<i16, u32>(&patch[..kc & !1]) {
+            if let (9, Ok(w8), &[.., p8]) = (kc, <&[u32; 4]>::try_from(words), patch) {
+                for (k, (o, w)) in out.iter_mut().zip(p.weights.chunks_exact(9)).enumerate() {
+                    let Ok(w) = <&[i8; 9]>::try_from(w) else { return };
+                    *o = requant_channel(layer, p, k, p.bias.get(k).wrapping_add(dsp::dot9(w8, p8, w)));
+                }
+                return;
             }
+            let full = out.len() / 4 * 4;
+            let (head, tail) = out.split_at_mut(full);
+            for (b, (o4, w4)) in head.chunks_exact_mut(4).zip(p.weights.chunks_exact(4 * kc)).enumerate() {
+                requant4(layer, p, b * 4, dsp::dot4(patch, words, w4, kc), o4);
+            }
+            for (k, o) in tail.iter_mut().enumerate() {
+                let oc = full + k;
+                let w = p.weights.get(oc * kc..(oc + 1) * kc).unwrap_or(&[]);
+                let acc = dsp::dot1(patch, words, w);
+                *o = requant_channel(layer, p, oc, p.bias.get(oc).wrapping_add(acc));
+            }
+            return;
         }
-        for (k, o) in tail.iter_mut().enumerate() {
-            let oc = full + k;
-            let acc = dsp::dot1(words, &p.weights[oc * kc..(oc + 1) * kc]);
-            *o = requant_channel(layer, p, oc, p.bias.get(oc).wrapping_add(acc));
-        }
-        return;
     }
     for (oc, (o, w)) in out.iter_mut().zip(p.weights.chunks_exact(kc)).enumerate() {
         let acc = p.bias.get(oc).wrapping_add(dot(patch, w));
         *o = requant_channel(layer, p, oc, acc);
+    }
+}
+
+/// Requantize the accumulators of output channels `oc..oc + 4` (bias not yet added),
+/// reading each per-channel array once for the four.
+#[cfg(all(feature = "dsp", target_arch = "arm"))]
+#[inline(always)]
+fn requant4(layer: &Layer, p: &LayerParams<'_>, oc: usize, acc: [i32; 4], out: &mut [i8]) {
+    let (bias, mult, shift, zp) = (p.bias.get4(oc), p.multiplier.get4(oc), p.shift.get4(oc), p.out_zp4(oc));
+    for (k, o) in out.iter_mut().enumerate().take(4) {
+        let act_min = if layer.relu { zp[k].max(-128) } else { -128 };
+        *o = crate::quant::requantize(acc[k].wrapping_add(bias[k]), mult[k], shift[k], zp[k], act_min);
     }
 }
 
