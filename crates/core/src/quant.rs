@@ -16,10 +16,13 @@
 /// expression as for a positive one, so one add and one arithmetic shift give exactly
 /// gemmlowp's result (a few instructions on a Cortex-M7 instead of a branchy division).
 /// The only result outside `i32` is `a = b = i32::MIN` (2^31), saturated to `i32::MAX`.
+/// (The smallest possible `v`, from `i32::MIN · i32::MAX`, is `−2^31 + 1`.)
 #[inline(always)]
 pub fn saturating_rounding_doubling_high_mul(a: i32, b: i32) -> i32 {
-    let v = (a as i64 * b as i64 + (1 << 30)) >> 31;
-    v.min(i32::MAX as i64) as i32
+    // v is in [−2^31 + 1, 2^31] for every a, b: it wraps to i32::MIN exactly when it
+    // is 2^31, so that one compare is the saturation (cheaper than a 64-bit min).
+    let v = ((a as i64 * b as i64 + (1 << 30)) >> 31) as i32;
+    if v == i32::MIN { i32::MAX } else { v }
 }
 
 /// `x / 2^exponent` rounded to nearest, ties away from zero (gemmlowp `RoundingDivideByPOT`).
@@ -50,8 +53,9 @@ pub fn multiply_by_quantized_multiplier(x: i32, multiplier: i32, shift: i32) -> 
 #[inline(always)]
 pub fn requantize(acc: i32, multiplier: i32, shift: i32, out_zp: i32, act_min: i32) -> i8 {
     let v = multiply_by_quantized_multiplier(acc, multiplier, shift).saturating_add(out_zp);
-    // max/min rather than clamp: no panic path when act_min > 127 (never for a valid model).
-    v.max(act_min).min(127) as i8
+    // Saturate to int8 first (one SSAT on the Cortex-M), then the ReLU floor; no panic
+    // path (clamp asserts its bounds). act_min is in −128..=127 for a valid model.
+    v.clamp(-128, 127).max(act_min) as i8
 }
 
 /// TFLite's `QuantizeMultiplier`: a real multiplier as a Q31 mantissa and a power-of-two

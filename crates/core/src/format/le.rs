@@ -32,6 +32,12 @@ impl<'a> LeI32s<'a> {
     pub fn get(&self, i: usize) -> i32 {
         i32_at(self.0, i * 4)
     }
+    /// The little-endian bytes (four per element).
+    #[cfg(all(feature = "dsp", target_arch = "arm"))] // the Cortex-M7 requantization reads them raw
+    #[inline(always)]
+    pub(crate) fn bytes(&self) -> &'a [u8] {
+        self.0
+    }
     /// Elements `i..i + 4` with one bounds check (zeros past the end), for kernels
     /// that work on four output channels at a time.
     #[inline(always)]

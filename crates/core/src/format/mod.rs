@@ -186,6 +186,12 @@ impl<'a> LayerParams<'a> {
     pub fn out_zp(&self, c: usize) -> i32 {
         le::i32_at(self.out_q, c * 8 + 4)
     }
+    /// The interleaved output `(scale f32, zero point i32)` pairs, little-endian.
+    #[cfg(all(feature = "dsp", target_arch = "arm"))] // the Cortex-M7 requantization reads them raw
+    #[inline(always)]
+    pub(crate) fn out_q_bytes(&self) -> &'a [u8] {
+        self.out_q
+    }
     /// Output zero points of channels `c..c + 4` with one bounds check.
     #[inline(always)]
     pub fn out_zp4(&self, c: usize) -> [i32; 4] {

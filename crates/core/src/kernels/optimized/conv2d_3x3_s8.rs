@@ -99,6 +99,25 @@ fn each_pixel<T: Copy + Default>(
             channels(patch, o);
             continue;
         }
+        // With the fused x2 upsample (stride 1), a kernel row's three virtual columns are
+        // two stored pixels a, a + 1, as [a, a+1, a+1] (even ox) or [a, a, a+1] (odd ox):
+        // convert the two once and copy the repeated one.
+        let a = ox.wrapping_sub(1) >> 1;
+        if shift == 1 && layer.stride == 1 && ox >= 1 && a + 2 <= layer.in_w {
+            let (conv, dup, from) = if ox % 2 == 0 { (0, 2 * c, c) } else { (c, 0, c) };
+            for (ky, row) in rows.iter().enumerate() {
+                let Some(dst) = patch.get_mut(ky * 3 * c..(ky + 1) * 3 * c) else { return };
+                match row.and_then(|r| r.get(a * c..(a + 2) * c)) {
+                    Some(src) => {
+                        widen(&mut dst[conv..conv + 2 * c], src);
+                        dst.copy_within(from..from + c, dup);
+                    }
+                    None => dst.fill(T::default()),
+                }
+            }
+            channels(patch, o);
+            continue;
+        }
         for (ky, row) in rows.iter().enumerate() {
             for kx in 0..3 {
                 let ix = (ox * layer.stride + kx).wrapping_sub(1);

@@ -126,73 +126,211 @@ macro_rules! dot4_step {
     };
 }
 
-/// Four dot products of the patch with four consecutive weight rows of `kc` int8 each
-/// (`w` holds at least `4 · kc`). The patch is in SMLAD order up to `kc & !3`, natural
-/// after; `words` is it as u32.
+/// The dot products of the patch with `acc.len() / 4` blocks of four consecutive weight
+/// rows of `kc` int8 each, over the first `kc & !7` elements (the caller adds the rest
+/// with [`dot_tail`]), written to `acc`. The patch is in SMLAD order; `words` is it as
+/// u32.
 ///
-/// The first `kc & !7` elements run in one assembly loop that keeps all four
-/// accumulators, both patch words and the three row pointers in registers (twelve, all
-/// that `asm!` may use on Thumb-2; LLVM's own loop spilled two accumulators). The
-/// rows sit `kc` apart, so rows 1..3 are reached with register offsets (`[p1]`,
-/// `[p0, kc, lsl #1]`, `[p1, kc, lsl #1]`, `p1 = p0 + kc`) and the loop end lives in a
-/// stack slot (an FPU register would need double-precision VFP, which the F746 lacks). Per four elements and four channels: 1 LDRD, 4 LDR, 8 SXTB16 and
-/// 8 SMLAD; the loop test (3 instructions) comes every 16 elements when `kc` allows,
-/// else every 8: 1.36 or 1.41 instructions per MAC.
+/// One assembly loop nest for all blocks. The inner loop keeps the four accumulators,
+/// both patch words and the row pointers in registers (twelve, all that `asm!` may use
+/// on Thumb-2; LLVM's own loop spilled two accumulators): the rows of a block sit `kc`
+/// apart, so rows 1..3 are reached with register offsets (`[p1]`, `[p0, kc, lsl #1]`,
+/// `[p1, kc, lsl #1]`, `p1 = p0 + kc`). Loop bounds live in a small stack frame. Per
+/// four elements and four channels: 1 LDRD, 4 LDR, 8 SXTB16 and 8 SMLAD; the inner
+/// loop test (3 instructions) every 16 elements when `kc` allows, else every 8; about
+/// 20 instructions per block of four channels: ≈1.37 instructions per MAC at kc = 288.
 #[inline(always)]
-pub(super) fn dot4(patch: &[i16], words: &[u32], w: &[i8], kc: usize) -> [i32; 4] {
-    let mut acc = [0i32; 4];
+pub(super) fn dot_blocks(words: &[u32], w: &[i8], kc: usize, acc: &mut [i32]) {
     let k8 = kc & !7;
-    if k8 > 0 && words.len() >= k8 / 2 && w.len() >= 4 * kc {
-        let (mut a0, mut a1, mut a2, mut a3) = (0i32, 0i32, 0i32, 0i32);
-        let q = words.as_ptr();
-        // SAFETY: the loop reads words[..k8 / 2] through `q` (k8 / 2 ≥ 4 words, a multiple
-        // of the words per iteration, ending exactly at `end`) and, through p0/p1 with
-        // offsets, bytes `r·kc + j` for rows r < 4 and j < k8 of `w` (checked: 4·kc ≤
-        // w.len()). Word loads from `w` may be unaligned, which ARMv7E-M allows for LDR
-        // (not LDRD, which reads only the aligned patch). The one stack slot (8 bytes, to
-        // keep SP 8-aligned) is popped before the block ends.
-        unsafe {
-            let end = q.add(k8 / 2) as u32;
-            macro_rules! run {
-                ($($step:expr),+) => {
-                    asm!(
-                        "str {t}, [sp, #-8]!",
-                        "2:",
-                        $($step,)+
-                        "ldr {t}, [sp]",
-                        "cmp {q}, {t}",
-                        "bne 2b",
-                        "add sp, sp, #8",
-                        a0 = inout(reg) a0,
-                        a1 = inout(reg) a1,
-                        a2 = inout(reg) a2,
-                        a3 = inout(reg) a3,
-                        q = inout(reg) q => _,
-                        p0 = inout(reg) w.as_ptr() => _,
-                        p1 = inout(reg) w.as_ptr().add(kc) => _,
-                        kc = in(reg) kc,
-                        a = out(reg) _,
-                        b = out(reg) _,
-                        w = out(reg) _,
-                        t = inout(reg) end => _,
-                        options(pure, readonly),
-                    )
-                };
-            }
-            if k8.is_multiple_of(16) {
-                run!(dot4_step!(), dot4_step!(), dot4_step!(), dot4_step!());
-            } else {
-                run!(dot4_step!(), dot4_step!());
-            }
-        }
-        acc = [a0, a1, a2, a3];
+    let blocks = acc.len() / 4;
+    if k8 == 0 || blocks == 0 || words.len() < k8 / 2 || w.len() < 4 * kc * blocks {
+        acc.fill(0);
+        return;
     }
-    if k8 < kc {
-        for (a, row) in acc.iter_mut().zip(w.chunks_exact(kc)) {
-            *a = a.wrapping_add(dot_tail(patch, words, row, k8));
+    let q = words.as_ptr();
+    // SAFETY: per block, the inner loop reads words[..k8 / 2] through `q` (k8 / 2 ≥ 4
+    // words, a multiple of the words per iteration, ending exactly at the stored end)
+    // and, through p0/p1 with offsets, bytes `r·kc + j` (r < 4, j < k8) of the block's
+    // rows; the blocks end within `w` (checked: 4·kc·blocks ≤ w.len()). It writes 4 i32
+    // per block to `acc` (blocks = acc.len() / 4). Word loads from `w` may be unaligned,
+    // which ARMv7E-M allows for LDR (LDRD reads only the aligned patch; STRD writes the
+    // aligned i32 array). The 24-byte stack frame (SP stays 8-aligned) is popped before
+    // the block ends.
+    unsafe {
+        let frame: [u32; 5] =
+            [q.add(k8 / 2) as u32, q as u32, blocks as u32, acc.as_mut_ptr() as u32, w.as_ptr() as u32];
+        macro_rules! run {
+            ($($step:expr),+) => {
+                asm!(
+                    // frame: [sp] patch end, [sp+4] patch start, [sp+8] blocks left,
+                    // [sp+12] acc pointer, [sp+16] block's first row.
+                    "sub sp, sp, #24",
+                    "ldr {a0}, [{t}]",
+                    "str {a0}, [sp]",
+                    "ldr {a0}, [{t}, #4]",
+                    "str {a0}, [sp, #4]",
+                    "ldr {a0}, [{t}, #8]",
+                    "str {a0}, [sp, #8]",
+                    "ldr {a0}, [{t}, #12]",
+                    "str {a0}, [sp, #12]",
+                    "ldr {a0}, [{t}, #16]",
+                    "str {a0}, [sp, #16]",
+                    "3:",
+                    "ldr {p0}, [sp, #16]",
+                    "add {p1}, {p0}, {kc}",
+                    "ldr {q}, [sp, #4]",
+                    "movs {a0}, #0",
+                    "movs {a1}, #0",
+                    "movs {a2}, #0",
+                    "movs {a3}, #0",
+                    "2:",
+                    $($step,)+
+                    "ldr {t}, [sp]",
+                    "cmp {q}, {t}",
+                    "bne 2b",
+                    "ldr {t}, [sp, #12]",
+                    "strd {a0}, {a1}, [{t}], #8",
+                    "strd {a2}, {a3}, [{t}], #8",
+                    "str {t}, [sp, #12]",
+                    "ldr {p0}, [sp, #16]",
+                    "add {p0}, {p0}, {kc}, lsl #2",
+                    "str {p0}, [sp, #16]",
+                    "ldr {t}, [sp, #8]",
+                    "subs {t}, {t}, #1",
+                    "str {t}, [sp, #8]",
+                    "bne 3b",
+                    "add sp, sp, #24",
+                    kc = in(reg) kc,
+                    t = inout(reg) frame.as_ptr() => _,
+                    a0 = out(reg) _,
+                    a1 = out(reg) _,
+                    a2 = out(reg) _,
+                    a3 = out(reg) _,
+                    q = out(reg) _,
+                    p0 = out(reg) _,
+                    p1 = out(reg) _,
+                    a = out(reg) _,
+                    b = out(reg) _,
+                    w = out(reg) _,
+                )
+            };
+        }
+        if k8.is_multiple_of(16) {
+            run!(dot4_step!(), dot4_step!(), dot4_step!(), dot4_step!());
+        } else {
+            run!(dot4_step!(), dot4_step!());
         }
     }
-    acc
+}
+
+/// One requantization step: the gemmlowp arithmetic of `quant::requantize` for one
+/// channel, with `{x}` the accumulator. Its two shifts come from the one signed `shift`
+/// (left = max(shift, 0), right = max(−shift, 0)); the rounding divide adds
+/// `(mask + [x ≥ 0]) / 2` to the remainder, as `quant::rounding_divide_by_pot` does.
+macro_rules! requant_step {
+    ($relu:expr) => {
+        concat!(
+            "ldr {x}, [{pa}], #4\n",
+            "ldr {t}, [{pb}], #4\n",
+            "add {x}, {x}, {t}\n",
+            "ldr {s}, [{ps}], #4\n",
+            "bic {t}, {s}, {s}, asr #31\n",
+            "lsl {x}, {x}, {t}\n",
+            "ldr {m}, [{pm}], #4\n",
+            "mov {lo}, #0x40000000\n",
+            "mov {hi}, #0\n",
+            "smlal {lo}, {hi}, {x}, {m}\n",
+            "lsr {lo}, {lo}, #31\n",
+            "orr {x}, {lo}, {hi}, lsl #1\n",
+            "cmp {x}, #0x80000000\n",
+            "it eq\n",
+            "mvneq {x}, #0x80000000\n",
+            "rsb {t}, {s}, #0\n",
+            "bic {t}, {t}, {t}, asr #31\n",
+            "mov {m}, #1\n",
+            "lsl {m}, {m}, {t}\n",
+            "sub {m}, {m}, #1\n",
+            "add {lo}, {m}, #1\n",
+            "sub {lo}, {lo}, {x}, lsr #31\n",
+            "lsr {lo}, {lo}, #1\n",
+            "and {m}, {x}, {m}\n",
+            "add {m}, {m}, {lo}\n",
+            "lsr {m}, {m}, {t}\n",
+            "asr {x}, {x}, {t}\n",
+            "add {x}, {x}, {m}\n",
+            "ldr {t}, [{pz}], #8\n",
+            "qadd {x}, {x}, {t}\n",
+            "ssat {x}, #8, {x}\n",
+            $relu,
+            "strb {x}, [{po}], #1\n",
+        )
+    };
+}
+
+/// Requantize `acc` (bias not yet added) to `out` with the per-channel `bias`,
+/// `multiplier`, `shift` (little-endian i32 each) and output zero points (`out_q`:
+/// interleaved scale/zero-point pairs, 8 bytes per channel) of the same channels: the
+/// arithmetic of `quant::requantize`, bit for bit, in about 37 instructions per
+/// channel (LLVM's code for the same, within the pixel loop, took about 65).
+#[inline(always)]
+pub(super) fn requant(
+    acc: &[i32],
+    out: &mut [i8],
+    bias: &[u8],
+    multiplier: &[u8],
+    shift: &[u8],
+    out_q: &[u8],
+    relu: bool,
+) {
+    let n = acc.len();
+    if n == 0
+        || out.len() < n
+        || bias.len() < 4 * n
+        || multiplier.len() < 4 * n
+        || shift.len() < 4 * n
+        || out_q.len() < 8 * n
+    {
+        return;
+    }
+    // SAFETY: reads n i32 from acc, and 4n bytes of bias/multiplier/shift, bytes
+    // 8k + 4..8k + 8 (k < n) of out_q, writes n bytes of out (all lengths checked).
+    // LDR of the parameter arrays may be unaligned (allowed on ARMv7E-M). The 8-byte
+    // stack slot holding the count is popped before the block ends.
+    unsafe {
+        macro_rules! run {
+            ($relu:expr) => {
+                asm!(
+                    "str {x}, [sp, #-8]!",
+                    "2:",
+                    requant_step!($relu),
+                    "ldr {t}, [sp]",
+                    "subs {t}, {t}, #1",
+                    "str {t}, [sp]",
+                    "bne 2b",
+                    "add sp, sp, #8",
+                    x = inout(reg) n => _,
+                    pa = inout(reg) acc.as_ptr() => _,
+                    pb = inout(reg) bias.as_ptr() => _,
+                    pm = inout(reg) multiplier.as_ptr() => _,
+                    ps = inout(reg) shift.as_ptr() => _,
+                    pz = inout(reg) out_q.as_ptr().add(4) => _,
+                    po = inout(reg) out.as_mut_ptr() => _,
+                    t = out(reg) _,
+                    s = out(reg) _,
+                    m = out(reg) _,
+                    lo = out(reg) _,
+                    hi = out(reg) _,
+                )
+            };
+        }
+        // With ReLU the floor is the zero point (a valid one is ≥ −128, so the
+        // int8 saturation already gave the floor −128 otherwise).
+        if relu {
+            run!("cmp {x}, {t}\nit lt\nmovlt {x}, {t}\n");
+        } else {
+            run!("");
+        }
+    }
 }
 
 /// The dot product of a nine-element patch (a 3x3 kernel over one input channel, the
@@ -213,7 +351,7 @@ pub(super) fn dot1(patch: &[i16], words: &[u32], w: &[i8]) -> i32 {
 /// The dot product of elements `from..` (`from` a multiple of four): whole SMLAD-ordered
 /// groups of four, then the natural-order rest.
 #[inline(always)]
-fn dot_tail(patch: &[i16], words: &[u32], w: &[i8], from: usize) -> i32 {
+pub(super) fn dot_tail(patch: &[i16], words: &[u32], w: &[i8], from: usize) -> i32 {
     let k4 = w.len() & !3;
     let groups = words.get(from / 2..k4 / 2).unwrap_or(&[]);
     let acc = groups

@@ -39,7 +39,7 @@ fn dot(patch: &[i16], w: &[i8]) -> i32 {
 /// a patch whose taps do not come in fours of channels (the first layer's single
 /// channel) is put into SMLAD order here, hence `&mut`.
 #[inline(always)]
-fn channels_from_patch(layer: &Layer, p: &LayerParams<'_>, patch: &mut [i16], out: &mut [i8]) {
+fn channels_from_patch<'a>(layer: &Layer, p: &LayerParams<'a>, patch: &mut [i16], out: &mut [i8]) {
     let kc = patch.len();
     #[cfg(all(feature = "dsp", target_arch = "arm"))]
     {
@@ -48,23 +48,22 @@ fn channels_from_patch(layer: &Layer, p: &LayerParams<'_>, patch: &mut [i16], ou
         }
         let patch = &*patch;
         if let Ok(words) = bytemuck::try_cast_slice::<i16, u32>(&patch[..kc & !1]) {
-            if let (9, Ok(w8), &[.., p8]) = (kc, <&[u32; 4]>::try_from(words), patch) {
-                for (k, (o, w)) in out.iter_mut().zip(p.weights.chunks_exact(9)).enumerate() {
-                    let Ok(w) = <&[i8; 9]>::try_from(w) else { return };
-                    *o = requant_channel(layer, p, k, p.bias.get(k).wrapping_add(dsp::dot9(w8, p8, w)));
-                }
-                return;
-            }
-            let full = out.len() / 4 * 4;
-            let (head, tail) = out.split_at_mut(full);
-            for (b, (o4, w4)) in head.chunks_exact_mut(4).zip(p.weights.chunks_exact(4 * kc)).enumerate() {
-                requant4(layer, p, b * 4, dsp::dot4(patch, words, w4, kc), o4);
-            }
-            for (k, o) in tail.iter_mut().enumerate() {
-                let oc = full + k;
-                let w = p.weights.get(oc * kc..(oc + 1) * kc).unwrap_or(&[]);
-                let acc = dsp::dot1(patch, words, w);
-                *o = requant_channel(layer, p, oc, p.bias.get(oc).wrapping_add(acc));
+            // Dot products of up to ACC_CHUNK channels, then their requantization.
+            let mut acc = [0i32; ACC_CHUNK];
+            let chunks = out.chunks_mut(ACC_CHUNK).zip(p.weights.chunks(ACC_CHUNK * kc));
+            for (c0, (outs, ws)) in (0..).step_by(ACC_CHUNK).zip(chunks) {
+                let acc = &mut acc[..outs.len()];
+                dsp_dots(patch, words, ws, kc, acc);
+                let params = |b: &'a [u8], size: usize| b.get(c0 * size..).unwrap_or(&[]);
+                dsp::requant(
+                    acc,
+                    outs,
+                    params(p.bias.bytes(), 4),
+                    params(p.multiplier.bytes(), 4),
+                    params(p.shift.bytes(), 4),
+                    params(p.out_q_bytes(), 8),
+                    layer.relu,
+                );
             }
             return;
         }
@@ -75,15 +74,33 @@ fn channels_from_patch(layer: &Layer, p: &LayerParams<'_>, patch: &mut [i16], ou
     }
 }
 
-/// Requantize the accumulators of output channels `oc..oc + 4` (bias not yet added),
-/// reading each per-channel array once for the four.
+/// Output channels per accumulator array of the DSP path (a stack array of 128 bytes).
+#[cfg(all(feature = "dsp", target_arch = "arm"))]
+const ACC_CHUNK: usize = 32;
+
+/// The Cortex-M7 dot products of one pixel's patch with the weight rows `ws` (`kc`
+/// each) of `acc.len()` output channels, into `acc`: the first layer's nine taps
+/// unrolled; otherwise blocks of four channels in the assembly loop over `kc & !7`
+/// elements, the rest of `kc` and of the channels in Rust.
 #[cfg(all(feature = "dsp", target_arch = "arm"))]
 #[inline(always)]
-fn requant4(layer: &Layer, p: &LayerParams<'_>, oc: usize, acc: [i32; 4], out: &mut [i8]) {
-    let (bias, mult, shift, zp) = (p.bias.get4(oc), p.multiplier.get4(oc), p.shift.get4(oc), p.out_zp4(oc));
-    for (k, o) in out.iter_mut().enumerate().take(4) {
-        let act_min = if layer.relu { zp[k].max(-128) } else { -128 };
-        *o = crate::quant::requantize(acc[k].wrapping_add(bias[k]), mult[k], shift[k], zp[k], act_min);
+fn dsp_dots(patch: &[i16], words: &[u32], ws: &[i8], kc: usize, acc: &mut [i32]) {
+    if let (9, Ok(w8), &[.., p8]) = (kc, <&[u32; 4]>::try_from(words), patch) {
+        for (a, w) in acc.iter_mut().zip(ws.chunks_exact(9)) {
+            *a = <&[i8; 9]>::try_from(w).map_or(0, |w| dsp::dot9(w8, p8, w));
+        }
+        return;
+    }
+    let full = acc.len() & !3;
+    let (blocks, rest) = acc.split_at_mut(full);
+    dsp::dot_blocks(words, ws, kc, blocks);
+    if !kc.is_multiple_of(8) {
+        for (a, row) in blocks.iter_mut().zip(ws.chunks_exact(kc)) {
+            *a = a.wrapping_add(dsp::dot_tail(patch, words, row, kc & !7));
+        }
+    }
+    for (a, w) in rest.iter_mut().zip(ws.get(full * kc..).unwrap_or(&[]).chunks_exact(kc)) {
+        *a = dsp::dot1(patch, words, w);
     }
 }
 
