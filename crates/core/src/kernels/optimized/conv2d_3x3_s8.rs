@@ -51,6 +51,10 @@ pub fn conv2d_3x3_s8_row<'a>(
             unsafe { super::vnni::channels(layer, p, patch, o) }
         });
     }
+    #[cfg(all(feature = "dsp", target_arch = "arm"))]
+    if c == 1 {
+        return super::cortex_m7::first_layer_row(layer, p, rows, first_col, out);
+    }
     let Some(patch) = scratch.get_mut(..kc) else {
         return;
     };
@@ -104,7 +108,7 @@ fn each_pixel<T: Copy + Default>(
         // convert the two once and copy the repeated one.
         let a = ox.wrapping_sub(1) >> 1;
         if shift == 1 && layer.stride == 1 && ox >= 1 && a + 2 <= layer.in_w {
-            let (conv, dup, from) = if ox % 2 == 0 { (0, 2 * c, c) } else { (c, 0, c) };
+            let (conv, dup, from) = if ox.is_multiple_of(2) { (0, 2 * c, c) } else { (c, 0, c) };
             for (ky, row) in rows.iter().enumerate() {
                 let Some(dst) = patch.get_mut(ky * 3 * c..(ky + 1) * 3 * c) else { return };
                 match row.and_then(|r| r.get(a * c..(a + 2) * c)) {

@@ -8,6 +8,8 @@
 mod conv2d_1x1_s8;
 mod conv2d_3x3_s8;
 #[cfg(all(feature = "dsp", target_arch = "arm"))]
+mod cortex_m7;
+#[cfg(all(feature = "dsp", target_arch = "arm"))]
 mod dsp;
 #[cfg(all(feature = "std", target_arch = "x86_64"))]
 mod vnni;
@@ -48,59 +50,14 @@ fn channels_from_patch<'a>(layer: &Layer, p: &LayerParams<'a>, patch: &mut [i16]
         }
         let patch = &*patch;
         if let Ok(words) = bytemuck::try_cast_slice::<i16, u32>(&patch[..kc & !1]) {
-            // Dot products of up to ACC_CHUNK channels, then their requantization.
-            let mut acc = [0i32; ACC_CHUNK];
-            let chunks = out.chunks_mut(ACC_CHUNK).zip(p.weights.chunks(ACC_CHUNK * kc));
-            for (c0, (outs, ws)) in (0..).step_by(ACC_CHUNK).zip(chunks) {
-                let acc = &mut acc[..outs.len()];
-                dsp_dots(patch, words, ws, kc, acc);
-                let params = |b: &'a [u8], size: usize| b.get(c0 * size..).unwrap_or(&[]);
-                dsp::requant(
-                    acc,
-                    outs,
-                    params(p.bias.bytes(), 4),
-                    params(p.multiplier.bytes(), 4),
-                    params(p.shift.bytes(), 4),
-                    params(p.out_q_bytes(), 8),
-                    layer.relu,
-                );
-            }
-            return;
+            return cortex_m7::channels(layer, p, out, kc, |ws, acc| {
+                cortex_m7::dots(patch, words, ws, kc, acc)
+            });
         }
     }
     for (oc, (o, w)) in out.iter_mut().zip(p.weights.chunks_exact(kc)).enumerate() {
         let acc = p.bias.get(oc).wrapping_add(dot(patch, w));
         *o = requant_channel(layer, p, oc, acc);
-    }
-}
-
-/// Output channels per accumulator array of the DSP path (a stack array of 128 bytes).
-#[cfg(all(feature = "dsp", target_arch = "arm"))]
-const ACC_CHUNK: usize = 32;
-
-/// The Cortex-M7 dot products of one pixel's patch with the weight rows `ws` (`kc`
-/// each) of `acc.len()` output channels, into `acc`: the first layer's nine taps
-/// unrolled; otherwise blocks of four channels in the assembly loop over `kc & !7`
-/// elements, the rest of `kc` and of the channels in Rust.
-#[cfg(all(feature = "dsp", target_arch = "arm"))]
-#[inline(always)]
-fn dsp_dots(patch: &[i16], words: &[u32], ws: &[i8], kc: usize, acc: &mut [i32]) {
-    if let (9, Ok(w8), &[.., p8]) = (kc, <&[u32; 4]>::try_from(words), patch) {
-        for (a, w) in acc.iter_mut().zip(ws.chunks_exact(9)) {
-            *a = <&[i8; 9]>::try_from(w).map_or(0, |w| dsp::dot9(w8, p8, w));
-        }
-        return;
-    }
-    let full = acc.len() & !3;
-    let (blocks, rest) = acc.split_at_mut(full);
-    dsp::dot_blocks(words, ws, kc, blocks);
-    if !kc.is_multiple_of(8) {
-        for (a, row) in blocks.iter_mut().zip(ws.chunks_exact(kc)) {
-            *a = a.wrapping_add(dsp::dot_tail(patch, words, row, kc & !7));
-        }
-    }
-    for (a, w) in rest.iter_mut().zip(ws.get(full * kc..).unwrap_or(&[]).chunks_exact(kc)) {
-        *a = dsp::dot1(patch, words, w);
     }
 }
 
