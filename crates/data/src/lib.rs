@@ -3,6 +3,8 @@
 //! Everything between files on disk and tensors for training or frames for the engine:
 //! - [`preprocess`]: any image → 256x256 grayscale u8, the one conversion used by
 //!   `detect`, training and the firmware's test frames;
+//! - [`resize`]: the triangle-filter resize of `preprocess`, bit-identical to `image`'s
+//!   and several times faster;
 //! - [`labels`]: the L-CNN raw JSON layout, York Urban with its split, and folders of
 //!   images with one JSON per image; labels scaled to the 128 grid and clipped;
 //! - [`synth`]: seeded procedural scenes with exact segment labels;
@@ -12,6 +14,7 @@
 pub mod augment;
 pub mod labels;
 pub mod preprocess;
+pub mod resize;
 pub mod synth;
 pub mod targets;
 

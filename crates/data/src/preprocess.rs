@@ -1,10 +1,11 @@
 //! The single image → frame conversion: grayscale (ITU-R BT.601 luma, as the `image`
-//! crate computes it), then a bilinear (triangle filter) resize to 256x256. The same
+//! crate computes it), then a bilinear (triangle filter) resize to 256x256, the same
+//! bytes as `image`'s resize ([`crate::resize`]). The same
 //! function feeds `detect`, training and the firmware's test frames, so all three see
 //! identical bytes.
 
 use crate::DataError;
-use image::{DynamicImage, GrayImage, imageops::FilterType};
+use image::{DynamicImage, GrayImage};
 use std::path::Path;
 
 /// Side of the network input.
@@ -33,7 +34,7 @@ pub fn to_frame(gray: &GrayImage) -> Vec<u8> {
     if gray.width() == INPUT_SIZE && gray.height() == INPUT_SIZE {
         return gray.as_raw().clone();
     }
-    image::imageops::resize(gray, INPUT_SIZE, INPUT_SIZE, FilterType::Triangle).into_raw()
+    crate::resize::resize_gray(gray.as_raw(), gray.width(), gray.height(), INPUT_SIZE, INPUT_SIZE)
 }
 
 /// Load an image file straight to a frame; also returns the original `(width, height)`.
