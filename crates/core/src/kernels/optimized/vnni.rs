@@ -51,14 +51,68 @@ fn dot(patch: &[u8], w: &[i8]) -> i32 {
     _mm512_reduce_add_epi32(acc)
 }
 
-/// Every output channel of one pixel from its u8 patch.
+/// The dot products of the patch with four weight rows of `patch.len()` bytes each
+/// (`w` holds the four rows back to back): every patch load serves four channels, and
+/// the four sums are reduced together (one transpose-and-add, not four reductions).
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+fn dot4(patch: &[u8], w: &[i8]) -> [i32; 4] {
+    let n = patch.len();
+    if w.len() < 4 * n {
+        return [0; 4];
+    }
+    let mut acc = [_mm512_setzero_si512(); 4];
+    let mut i = 0;
+    while i < n {
+        let m: __mmask64 = if n - i >= 64 { !0 } else { (1u64 << (n - i)) - 1 };
+        // SAFETY: the masked loads read only bytes i..min(i + 64, n) of the patch and of
+        // each row r (at r·n), all inside `patch` and `w` (4·n ≤ w.len() checked).
+        unsafe {
+            let x = _mm512_maskz_loadu_epi8(m, patch.as_ptr().add(i).cast());
+            for (r, a) in acc.iter_mut().enumerate() {
+                *a = _mm512_dpbusd_epi32(*a, x, _mm512_maskz_loadu_epi8(m, w.as_ptr().add(r * n + i)));
+            }
+        }
+        i += 64;
+    }
+    reduce4(acc)
+}
+
+/// The four horizontal sums of four i32 vectors (wrapping adds, like the scalar sums).
+#[inline]
+#[target_feature(enable = "avx512f")]
+fn reduce4([a, b, c, d]: [__m512i; 4]) -> [i32; 4] {
+    // Per 128-bit lane: [a0+a2, b0+b2, a1+a3, b1+b3] and the same for c, d; then
+    // [Σa, Σb, Σc, Σd] per lane; then the four lanes added.
+    let ab = _mm512_add_epi32(_mm512_unpacklo_epi32(a, b), _mm512_unpackhi_epi32(a, b));
+    let cd = _mm512_add_epi32(_mm512_unpacklo_epi32(c, d), _mm512_unpackhi_epi32(c, d));
+    let s = _mm512_add_epi32(_mm512_unpacklo_epi64(ab, cd), _mm512_unpackhi_epi64(ab, cd));
+    let s = _mm512_add_epi32(s, _mm512_shuffle_i32x4::<0b01_00_11_10>(s, s));
+    let s = _mm512_add_epi32(s, _mm512_shuffle_i32x4::<0b10_11_00_01>(s, s));
+    let mut out = [0i32; 4];
+    // SAFETY: an unaligned 16-byte store into a 16-byte array.
+    unsafe { _mm_storeu_si128(out.as_mut_ptr().cast(), _mm512_castsi512_si128(s)) };
+    out
+}
+
+/// Every output channel of one pixel from its u8 patch, four channels at a time.
 ///
 /// # Safety
 /// The CPU must support AVX-512 F, BW and VNNI ([`available`]).
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
 pub(super) unsafe fn channels(layer: &Layer, p: &LayerParams<'_>, patch: &[u8], out: &mut [i8]) {
-    for (oc, (o, w)) in out.iter_mut().zip(p.weights.chunks_exact(patch.len())).enumerate() {
+    let kc = patch.len();
+    let full = out.len() / 4 * 4;
+    let (head, tail) = out.split_at_mut(full);
+    for (b, (o4, w4)) in head.chunks_exact_mut(4).zip(p.weights.chunks_exact(4 * kc)).enumerate() {
+        for (k, (o, acc)) in o4.iter_mut().zip(dot4(patch, w4)).enumerate() {
+            let oc = 4 * b + k;
+            *o = requant_channel(layer, p, oc, p.bias.get(oc).wrapping_add(acc));
+        }
+    }
+    for (k, (o, w)) in tail.iter_mut().zip(p.weights.get(full * kc..).unwrap_or(&[]).chunks_exact(kc)).enumerate() {
+        let oc = full + k;
         *o = requant_channel(layer, p, oc, p.bias.get(oc).wrapping_add(dot(patch, w)));
     }
 }
