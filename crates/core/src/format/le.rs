@@ -33,7 +33,8 @@ impl<'a> LeI32s<'a> {
         i32_at(self.0, i * 4)
     }
     /// The little-endian bytes (four per element).
-    #[cfg(all(feature = "dsp", target_arch = "arm"))] // the Cortex-M7 requantization reads them raw
+    // The vector requantizations (Cortex-M7, AVX-512) read them raw.
+    #[cfg(any(all(feature = "dsp", target_arch = "arm"), all(feature = "std", target_arch = "x86_64")))]
     #[inline(always)]
     pub(crate) fn bytes(&self) -> &'a [u8] {
         self.0

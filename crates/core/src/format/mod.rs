@@ -187,7 +187,8 @@ impl<'a> LayerParams<'a> {
         le::i32_at(self.out_q, c * 8 + 4)
     }
     /// The interleaved output `(scale f32, zero point i32)` pairs, little-endian.
-    #[cfg(all(feature = "dsp", target_arch = "arm"))] // the Cortex-M7 requantization reads them raw
+    // The vector requantizations (Cortex-M7, AVX-512) read them raw.
+    #[cfg(any(all(feature = "dsp", target_arch = "arm"), all(feature = "std", target_arch = "x86_64")))]
     #[inline(always)]
     pub(crate) fn out_q_bytes(&self) -> &'a [u8] {
         self.out_q

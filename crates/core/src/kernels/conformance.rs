@@ -32,7 +32,7 @@ fn case() -> impl Strategy<Value = Case> {
         any::<bool>(),
         any::<bool>(),
         (1usize..=9, 1usize..=9, 1usize..=19),
-        1usize..=11,
+        1usize..=40,
         // −128 (every MiLSD layer's input) takes the u8 VNNI path where the CPU has it.
         prop_oneof![Just(-128i32), -128i32..=127],
     )
