@@ -3,7 +3,9 @@
 //! per output channel over contiguous memory. The i16×i8→i32 dot is the shape that
 //! LLVM vectorises to `pmaddwd` on x86 and that maps to SMLAD on Cortex-M. With `std`
 //! on x86-64 CPUs with AVX-512 VNNI, layers whose input zero point is −128 use a u8
-//! patch and `vpdpbusd` instead (`vnni.rs`), chosen at run time.
+//! patch and `vpdpbusd` instead (`vnni.rs`), chosen at run time. On the Cortex-M7 with
+//! the `dsp` feature, the dot products and the requantization run in inline assembly
+//! (`dsp.rs`), arranged per pixel by `cortex_m7.rs`.
 
 mod conv2d_1x1_s8;
 mod conv2d_3x3_s8;
@@ -38,8 +40,8 @@ fn dot(patch: &[i16], w: &[i8]) -> i32 {
 }
 
 /// Compute every output channel of one pixel from its patch. On the Cortex-M7 DSP path
-/// a patch whose taps do not come in fours of channels (the first layer's single
-/// channel) is put into SMLAD order here, hence `&mut`.
+/// a patch whose taps do not come in fours of channels (an input channel count that is
+/// not a multiple of four) is put into SMLAD order here, hence `&mut`.
 #[inline(always)]
 fn channels_from_patch<'a>(layer: &Layer, p: &LayerParams<'a>, patch: &mut [i16], out: &mut [i8]) {
     let kc = patch.len();
