@@ -39,17 +39,6 @@ impl<'a> LeI32s<'a> {
     pub(crate) fn bytes(&self) -> &'a [u8] {
         self.0
     }
-    /// Elements `i..i + 4` with one bounds check (zeros past the end), for kernels
-    /// that work on four output channels at a time.
-    #[inline(always)]
-    pub fn get4(&self, i: usize) -> [i32; 4] {
-        match self.0.get(i * 4..i * 4 + 16) {
-            Some(b) => core::array::from_fn(|k| {
-                i32::from_le_bytes([b[4 * k], b[4 * k + 1], b[4 * k + 2], b[4 * k + 3]])
-            }),
-            None => [0; 4],
-        }
-    }
     /// Number of elements.
     pub fn len(&self) -> usize {
         self.0.len() / 4

@@ -193,14 +193,6 @@ impl<'a> LayerParams<'a> {
     pub(crate) fn out_q_bytes(&self) -> &'a [u8] {
         self.out_q
     }
-    /// Output zero points of channels `c..c + 4` with one bounds check.
-    #[inline(always)]
-    pub fn out_zp4(&self, c: usize) -> [i32; 4] {
-        match self.out_q.get(c * 8..c * 8 + 32) {
-            Some(b) => core::array::from_fn(|k| le::i32_at(b, 8 * k + 4)),
-            None => [0; 4],
-        }
-    }
 }
 
 /// A parsed, validated `.milsd` model. Borrows the file bytes; copies nothing large.
