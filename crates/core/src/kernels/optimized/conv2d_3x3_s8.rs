@@ -108,13 +108,14 @@ fn each_pixel<T: Copy + Default>(
         // convert the two once and copy the repeated one.
         let a = ox.wrapping_sub(1) >> 1;
         if shift == 1 && layer.stride == 1 && ox >= 1 && a + 2 <= layer.in_w {
-            let (conv, dup, from) = if ox.is_multiple_of(2) { (0, 2 * c, c) } else { (c, 0, c) };
+            // (where the pair goes, where the copy of the middle column goes)
+            let (conv, dup) = if ox.is_multiple_of(2) { (0, 2 * c) } else { (c, 0) };
             for (ky, row) in rows.iter().enumerate() {
                 let Some(dst) = patch.get_mut(ky * 3 * c..(ky + 1) * 3 * c) else { return };
                 match row.and_then(|r| r.get(a * c..(a + 2) * c)) {
                     Some(src) => {
                         widen(&mut dst[conv..conv + 2 * c], src);
-                        dst.copy_within(from..from + c, dup);
+                        dst.copy_within(c..2 * c, dup);
                     }
                     None => dst.fill(T::default()),
                 }
