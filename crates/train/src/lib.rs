@@ -20,6 +20,7 @@ pub mod evaluate;
 pub mod export;
 pub mod loss;
 pub mod model;
+pub mod ops;
 pub mod plot;
 pub mod quant;
 pub mod training;

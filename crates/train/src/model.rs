@@ -4,11 +4,11 @@
 //! 32W, 32W, 32W) → 1x1 conv+BN+ReLU to max(8, 8W) → nearest x2 → 3x3 head (no BN,
 //! no activation) → `[B, maps, 128, 128]`.
 
+use crate::ops::{bn_relu_train, conv2d};
 use crate::quant::{FakeQuant, QuantScheme, fake_quant_bias, fake_quant_weights, weight_scale};
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
-use burn::tensor::module::conv2d;
 use burn::tensor::ops::ConvOptions;
 use burn::tensor::{Device, Tensor};
 use milsd_core::Representation;
@@ -123,9 +123,9 @@ impl MilsdNet {
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let mut x = x;
         for l in &self.layers {
-            x = burn::tensor::activation::relu(l.bn.forward(l.conv.forward(x)));
+            x = bn_relu(&l.bn, conv(&l.conv, x));
         }
-        self.head.forward(upsample2x(x)) // [B, maps, 128, 128]
+        conv(&self.head, upsample2x(x)) // [B, maps, 128, 128]
     }
 
     /// Fake-quantized forward: every layer's BN folded into its convolution with the
@@ -137,12 +137,7 @@ impl MilsdNet {
             let (w, b) = fold_bn(l);
             let b = fake_quant_bias(b, weight_scale(&w, scheme), fq.input_scale(i, scheme));
             let w = fake_quant_weights(w, scheme);
-            let p = l.conv.padding.clone();
-            let pad = match p {
-                burn::nn::PaddingConfig2d::Explicit(t, _, _, _) => t,
-                _ => 0,
-            };
-            let y = conv2d(x, w, Some(b), ConvOptions::new(l.conv.stride, [pad, pad], [1, 1], 1));
+            let y = conv2d(x, w, Some(b), conv_options(&l.conv));
             x = fq.activation(i, burn::tensor::activation::relu(y), scheme);
         }
         let x = upsample2x(x);
@@ -150,8 +145,32 @@ impl MilsdNet {
         let s_in = fq.input_scale(self.layers.len(), scheme);
         let b = self.head.bias.as_ref().map(|b| fake_quant_bias(b.val(), weight_scale(&w, scheme), s_in));
         let w = fake_quant_weights(w, scheme);
-        let y = conv2d(x, w, b, ConvOptions::new([1, 1], [1, 1], [1, 1], 1));
+        let y = conv2d(x, w, b, conv_options(&self.head));
         fq.head(y, scheme)
+    }
+}
+
+/// The options of a convolution built by [`NetConfig::init`] (explicit, symmetric padding).
+fn conv_options(c: &Conv2d) -> ConvOptions<2> {
+    let pad = match c.padding {
+        PaddingConfig2d::Explicit(t, _, _, _) => t,
+        _ => 0,
+    };
+    ConvOptions::new(c.stride, [pad, pad], [1, 1], 1)
+}
+
+/// A layer's convolution (and bias) through [`conv2d`], which has fast CPU gradients.
+fn conv(c: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+    conv2d(x, c.weight.val(), c.bias.as_ref().map(|b| b.val()), conv_options(c))
+}
+
+/// A layer's BN and ReLU: with the batch's statistics when training (as burn's
+/// `BatchNorm::forward` decides), through the fused CPU operation; else the running ones.
+fn bn_relu(bn: &BatchNorm, x: Tensor<4>) -> Tensor<4> {
+    if x.device().is_autodiff() && bn.training.is_enabled() {
+        bn_relu_train(bn, x)
+    } else {
+        burn::tensor::activation::relu(bn.forward(x))
     }
 }
 

@@ -1,0 +1,129 @@
+//! Times the training step's heavy operations for each layer of the W=1 network at batch
+//! 16 (256x256 input), burn's flex implementation against `milsd_train::ops`, in one run:
+//! convolution forward, input gradient and weight gradient, and batch norm + ReLU forward
+//! and backward. Prints milliseconds of both and the ratio burn/ours.
+//!
+//! Usage: cargo run --release -p milsd-train --example train_ops
+
+use burn::backend::{Dispatch, ops::ModuleOps};
+use burn::nn::BatchNormConfig;
+use burn::tensor::ops::ConvOptions;
+use burn::tensor::{Device, Distribution, Tensor};
+use milsd_train::ops::{CpuOps, bn_relu_train, conv2d};
+use std::time::Instant;
+
+/// Mean milliseconds of `f` over 5 runs after one warm-up.
+fn ms(mut f: impl FnMut()) -> f64 {
+    f();
+    let t0 = Instant::now();
+    for _ in 0..5 {
+        f();
+    }
+    t0.elapsed().as_secs_f64() / 5.0 * 1e3
+}
+
+fn report(what: &str, burn: f64, ours: f64) {
+    println!("{what:<34} burn {burn:7.2} ms   ours {ours:7.2} ms   ratio {:5.2}", burn / ours);
+}
+
+fn main() {
+    let plain = Device::flex();
+    let train = Device::flex().autodiff();
+    let rnd = |shape: [usize; 4], d: &Device| Tensor::<4>::random(shape, Distribution::Normal(0.0, 1.0), d);
+    let (mut total_burn, mut total_ours) = (0.0, 0.0);
+    // (cin, cout, input size, stride, kernel) of the W=1 network's convolutions.
+    for (cin, cout, h, s, k) in [
+        (1, 8, 256, 2, 3),
+        (8, 16, 128, 2, 3),
+        (16, 32, 64, 1, 3),
+        (32, 32, 64, 1, 3),
+        (32, 32, 64, 1, 3),
+        (32, 8, 64, 1, 1),
+        (8, 4, 128, 1, 3),
+    ] {
+        let o = ConvOptions::new([s, s], [k / 2, k / 2], [1, 1], 1);
+        let ho = (h + 2 * (k / 2) - k) / s + 1;
+        let (x, w, g) =
+            (rnd([16, cin, h, h], &plain), rnd([cout, cin, k, k], &plain), rnd([16, cout, ho, ho], &plain));
+        let d = |t: &Tensor<4>| t.clone().into_dispatch();
+        let name = format!("conv {cin}->{cout} {h}² s{s} k{k}");
+        let pairs = [
+            (
+                "forward",
+                ms(|| {
+                    drop(
+                        Tensor::<4>::from_dispatch(Dispatch::conv2d(d(&x), d(&w), None, o.clone()))
+                            .into_data(),
+                    )
+                }),
+                ms(|| drop(conv2d(x.clone(), w.clone(), None, o.clone()).into_data())),
+            ),
+            (
+                "input grad",
+                ms(|| {
+                    drop(
+                        Tensor::<4>::from_dispatch(Dispatch::conv2d_x_backward(
+                            d(&x),
+                            d(&w),
+                            d(&g),
+                            o.clone(),
+                        ))
+                        .into_data(),
+                    )
+                }),
+                ms(|| {
+                    drop(
+                        Tensor::<4>::from_dispatch(Dispatch::milsd_conv2d_x_grad(
+                            d(&x),
+                            d(&w),
+                            d(&g),
+                            o.clone(),
+                        ))
+                        .into_data(),
+                    )
+                }),
+            ),
+            (
+                "weight grad",
+                ms(|| {
+                    drop(
+                        Tensor::<4>::from_dispatch(Dispatch::conv2d_weight_backward(
+                            d(&x),
+                            d(&w),
+                            d(&g),
+                            o.clone(),
+                        ))
+                        .into_data(),
+                    )
+                }),
+                ms(|| {
+                    drop(
+                        Tensor::<4>::from_dispatch(Dispatch::milsd_conv2d_weight_grad(
+                            d(&x),
+                            d(&w),
+                            d(&g),
+                            o.clone(),
+                        ))
+                        .into_data(),
+                    )
+                }),
+            ),
+        ];
+        for (part, b, ours) in pairs {
+            report(&format!("{name} {part}"), b, ours);
+            total_burn += b;
+            total_ours += ours;
+        }
+    }
+    for (c, h) in [(8, 128), (16, 64), (32, 64), (32, 64), (32, 64), (8, 64)] {
+        let bn = BatchNormConfig::new(c).init(&train);
+        let x = rnd([16, c, h, h], &train).require_grad();
+        let step = |y: Tensor<4>| drop(x.grad(&y.sum().backward()).map(|g| g.into_data()));
+        let b = ms(|| step(burn::tensor::activation::relu(bn.forward(x.clone()))));
+        let ours = ms(|| step(bn_relu_train(&bn, x.clone())));
+        report(&format!("bn+relu {c}x{h}² forward+backward"), b, ours);
+        total_burn += b;
+        total_ours += ours;
+    }
+    report("sum (every layer once)", total_burn, total_ours);
+}

@@ -1,0 +1,379 @@
+//! 2-D convolution and its two gradients on NCHW `f32` slices, as im2col + GEMM, one image
+//! per rayon task; `reference` holds the plain loops they are tested against.
+//!
+//! Per image, with `cols[K × P]` the im2col patch matrix (`K = C_in·k²` rows, `P = H_o·W_o`
+//! output pixels) and the weights `W[C_out × K]`:
+//! - forward: `y = W · cols`
+//! - input gradient: `dcols = Wᵀ · dy`, scattered back into `dx` (col2im)
+//! - weight gradient: `dW = Σ_images dy · colsᵀ`
+
+use rayon::prelude::*;
+
+/// The geometry of one convolution (groups 1, dilation 1, the same padding on both sides).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ConvShape {
+    /// Images in the batch.
+    pub batch: usize,
+    /// Input channels.
+    pub cin: usize,
+    /// Input height and width.
+    pub h: usize,
+    /// Input width.
+    pub w: usize,
+    /// Output channels.
+    pub cout: usize,
+    /// Kernel size (square).
+    pub k: usize,
+    /// Stride (both axes).
+    pub stride: usize,
+    /// Zero padding (each side, both axes).
+    pub pad: usize,
+}
+
+impl ConvShape {
+    /// Output height.
+    pub fn ho(&self) -> usize {
+        (self.h + 2 * self.pad - self.k) / self.stride + 1
+    }
+    /// Output width.
+    pub fn wo(&self) -> usize {
+        (self.w + 2 * self.pad - self.k) / self.stride + 1
+    }
+    /// Rows of the patch matrix: `C_in · k²`.
+    fn patch(&self) -> usize {
+        self.cin * self.k * self.k
+    }
+    /// Output pixels per image.
+    fn pixels(&self) -> usize {
+        self.ho() * self.wo()
+    }
+    /// Input elements per image.
+    fn image(&self) -> usize {
+        self.cin * self.h * self.w
+    }
+    /// A 1x1 stride-1 convolution reads its input as the patch matrix.
+    fn pointwise(&self) -> bool {
+        self.k == 1 && self.stride == 1 && self.pad == 0
+    }
+    /// Whether the geometry is one these kernels compute (a kernel no larger than the
+    /// padded input, non-zero sizes).
+    pub fn valid(&self) -> bool {
+        self.batch > 0
+            && self.cin > 0
+            && self.cout > 0
+            && self.k > 0
+            && self.stride > 0
+            && self.h + 2 * self.pad >= self.k
+            && self.w + 2 * self.pad >= self.k
+    }
+
+    /// Output positions `o` (along an axis of `size` inputs and `out` outputs) that read
+    /// input `o·stride + t − pad` inside `[0, size)` for kernel tap `t`: `[lo, hi)`.
+    fn inside(&self, t: usize, size: usize, out: usize) -> (usize, usize) {
+        let lo = self.pad.saturating_sub(t).div_ceil(self.stride);
+        let hi = if size + self.pad > t { (size + self.pad - t - 1) / self.stride + 1 } else { 0 };
+        (lo.min(out), hi.min(out).max(lo.min(out)))
+    }
+}
+
+/// `dst(i, j) = dst[i·dst_rs + j]`, an `m×n` matrix, is set to (or, with `accumulate`,
+/// increased by) `a · b`, where `a(i, l) = a[i·a_rs + l·a_cs]` and `b(l, j) = b[l·b_rs + j·b_cs]`.
+fn matmul(
+    (m, n, k): (usize, usize, usize),
+    (dst, dst_rs, accumulate): (&mut [f32], usize, bool),
+    (a, a_rs, a_cs): (&[f32], usize, usize),
+    (b, b_rs, b_cs): (&[f32], usize, usize),
+) {
+    if m == 0 || n == 0 || k == 0 {
+        return; // callers never ask for an empty product
+    }
+    let last = |rs: usize, cs: usize, r: usize, c: usize| (r - 1) * rs + (c - 1) * cs;
+    assert!(
+        dst.len() > last(dst_rs, 1, m, n)
+            && a.len() > last(a_rs, a_cs, m, k)
+            && b.len() > last(b_rs, b_cs, k, n),
+        "matmul: operand too small"
+    );
+    // SAFETY: every index the product reads or writes is within the slices (asserted above),
+    // and `dst` does not alias `a` or `b` (a `&mut` and two `&` slices).
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            dst_rs as isize,
+            accumulate,
+            a.as_ptr(),
+            a_cs as isize,
+            a_rs as isize,
+            b.as_ptr(),
+            b_cs as isize,
+            b_rs as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        )
+    }
+}
+
+/// Output rows per band: the band's patch matrix stays within about 256 KB (in cache).
+fn band_rows(s: &ConvShape) -> usize {
+    (65_536 / (s.patch() * s.wo()).max(1)).clamp(1, s.ho())
+}
+
+/// Output row bands `[r0, r1)` of one image.
+fn bands(s: &ConvShape) -> impl Iterator<Item = (usize, usize)> {
+    let (ho, step) = (s.ho(), band_rows(s));
+    (0..ho).step_by(step).map(move |r0| (r0, (r0 + step).min(ho)))
+}
+
+/// The patch matrix of output rows `[r0, r1)`:
+/// `cols[(c·k + ky)·k + kx][(oy − r0)·W_o + ox] = x[c][oy·s + ky − p][ox·s + kx − p]` (0 outside).
+fn im2col(s: &ConvShape, x: &[f32], (r0, r1): (usize, usize), cols: &mut [f32]) {
+    let (wo, k) = (s.wo(), s.k);
+    for (row, out) in cols.chunks_exact_mut((r1 - r0) * wo).enumerate() {
+        let (c, ky, kx) = (row / (k * k), row / k % k, row % k);
+        let plane = &x[c * s.h * s.w..(c + 1) * s.h * s.w];
+        let (y0, y1) = s.inside(ky, s.h, s.ho());
+        let (x0, x1) = s.inside(kx, s.w, wo);
+        let first = (x0 * s.stride + kx).saturating_sub(s.pad);
+        for (oy, o) in (r0..r1).zip(out.chunks_exact_mut(wo)) {
+            if oy < y0 || oy >= y1 || x0 == x1 {
+                o.fill(0.0);
+                continue;
+            }
+            let line = &plane[(oy * s.stride + ky - s.pad) * s.w..][..s.w];
+            o[..x0].fill(0.0);
+            o[x1..].fill(0.0);
+            if s.stride == 1 {
+                o[x0..x1].copy_from_slice(&line[first..first + (x1 - x0)]);
+            } else {
+                for (d, v) in o[x0..x1].iter_mut().zip(line[first..].iter().step_by(s.stride)) {
+                    *d = *v;
+                }
+            }
+        }
+    }
+}
+
+/// The adjoint of [`im2col`]: adds each patch entry of rows `[r0, r1)` back onto the
+/// input pixel it came from.
+fn col2im(s: &ConvShape, cols: &[f32], (r0, r1): (usize, usize), dx: &mut [f32]) {
+    let (wo, k) = (s.wo(), s.k);
+    for (row, col) in cols.chunks_exact((r1 - r0) * wo).enumerate() {
+        let (c, ky, kx) = (row / (k * k), row / k % k, row % k);
+        let plane = &mut dx[c * s.h * s.w..(c + 1) * s.h * s.w];
+        let (y0, y1) = s.inside(ky, s.h, s.ho());
+        let (x0, x1) = s.inside(kx, s.w, wo);
+        let first = (x0 * s.stride + kx).saturating_sub(s.pad);
+        for (oy, src) in (r0..r1).zip(col.chunks_exact(wo)) {
+            if oy < y0 || oy >= y1 || x0 == x1 {
+                continue;
+            }
+            let line = &mut plane[(oy * s.stride + ky - s.pad) * s.w..][..s.w];
+            let src = &src[x0..x1];
+            if s.stride == 1 {
+                line[first..first + src.len()].iter_mut().zip(src).for_each(|(d, v)| *d += *v);
+            } else {
+                line[first..].iter_mut().step_by(s.stride).zip(src).for_each(|(d, v)| *d += *v);
+            }
+        }
+    }
+}
+
+/// `y[B, C_out, H_o, W_o] = conv(x[B, C_in, H, W], w[C_out, C_in, k, k])`.
+pub fn forward(s: &ConvShape, x: &[f32], w: &[f32]) -> Vec<f32> {
+    let (kk, p, wo) = (s.patch(), s.pixels(), s.wo());
+    let mut y = vec![0.0; s.batch * s.cout * p];
+    y.par_chunks_mut(s.cout * p).zip(x.par_chunks(s.image())).for_each_init(Vec::new, |buf, (y, x)| {
+        if s.pointwise() {
+            return matmul((s.cout, p, kk), (y, p, false), (w, kk, 1), (x, p, 1));
+        }
+        for (r0, r1) in bands(s) {
+            let n = (r1 - r0) * wo;
+            buf.resize(kk * n, 0.0);
+            im2col(s, x, (r0, r1), buf);
+            matmul((s.cout, n, kk), (&mut y[r0 * wo..], p, false), (w, kk, 1), (buf, n, 1));
+        }
+    });
+    y
+}
+
+/// `dx[B, C_in, H, W]` from the output gradient `dy[B, C_out, H_o, W_o]`.
+pub fn input_grad(s: &ConvShape, w: &[f32], dy: &[f32]) -> Vec<f32> {
+    let (kk, p, wo) = (s.patch(), s.pixels(), s.wo());
+    let mut dx = vec![0.0; s.batch * s.image()];
+    dx.par_chunks_mut(s.image()).zip(dy.par_chunks(s.cout * p)).for_each_init(Vec::new, |buf, (dx, dy)| {
+        if s.pointwise() {
+            return matmul((kk, p, s.cout), (dx, p, false), (w, 1, kk), (dy, p, 1));
+        }
+        for (r0, r1) in bands(s) {
+            let n = (r1 - r0) * wo;
+            buf.resize(kk * n, 0.0);
+            matmul((kk, n, s.cout), (buf, n, false), (w, 1, kk), (&dy[r0 * wo..], p, 1));
+            col2im(s, buf, (r0, r1), dx);
+        }
+    });
+    dx
+}
+
+/// `dw[C_out, C_in, k, k]` from the input `x` and the output gradient `dy`, summed over
+/// the batch in image order (each image's part is computed apart, so the sum does not
+/// depend on how the threads shared the work: a run is reproducible).
+pub fn weight_grad(s: &ConvShape, x: &[f32], dy: &[f32]) -> Vec<f32> {
+    let (kk, p, wo) = (s.patch(), s.pixels(), s.wo());
+    let mut parts = vec![0.0f32; s.batch * s.cout * kk];
+    parts
+        .par_chunks_mut(s.cout * kk)
+        .zip(x.par_chunks(s.image()).zip(dy.par_chunks(s.cout * p)))
+        .for_each_init(Vec::new, |buf, (dw, (x, dy))| {
+            if s.pointwise() {
+                return matmul((s.cout, kk, p), (dw, kk, false), (dy, p, 1), (x, 1, p));
+            }
+            for (i, (r0, r1)) in bands(s).enumerate() {
+                let n = (r1 - r0) * wo;
+                buf.resize(kk * n, 0.0);
+                im2col(s, x, (r0, r1), buf);
+                matmul((s.cout, kk, n), (dw, kk, i > 0), (&dy[r0 * wo..], p, 1), (buf, 1, n));
+            }
+        });
+    let mut chunks = parts.chunks_exact(s.cout * kk);
+    let mut dw = chunks.next().map(<[f32]>::to_vec).unwrap_or_default();
+    for part in chunks {
+        dw.iter_mut().zip(part).for_each(|(a, b)| *a += b);
+    }
+    dw
+}
+
+/// The definitions, as plain loops.
+pub mod reference {
+    use super::ConvShape;
+
+    /// Input index read by output `o` at tap `t`, if inside.
+    fn at(s: &ConvShape, o: usize, t: usize, size: usize) -> Option<usize> {
+        (o * s.stride + t).checked_sub(s.pad).filter(|&i| i < size)
+    }
+
+    /// Calls `f(x index, weight index, y index)` for every multiply of the convolution.
+    fn each_tap(s: &ConvShape, mut f: impl FnMut(usize, usize, usize)) {
+        let (ho, wo, k) = (s.ho(), s.wo(), s.k);
+        for b in 0..s.batch {
+            for co in 0..s.cout {
+                for ci in 0..s.cin {
+                    for ky in 0..k {
+                        for kx in 0..k {
+                            for oy in 0..ho {
+                                let Some(iy) = at(s, oy, ky, s.h) else { continue };
+                                for ox in 0..wo {
+                                    let Some(ix) = at(s, ox, kx, s.w) else { continue };
+                                    let xi = ((b * s.cin + ci) * s.h + iy) * s.w + ix;
+                                    let wi = ((co * s.cin + ci) * k + ky) * k + kx;
+                                    let yi = ((b * s.cout + co) * ho + oy) * wo + ox;
+                                    f(xi, wi, yi);
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Forward convolution.
+    pub fn forward(s: &ConvShape, x: &[f32], w: &[f32]) -> Vec<f32> {
+        let mut y = vec![0.0; s.batch * s.cout * s.ho() * s.wo()];
+        each_tap(s, |xi, wi, yi| y[yi] += x[xi] * w[wi]);
+        y
+    }
+
+    /// Input gradient.
+    pub fn input_grad(s: &ConvShape, w: &[f32], dy: &[f32]) -> Vec<f32> {
+        let mut dx = vec![0.0; s.batch * s.cin * s.h * s.w];
+        each_tap(s, |xi, wi, yi| dx[xi] += dy[yi] * w[wi]);
+        dx
+    }
+
+    /// Weight gradient.
+    pub fn weight_grad(s: &ConvShape, x: &[f32], dy: &[f32]) -> Vec<f32> {
+        let mut dw = vec![0.0; s.cout * s.cin * s.k * s.k];
+        each_tap(s, |xi, wi, yi| dw[wi] += dy[yi] * x[xi]);
+        dw
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// Small integers: every product and partial sum is exact in f32, so any summation
+    /// order gives the same bits and the kernels must equal the reference exactly.
+    fn ints(n: usize, seed: u64) -> Vec<f32> {
+        let mut z = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+        (0..n)
+            .map(|_| {
+                z ^= z << 13;
+                z ^= z >> 7;
+                z ^= z << 17;
+                (z % 9) as f32 - 4.0
+            })
+            .collect()
+    }
+
+    fn shapes() -> impl Strategy<Value = ConvShape> {
+        (
+            1usize..4,
+            1usize..6,
+            1usize..12,
+            1usize..12,
+            1usize..7,
+            prop_oneof![Just(1usize), Just(3), Just(5)],
+            1usize..4,
+            0usize..3,
+        )
+            .prop_map(|(batch, cin, h, w, cout, k, stride, pad)| ConvShape {
+                batch,
+                cin,
+                h,
+                w,
+                cout,
+                k,
+                stride,
+                pad,
+            })
+            .prop_filter("valid", |s| s.valid())
+    }
+
+    proptest! {
+        #[test]
+        fn kernels_equal_the_reference_bit_for_bit(s in shapes(), seed in any::<u64>()) {
+            let x = ints(s.batch * s.image(), seed);
+            let w = ints(s.cout * s.patch(), seed ^ 1);
+            let dy = ints(s.batch * s.cout * s.pixels(), seed ^ 2);
+            prop_assert_eq!(forward(&s, &x, &w), reference::forward(&s, &x, &w));
+            prop_assert_eq!(input_grad(&s, &w, &dy), reference::input_grad(&s, &w, &dy));
+            prop_assert_eq!(weight_grad(&s, &x, &dy), reference::weight_grad(&s, &x, &dy));
+        }
+    }
+
+    #[test]
+    fn the_networks_layers_equal_the_reference() {
+        // The MiLSD layer geometries at a reduced size (stride 2 with odd and even inputs).
+        for (cin, cout, h, stride, k) in
+            [(1, 8, 32, 2, 3), (8, 16, 17, 2, 3), (16, 32, 16, 1, 3), (32, 8, 16, 1, 1)]
+        {
+            let s = ConvShape { batch: 2, cin, h, w: h, cout, k, stride, pad: k / 2 };
+            let x = ints(s.batch * s.image(), 7);
+            let w = ints(s.cout * s.patch(), 8);
+            let dy = ints(s.batch * s.cout * s.pixels(), 9);
+            assert_eq!(forward(&s, &x, &w), reference::forward(&s, &x, &w), "{s:?}");
+            assert_eq!(input_grad(&s, &w, &dy), reference::input_grad(&s, &w, &dy), "{s:?}");
+            assert_eq!(weight_grad(&s, &x, &dy), reference::weight_grad(&s, &x, &dy), "{s:?}");
+        }
+    }
+}
