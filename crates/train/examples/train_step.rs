@@ -41,6 +41,6 @@ fn main() {
             timed += t0.elapsed().as_secs_f64();
         }
     }
-    println!("milsd (burn 0.22.1 flex): W={width} batch {batch}, {steps} steps");
+    println!("milsd (burn 0.22.1 flex + milsd_train::ops): W={width} batch {batch}, {steps} steps");
     println!("images_per_s={:.2}", (steps * batch) as f64 / timed);
 }
