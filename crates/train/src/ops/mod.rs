@@ -26,7 +26,7 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{Autodiff, AutodiffBackend, Backend, Dispatch, Flex, TensorMetadata, backend_extension};
 use burn::nn::BatchNorm;
 use burn::tensor::ops::ConvOptions;
-use burn::tensor::{DType, Device, Tensor, TensorData};
+use burn::tensor::{DType, Device, Shape, Tensor, TensorData};
 use conv::ConvShape;
 
 /// The operations a backend may supply its own kernels and gradients for; the default
@@ -114,8 +114,7 @@ fn burns_bn_relu_train_grad<B: Backend>(
 /// dilation 1, square kernel, the same stride and padding on both axes).
 fn geometry(x: &FlexTensor, w: &FlexTensor, o: &ConvOptions<2>) -> Option<ConvShape> {
     let (xs, ws, pad) = (x.shape(), w.shape(), o.padding_begin());
-    let plain = x.dtype() == DType::F32
-        && w.dtype() == DType::F32
+    let plain = all_f32(&[x, w])
         && o.groups == 1
         && o.dilation == [1, 1]
         && o.stride[0] == o.stride[1]
@@ -125,6 +124,9 @@ fn geometry(x: &FlexTensor, w: &FlexTensor, o: &ConvOptions<2>) -> Option<ConvSh
         && ws.num_dims() == 4
         && ws[1] == xs[1]
         && ws[2] == ws[3];
+    if !plain {
+        return None;
+    }
     let s = ConvShape {
         batch: xs[0],
         cin: xs[1],
@@ -135,7 +137,12 @@ fn geometry(x: &FlexTensor, w: &FlexTensor, o: &ConvOptions<2>) -> Option<ConvSh
         stride: o.stride[0],
         pad: pad[0],
     };
-    (plain && s.valid()).then_some(s)
+    s.valid().then_some(s)
+}
+
+/// Whether `grad` is an f32 output gradient of the convolution `s`.
+fn fits(grad: &FlexTensor, s: &ConvShape) -> bool {
+    all_f32(&[grad]) && grad.shape().as_slice() == [s.batch, s.cout, s.ho(), s.wo()]
 }
 
 /// A tensor in contiguous row-major order (itself when it already is).
@@ -148,22 +155,23 @@ fn values(t: &FlexTensor) -> &[f32] {
     t.as_slice::<f32>().unwrap_or_default()
 }
 
-fn tensor(values: Vec<f32>, shape: [usize; 4]) -> FlexTensor {
+fn tensor(values: Vec<f32>, shape: impl Into<Shape>) -> FlexTensor {
     FlexTensor::from_data(TensorData::new(values, shape))
 }
 
-fn vector(values: Vec<f32>, shape: [usize; 1]) -> FlexTensor {
-    FlexTensor::from_data(TensorData::new(values, shape))
+fn all_f32(ts: &[&FlexTensor]) -> bool {
+    ts.iter().all(|t| t.dtype() == DType::F32)
 }
 
-/// The layout [`bn_relu`] computes for `x` (f32, `[batch, channels, ...]`, one `gamma` per channel).
-fn planes(x: &FlexTensor, gamma: &FlexTensor) -> Option<Planes> {
+/// The layout [`bn_relu`] computes for `x` (`[batch, channels, ...]`, non-empty) with
+/// `per_channel` tensors of one value per channel, all f32.
+fn planes(x: &FlexTensor, per_channel: &[&FlexTensor]) -> Option<Planes> {
     let shape = x.shape();
-    let ok = x.dtype() == DType::F32
-        && gamma.dtype() == DType::F32
+    let ok = all_f32(&[x])
+        && all_f32(per_channel)
         && shape.num_dims() >= 2
-        && gamma.shape().num_elements() == shape[1]
-        && shape.num_elements() > 0;
+        && shape.num_elements() > 0
+        && per_channel.iter().all(|t| t.shape().num_elements() == shape[1]);
     ok.then(|| Planes {
         batch: shape[0],
         channels: shape[1],
@@ -187,7 +195,8 @@ impl CpuOps for Flex {
         grad: FlexTensor,
         options: ConvOptions<2>,
     ) -> FlexTensor {
-        let Some(s) = geometry(&x, &weight, &options) else {
+        let s = geometry(&x, &weight, &options).filter(|s| fits(&grad, s));
+        let Some(s) = s else {
             return Self::conv2d_x_backward(x, weight, grad, options);
         };
         let (weight, grad) = (dense(weight), dense(grad));
@@ -201,7 +210,8 @@ impl CpuOps for Flex {
         grad: FlexTensor,
         options: ConvOptions<2>,
     ) -> FlexTensor {
-        let Some(s) = geometry(&x, &weight, &options) else {
+        let s = geometry(&x, &weight, &options).filter(|s| fits(&grad, s));
+        let Some(s) = s else {
             return Self::conv2d_weight_backward(x, weight, grad, options);
         };
         let (x, grad) = (dense(x), dense(grad));
@@ -215,13 +225,13 @@ impl CpuOps for Flex {
         beta: FlexTensor,
         epsilon: f64,
     ) -> (FlexTensor, FlexTensor, FlexTensor) {
-        let Some(p) = planes(&x, &gamma) else {
+        let Some(p) = planes(&x, &[&gamma, &beta]) else {
             return burns_bn_relu_train::<Self>(x, gamma, beta, epsilon);
         };
         let (x, gamma, beta) = (dense(x), dense(gamma), dense(beta));
         let (y, stats) = bn_relu::forward(&p, values(&x), values(&gamma), values(&beta), epsilon);
         let c = [p.channels];
-        (FlexTensor::from_data(TensorData::new(y, x.shape())), vector(stats.mean, c), vector(stats.var, c))
+        (tensor(y, x.shape()), tensor(stats.mean, c), tensor(stats.var, c))
     }
 
     fn milsd_bn_relu_train_grad(
@@ -233,7 +243,9 @@ impl CpuOps for Flex {
         epsilon: f64,
         grad: FlexTensor,
     ) -> (FlexTensor, FlexTensor, FlexTensor) {
-        let Some(p) = planes(&x, &gamma) else {
+        let p = planes(&x, &[&gamma, &beta, &mean, &variance])
+            .filter(|_| all_f32(&[&grad]) && grad.shape() == x.shape());
+        let Some(p) = p else {
             return burns_bn_relu_train_grad::<Self>(x, [gamma, beta, mean, variance], epsilon, grad);
         };
         let [x, gamma, beta, mean, variance, grad] = [x, gamma, beta, mean, variance, grad].map(dense);
@@ -241,7 +253,7 @@ impl CpuOps for Flex {
         let params = (values(&gamma), values(&beta), epsilon);
         let (dx, dgamma, dbeta) = bn_relu::backward(&p, values(&x), params, &stats, values(&grad));
         let c = [p.channels];
-        (FlexTensor::from_data(TensorData::new(dx, x.shape())), vector(dgamma, c), vector(dbeta, c))
+        (tensor(dx, x.shape()), tensor(dgamma, c), tensor(dbeta, c))
     }
 }
 
