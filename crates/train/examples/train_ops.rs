@@ -5,12 +5,20 @@
 //!
 //! Usage: cargo run --release -p milsd-train --example train_ops
 
-use burn::backend::{Dispatch, ops::ModuleOps};
+use burn::backend::{Dispatch, ops::ModuleOps, tensor::FloatTensor};
 use burn::nn::BatchNormConfig;
 use burn::tensor::ops::ConvOptions;
 use burn::tensor::{Device, Distribution, Tensor};
 use milsd_train::ops::{CpuOps, bn_relu_train, conv2d};
 use std::time::Instant;
+
+/// A convolution gradient: `(x, weight, output gradient, options)`.
+type GradOp = fn(
+    FloatTensor<Dispatch>,
+    FloatTensor<Dispatch>,
+    FloatTensor<Dispatch>,
+    ConvOptions<2>,
+) -> FloatTensor<Dispatch>;
 
 /// Mean milliseconds of `f` over 5 runs after one warm-up.
 fn ms(mut f: impl FnMut()) -> f64 {
@@ -47,6 +55,9 @@ fn main() {
             (rnd([16, cin, h, h], &plain), rnd([cout, cin, k, k], &plain), rnd([16, cout, ho, ho], &plain));
         let d = |t: &Tensor<4>| t.clone().into_dispatch();
         let name = format!("conv {cin}->{cout} {h}² s{s} k{k}");
+        let grad = |f: GradOp| {
+            ms(|| drop(Tensor::<4>::from_dispatch(f(d(&x), d(&w), d(&g), o.clone())).into_data()))
+        };
         let pairs = [
             (
                 "forward",
@@ -58,56 +69,8 @@ fn main() {
                 }),
                 ms(|| drop(conv2d(x.clone(), w.clone(), None, o.clone()).into_data())),
             ),
-            (
-                "input grad",
-                ms(|| {
-                    drop(
-                        Tensor::<4>::from_dispatch(Dispatch::conv2d_x_backward(
-                            d(&x),
-                            d(&w),
-                            d(&g),
-                            o.clone(),
-                        ))
-                        .into_data(),
-                    )
-                }),
-                ms(|| {
-                    drop(
-                        Tensor::<4>::from_dispatch(Dispatch::milsd_conv2d_x_grad(
-                            d(&x),
-                            d(&w),
-                            d(&g),
-                            o.clone(),
-                        ))
-                        .into_data(),
-                    )
-                }),
-            ),
-            (
-                "weight grad",
-                ms(|| {
-                    drop(
-                        Tensor::<4>::from_dispatch(Dispatch::conv2d_weight_backward(
-                            d(&x),
-                            d(&w),
-                            d(&g),
-                            o.clone(),
-                        ))
-                        .into_data(),
-                    )
-                }),
-                ms(|| {
-                    drop(
-                        Tensor::<4>::from_dispatch(Dispatch::milsd_conv2d_weight_grad(
-                            d(&x),
-                            d(&w),
-                            d(&g),
-                            o.clone(),
-                        ))
-                        .into_data(),
-                    )
-                }),
-            ),
+            ("input grad", grad(Dispatch::conv2d_x_backward), grad(Dispatch::milsd_conv2d_x_grad)),
+            ("weight grad", grad(Dispatch::conv2d_weight_backward), grad(Dispatch::milsd_conv2d_weight_grad)),
         ];
         for (part, b, ours) in pairs {
             report(&format!("{name} {part}"), b, ours);
