@@ -1,7 +1,7 @@
 //! Times the training step's heavy operations for each layer of the W=1 network at batch
 //! 16 (256x256 input), burn's flex implementation against `milsd_train::ops`, in one run:
 //! convolution forward, input gradient and weight gradient, and batch norm + ReLU forward
-//! and backward. Prints milliseconds of both and the ratio burn/ours.
+//! and backward, the x2 upsampling forward and backward. Prints milliseconds of both and the ratio burn/ours.
 //!
 //! Usage: cargo run --release -p milsd-train --example train_ops
 
@@ -9,7 +9,7 @@ use burn::backend::{Dispatch, ops::ModuleOps, tensor::FloatTensor};
 use burn::nn::BatchNormConfig;
 use burn::tensor::ops::ConvOptions;
 use burn::tensor::{Device, Distribution, Tensor};
-use milsd_train::ops::{CpuOps, bn_relu_train, conv2d};
+use milsd_train::ops::{CpuOps, bn_relu_train, conv2d, upsample2x};
 use std::time::Instant;
 
 /// A convolution gradient: `(x, weight, output gradient, options)`.
@@ -88,5 +88,14 @@ fn main() {
         total_burn += b;
         total_ours += ours;
     }
-    report("sum (every layer once)", total_burn, total_ours);
+    let x = rnd([16, 8, 64, 64], &train).require_grad();
+    let step = |y: Tensor<4>| drop(x.grad(&y.sum().backward()).map(|g| g.into_data()));
+    let b = ms(|| {
+        step(
+            x.clone().reshape([16, 8, 64, 1, 64, 1]).expand([16, 8, 64, 2, 64, 2]).reshape([16, 8, 128, 128]),
+        )
+    });
+    let ours = ms(|| step(upsample2x(x.clone())));
+    report("upsample x2 8x64² forward+backward", b, ours);
+    report("sum (every layer once)", total_burn + b, total_ours + ours);
 }

@@ -4,7 +4,7 @@
 //! 32W, 32W, 32W) → 1x1 conv+BN+ReLU to max(8, 8W) → nearest x2 → 3x3 head (no BN,
 //! no activation) → `[B, maps, 128, 128]`.
 
-use crate::ops::{bn_relu_train, conv2d};
+use crate::ops::{bn_relu_train, conv2d, upsample2x};
 use crate::quant::{FakeQuant, QuantScheme, fake_quant_bias, fake_quant_weights, weight_scale};
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
@@ -105,13 +105,6 @@ impl NetConfig {
             .init(device);
         MilsdNet { layers, head }
     }
-}
-
-/// Nearest-neighbour x2 upsampling `[B, C, H, W]` → `[B, C, 2H, 2W]` by broadcasting,
-/// which autodiff handles on every backend.
-pub fn upsample2x(x: Tensor<4>) -> Tensor<4> {
-    let [b, c, h, w] = x.dims();
-    x.reshape([b, c, h, 1, w, 1]).expand([b, c, h, 2, w, 2]).reshape([b, c, 2 * h, 2 * w])
 }
 
 impl MilsdNet {

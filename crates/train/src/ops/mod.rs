@@ -13,6 +13,7 @@
 
 pub mod bn_relu;
 pub mod conv;
+pub mod upsample;
 
 use bn_relu::{Planes, Stats};
 use burn::backend::autodiff::NodeId;
@@ -82,6 +83,14 @@ pub trait CpuOps: Backend {
     ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
         burns_bn_relu_train_grad::<Self>(x, [gamma, beta, mean, variance], epsilon, grad)
     }
+    /// Nearest-neighbour x2 upsampling `[B, C, H, W]` → `[B, C, 2H, 2W]`.
+    fn milsd_upsample2x(x: FloatTensor<Self>) -> FloatTensor<Self> {
+        burns_upsample2x::<Self>(x)
+    }
+    /// The gradient of [`CpuOps::milsd_upsample2x`]: the sum over each 2x2 block.
+    fn milsd_upsample2x_grad(grad: FloatTensor<Self>) -> FloatTensor<Self> {
+        burns_upsample2x_grad::<Self>(grad)
+    }
 }
 
 type Triple<B> = (FloatTensor<B>, FloatTensor<B>, FloatTensor<B>);
@@ -108,6 +117,21 @@ fn burns_bn_relu_train_grad<B: Backend>(
     let grad = B::relu_backward(y, grad);
     let r = B::batch_norm_train_backward(x, gamma, mean, variance, eps, grad);
     (r.x_grad, r.gamma_grad, r.beta_grad)
+}
+
+/// Upsampling by broadcasting, which every backend has.
+fn burns_upsample2x<B: Backend>(x: FloatTensor<B>) -> FloatTensor<B> {
+    let [b, c, h, w] = x.shape().dims();
+    let x = B::float_expand(B::float_reshape(x, [b, c, h, 1, w, 1].into()), [b, c, h, 2, w, 2].into());
+    B::float_reshape(x, [b, c, 2 * h, 2 * w].into())
+}
+
+/// The gradient of [`burns_upsample2x`].
+fn burns_upsample2x_grad<B: Backend>(grad: FloatTensor<B>) -> FloatTensor<B> {
+    let [b, c, h2, w2] = grad.shape().dims();
+    let g = B::float_reshape(grad, [b, c, h2 / 2, 2, w2 / 2, 2].into());
+    let g = B::float_sum_dim(B::float_sum_dim(g, 5), 3);
+    B::float_reshape(g, [b, c, h2 / 2, w2 / 2].into())
 }
 
 /// The kernels' geometry for these tensors, if they compute it (f32, groups 1,
@@ -255,6 +279,24 @@ impl CpuOps for Flex {
         let c = [p.channels];
         (tensor(dx, x.shape()), tensor(dgamma, c), tensor(dbeta, c))
     }
+
+    fn milsd_upsample2x(x: FlexTensor) -> FlexTensor {
+        if !all_f32(&[&x]) {
+            return burns_upsample2x::<Self>(x);
+        }
+        let [b, c, h, w] = x.shape().dims();
+        let x = dense(x);
+        tensor(upsample::forward(values(&x), h, w), [b, c, 2 * h, 2 * w])
+    }
+
+    fn milsd_upsample2x_grad(grad: FlexTensor) -> FlexTensor {
+        if !all_f32(&[&grad]) {
+            return burns_upsample2x_grad::<Self>(grad);
+        }
+        let [b, c, h2, w2] = grad.shape().dims();
+        let grad = dense(grad);
+        tensor(upsample::backward(values(&grad), h2 / 2, w2 / 2), [b, c, h2 / 2, w2 / 2])
+    }
 }
 
 /// The backward pass of [`CpuOps::milsd_conv2d`] under autodiff: the inner
@@ -298,6 +340,11 @@ impl<B: CpuOps, C: CheckpointStrategy> CpuOps for Autodiff<B, C> {
                 prep.finish(B::milsd_conv2d(x.into_primitive(), weight.into_primitive(), options))
             }
         }
+    }
+
+    fn milsd_upsample2x(x: FloatTensor<Self>) -> FloatTensor<Self> {
+        let prep = UpsampleGrad.prepare::<C>([x.node()]).compute_bound();
+        prep.stateless(B::milsd_upsample2x(x.into_primitive()))
     }
 
     fn milsd_bn_relu_train(
@@ -346,6 +393,22 @@ impl<B: CpuOps> Backward<B, 3> for BnReluGrad {
     }
 }
 
+/// The backward pass of [`CpuOps::milsd_upsample2x`] under autodiff (stateless).
+#[derive(Debug)]
+struct UpsampleGrad;
+
+impl<B: CpuOps> Backward<B, 1> for UpsampleGrad {
+    type State = ();
+
+    fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let [node] = ops.parents;
+        let grad = grads.consume::<B>(&ops.node);
+        if let Some(node) = node {
+            grads.register::<B>(node.id, B::milsd_upsample2x_grad(grad));
+        }
+    }
+}
+
 /// Whether tensors on `device` run on the flex CPU backend (with or without autodiff).
 fn on_flex(device: &Device) -> bool {
     *device == Device::flex() || *device == Device::flex().autodiff()
@@ -377,6 +440,16 @@ pub fn bn_relu_train(bn: &BatchNorm, x: Tensor<4>) -> Tensor<4> {
     bn.running_mean.update(blend(bn.running_mean.value_sync(), mean));
     bn.running_var.update(blend(bn.running_var.value_sync(), var));
     y
+}
+
+/// Nearest-neighbour x2 upsampling `[B, C, H, W]` → `[B, C, 2H, 2W]`: on the flex CPU
+/// device through [`upsample`]; elsewhere by broadcasting.
+pub fn upsample2x(x: Tensor<4>) -> Tensor<4> {
+    if !on_flex(&x.device()) {
+        let [b, c, h, w] = x.dims();
+        return x.reshape([b, c, h, 1, w, 1]).expand([b, c, h, 2, w, 2]).reshape([b, c, 2 * h, 2 * w]);
+    }
+    Tensor::from_dispatch(<Dispatch as CpuOps>::milsd_upsample2x(x.into_dispatch()))
 }
 
 /// `conv2d(x, weight) (+ bias)`: the flex CPU backend runs [`kernels`], any other backend
@@ -481,5 +554,19 @@ mod tests {
                 "{shape:?}: running variance"
             );
         }
+    }
+
+    /// The flex upsampling against broadcasting: output and input gradient.
+    #[test]
+    fn flex_upsample_matches_broadcasting() {
+        let device = Device::flex().autodiff();
+        let x = Tensor::<4>::random([2, 3, 5, 7], Distribution::Normal(0.0, 1.0), &device).require_grad();
+        let g = Tensor::<4>::random([2, 3, 10, 14], Distribution::Normal(0.0, 1.0), &device);
+        let ours = upsample2x(x.clone());
+        let theirs = x.clone().reshape([2, 3, 5, 1, 7, 1]).expand([2, 3, 5, 2, 7, 2]).reshape([2, 3, 10, 14]);
+        let (ga, gb) = ((ours.clone() * g.clone()).sum().backward(), (theirs.clone() * g).sum().backward());
+        assert_eq!(ours.into_data(), theirs.into_data());
+        let d = (x.grad(&ga).unwrap() - x.grad(&gb).unwrap()).abs().max().into_scalar::<f32>();
+        assert!(d < 1e-5, "input gradient differs by {d}");
     }
 }
