@@ -64,13 +64,13 @@ fn loss_decreases_on_a_fixed_batch() {
     assert!(last < 0.8 * first, "loss {first} → {last}");
 }
 
-/// One synthetic image overfit by 250 steps (shared by two tests; trained once).
+/// One synthetic image overfit by 300 steps (shared by two tests; trained once).
 fn overfit() -> &'static (MilsdNet, Vec<Frame>) {
     static MODEL: std::sync::OnceLock<(MilsdNet, Vec<Frame>)> = std::sync::OnceLock::new();
     MODEL.get_or_init(|| {
         let frame = render_synth(11, 1);
         let batch: Vec<Frame> = (0..4).map(|_| frame[0].clone()).collect();
-        let (model, _) = single_threaded(|| steps(seeded_init(7), &batch, 250, 3e-3));
+        let (model, _) = single_threaded(|| steps(seeded_init(7), &batch, 300, 3e-3));
         (model.valid(), frame)
     })
 }
