@@ -198,7 +198,16 @@ pub fn conv2d(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use burn::tensor::Distribution;
+    use rand::{Rng, SeedableRng};
+
+    /// A tensor of uniform values in `mean ± 2·spread`, the same every run (a test of its
+    /// own seed, not the device's shared one).
+    fn values<const D: usize>(shape: [usize; D], mean: f32, spread: f32, device: &Device) -> Tensor<D> {
+        let n: usize = shape.iter().product();
+        let mut rng = rand::rngs::StdRng::seed_from_u64(n as u64 ^ mean.to_bits() as u64);
+        let v: Vec<f32> = (0..n).map(|_| mean + spread * rng.random_range(-2.0f32..2.0)).collect();
+        Tensor::from_data(burn::tensor::TensorData::new(v, shape), device)
+    }
 
     /// The flex route (kernels + handwritten backward) against burn's own `conv2d` and its
     /// autodiff, on the same random values: output and all three gradients.
@@ -206,16 +215,14 @@ mod tests {
     fn flex_route_matches_burns_conv_and_gradients() {
         let device = Device::flex().autodiff();
         for (stride, pad, k, bias) in [(2, 1, 3, false), (1, 1, 3, true), (1, 0, 1, false), (2, 0, 3, true)] {
-            let x =
-                Tensor::<4>::random([3, 5, 13, 11], Distribution::Normal(0.0, 1.0), &device).require_grad();
-            let w = Tensor::<4>::random([7, 5, k, k], Distribution::Normal(0.0, 1.0), &device).require_grad();
-            let b = bias
-                .then(|| Tensor::<1>::random([7], Distribution::Normal(0.0, 1.0), &device).require_grad());
+            let x = values::<4>([3, 5, 13, 11], 0.0, 1.0, &device).require_grad();
+            let w = values::<4>([7, 5, k, k], 0.0, 1.0, &device).require_grad();
+            let b = bias.then(|| values::<1>([7], 0.0, 1.0, &device).require_grad());
             let options = ConvOptions::new([stride, stride], [pad, pad], [1, 1], 1);
             let ours = conv2d(x.clone(), w.clone(), b.clone(), options.clone());
             let theirs = burn::tensor::module::conv2d(x.clone(), w.clone(), b.clone(), options);
             // A fixed, non-uniform output gradient.
-            let g = Tensor::<4>::random(ours.dims(), Distribution::Normal(0.0, 1.0), &device);
+            let g = values::<4>(ours.dims(), 0.0, 1.0, &device);
             let (ga, gb) =
                 ((ours.clone() * g.clone()).sum().backward(), (theirs.clone() * g).sum().backward());
             let close = |a: Tensor<4>, b: Tensor<4>, what: &str| {
@@ -237,10 +244,12 @@ mod tests {
     fn flex_bn_relu_matches_burns() {
         use burn::nn::BatchNormConfig;
         let device = Device::flex().autodiff();
-        for shape in [[4, 3, 9, 7], [2, 5, 1, 1], [1, 2, 16, 16]] {
+        // At least a dozen values per channel: with two, the batch variance can be near 0
+        // and burn's f32 statistics (the reference here) lose the digits compared.
+        for shape in [[4, 3, 9, 7], [3, 5, 2, 3], [1, 2, 16, 16]] {
             // Two separate layers (clones would share their running state), same parameters.
-            let gamma = Tensor::<1>::random([shape[1]], Distribution::Normal(1.0, 0.5), &device);
-            let beta = Tensor::<1>::random([shape[1]], Distribution::Normal(0.0, 0.5), &device);
+            let gamma = values::<1>([shape[1]], 1.0, 0.5, &device);
+            let beta = values::<1>([shape[1]], 0.0, 0.5, &device);
             let layer = || {
                 let mut bn = BatchNormConfig::new(shape[1]).init(&device);
                 bn.gamma = burn::module::Param::from_tensor(gamma.clone().require_grad());
@@ -248,8 +257,8 @@ mod tests {
                 bn
             };
             let (ours, theirs) = (layer(), layer());
-            let x = Tensor::<4>::random(shape, Distribution::Normal(0.5, 2.0), &device).require_grad();
-            let g = Tensor::<4>::random(shape, Distribution::Normal(0.0, 1.0), &device);
+            let x = values::<4>(shape, 0.5, 2.0, &device).require_grad();
+            let g = values::<4>(shape, 0.0, 1.0, &device);
             let a = bn_relu_train(&ours, x.clone());
             let b = burn::tensor::activation::relu(theirs.forward(x.clone()));
             let (ga, gb) = ((a.clone() * g.clone()).sum().backward(), (b.clone() * g).sum().backward());
@@ -278,8 +287,8 @@ mod tests {
     #[test]
     fn flex_upsample_matches_broadcasting() {
         let device = Device::flex().autodiff();
-        let x = Tensor::<4>::random([2, 3, 5, 7], Distribution::Normal(0.0, 1.0), &device).require_grad();
-        let g = Tensor::<4>::random([2, 3, 10, 14], Distribution::Normal(0.0, 1.0), &device);
+        let x = values::<4>([2, 3, 5, 7], 0.0, 1.0, &device).require_grad();
+        let g = values::<4>([2, 3, 10, 14], 0.0, 1.0, &device);
         let ours = upsample2x(x.clone());
         let theirs = x.clone().reshape([2, 3, 5, 1, 7, 1]).expand([2, 3, 5, 2, 7, 2]).reshape([2, 3, 10, 14]);
         let (ga, gb) = ((ours.clone() * g.clone()).sum().backward(), (theirs.clone() * g).sum().backward());
