@@ -6,8 +6,16 @@
 //! - forward: `y = W · cols`
 //! - input gradient: `dcols = Wᵀ · dy`, scattered back into `dx` (col2im)
 //! - weight gradient: `dW = Σ_images dy · colsᵀ`
+//!
+//! A stride-1 convolution skips the patch matrix: on the zero-padded input, the patch row
+//! of tap `(ky, kx)` is the padded plane itself shifted by `ky·W_p + kx` (see [`Grid`]), so
+//! each of the three products is `k²` GEMMs on strided views of the padded planes. The
+//! patch matrix repeats every input `k²` times; copying it in and scattering it back took a
+//! quarter of the training step.
 
 use rayon::prelude::*;
+
+mod shifted;
 
 /// The geometry of one convolution (groups 1, dilation 1, the same padding on both sides).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -76,11 +84,12 @@ impl ConvShape {
     }
 }
 
-/// `dst(i, j) = dst[i·dst_rs + j]`, an `m×n` matrix, is set to (or, with `accumulate`,
-/// increased by) `a · b`, where `a(i, l) = a[i·a_rs + l·a_cs]` and `b(l, j) = b[l·b_rs + j·b_cs]`.
+/// `dst(i, j) = dst[i·dst_rs + j·dst_cs]`, an `m×n` matrix, is set to (or, with
+/// `accumulate`, increased by) `a · b`, where `a(i, l) = a[i·a_rs + l·a_cs]` and
+/// `b(l, j) = b[l·b_rs + j·b_cs]`. The strides must not make `dst` overlap itself.
 fn matmul(
     (m, n, k): (usize, usize, usize),
-    (dst, dst_rs, accumulate): (&mut [f32], usize, bool),
+    (dst, dst_rs, dst_cs, accumulate): (&mut [f32], usize, usize, bool),
     (a, a_rs, a_cs): (&[f32], usize, usize),
     (b, b_rs, b_cs): (&[f32], usize, usize),
 ) {
@@ -89,20 +98,21 @@ fn matmul(
     }
     let last = |rs: usize, cs: usize, r: usize, c: usize| (r - 1) * rs + (c - 1) * cs;
     assert!(
-        dst.len() > last(dst_rs, 1, m, n)
+        dst.len() > last(dst_rs, dst_cs, m, n)
             && a.len() > last(a_rs, a_cs, m, k)
             && b.len() > last(b_rs, b_cs, k, n),
         "matmul: operand too small"
     );
     // SAFETY: every index the product reads or writes is within the slices (asserted above),
-    // and `dst` does not alias `a` or `b` (a `&mut` and two `&` slices).
+    // `dst` does not alias `a` or `b` (a `&mut` and two `&` slices), and callers' strides
+    // keep its elements apart.
     unsafe {
         gemm::gemm(
             m,
             n,
             k,
             dst.as_mut_ptr(),
-            1,
+            dst_cs as isize,
             dst_rs as isize,
             accumulate,
             a.as_ptr(),
@@ -120,6 +130,9 @@ fn matmul(
         )
     }
 }
+
+/// A rayon task's working buffers, kept across its images.
+type Scratch = (Vec<f32>, Vec<f32>);
 
 /// Output rows per band: the band's patch matrix stays within about 256 KB (in cache).
 fn band_rows(s: &ConvShape) -> usize {
@@ -190,17 +203,24 @@ fn col2im(s: &ConvShape, cols: &[f32], (r0, r1): (usize, usize), dx: &mut [f32])
 pub fn forward(s: &ConvShape, x: &[f32], w: &[f32]) -> Vec<f32> {
     let (kk, p, wo) = (s.patch(), s.pixels(), s.wo());
     let mut y = vec![0.0; s.batch * s.cout * p];
-    y.par_chunks_mut(s.cout * p).zip(x.par_chunks(s.image())).for_each_init(Vec::new, |buf, (y, x)| {
-        if s.pointwise() {
-            return matmul((s.cout, p, kk), (y, p, false), (w, kk, 1), (x, p, 1));
-        }
-        for (r0, r1) in bands(s) {
-            let n = (r1 - r0) * wo;
-            buf.resize(kk * n, 0.0);
-            im2col(s, x, (r0, r1), buf);
-            matmul((s.cout, n, kk), (&mut y[r0 * wo..], p, false), (w, kk, 1), (buf, n, 1));
-        }
-    });
+    y.par_chunks_mut(s.cout * p).zip(x.par_chunks(s.image())).for_each_init(
+        Scratch::default,
+        |buf, (y, x)| {
+            if s.pointwise() {
+                return matmul((s.cout, p, kk), (y, p, 1, false), (w, kk, 1), (x, p, 1));
+            }
+            if s.stride == 1 {
+                return shifted::forward(s, x, w, y, buf);
+            }
+            let buf = &mut buf.0;
+            for (r0, r1) in bands(s) {
+                let n = (r1 - r0) * wo;
+                buf.resize(kk * n, 0.0);
+                im2col(s, x, (r0, r1), buf);
+                matmul((s.cout, n, kk), (&mut y[r0 * wo..], p, 1, false), (w, kk, 1), (buf, n, 1));
+            }
+        },
+    );
     y
 }
 
@@ -208,17 +228,24 @@ pub fn forward(s: &ConvShape, x: &[f32], w: &[f32]) -> Vec<f32> {
 pub fn input_grad(s: &ConvShape, w: &[f32], dy: &[f32]) -> Vec<f32> {
     let (kk, p, wo) = (s.patch(), s.pixels(), s.wo());
     let mut dx = vec![0.0; s.batch * s.image()];
-    dx.par_chunks_mut(s.image()).zip(dy.par_chunks(s.cout * p)).for_each_init(Vec::new, |buf, (dx, dy)| {
-        if s.pointwise() {
-            return matmul((kk, p, s.cout), (dx, p, false), (w, 1, kk), (dy, p, 1));
-        }
-        for (r0, r1) in bands(s) {
-            let n = (r1 - r0) * wo;
-            buf.resize(kk * n, 0.0);
-            matmul((kk, n, s.cout), (buf, n, false), (w, 1, kk), (&dy[r0 * wo..], p, 1));
-            col2im(s, buf, (r0, r1), dx);
-        }
-    });
+    dx.par_chunks_mut(s.image()).zip(dy.par_chunks(s.cout * p)).for_each_init(
+        Scratch::default,
+        |buf, (dx, dy)| {
+            if s.pointwise() {
+                return matmul((kk, p, s.cout), (dx, p, 1, false), (w, 1, kk), (dy, p, 1));
+            }
+            if s.stride == 1 {
+                return shifted::input_grad(s, w, dy, dx, buf);
+            }
+            let buf = &mut buf.0;
+            for (r0, r1) in bands(s) {
+                let n = (r1 - r0) * wo;
+                buf.resize(kk * n, 0.0);
+                matmul((kk, n, s.cout), (buf, n, 1, false), (w, 1, kk), (&dy[r0 * wo..], p, 1));
+                col2im(s, buf, (r0, r1), dx);
+            }
+        },
+    );
     dx
 }
 
@@ -231,15 +258,19 @@ pub fn weight_grad(s: &ConvShape, x: &[f32], dy: &[f32]) -> Vec<f32> {
     parts
         .par_chunks_mut(s.cout * kk)
         .zip(x.par_chunks(s.image()).zip(dy.par_chunks(s.cout * p)))
-        .for_each_init(Vec::new, |buf, (dw, (x, dy))| {
+        .for_each_init(Scratch::default, |buf, (dw, (x, dy))| {
             if s.pointwise() {
-                return matmul((s.cout, kk, p), (dw, kk, false), (dy, p, 1), (x, 1, p));
+                return matmul((s.cout, kk, p), (dw, kk, 1, false), (dy, p, 1), (x, 1, p));
             }
+            if s.stride == 1 {
+                return shifted::weight_grad(s, x, dy, dw, buf);
+            }
+            let buf = &mut buf.0;
             for (i, (r0, r1)) in bands(s).enumerate() {
                 let n = (r1 - r0) * wo;
                 buf.resize(kk * n, 0.0);
                 im2col(s, x, (r0, r1), buf);
-                matmul((s.cout, kk, n), (dw, kk, i > 0), (&dy[r0 * wo..], p, 1), (buf, 1, n));
+                matmul((s.cout, kk, n), (dw, kk, 1, i > 0), (&dy[r0 * wo..], p, 1), (buf, 1, n));
             }
         });
     let mut chunks = parts.chunks_exact(s.cout * kk);
