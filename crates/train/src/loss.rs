@@ -2,6 +2,8 @@
 //! `pos_weight = min((1 − p)/p, 50)`, `p` the fraction of cells whose target exceeds 0.1,
 //! plus 2.0 × L1 on the geometry maps, masked to those cells.
 
+use crate::ops::{CpuOps, on_flex};
+use burn::backend::Dispatch;
 use burn::tensor::Tensor;
 use milsd_data::targets::MASK_THRESHOLD;
 
@@ -20,8 +22,20 @@ pub struct LossParts {
     pub geometry: f32,
 }
 
-/// `pred`, `target`: `[B, maps, H, W]`; map 0 holds logits / soft targets.
+/// `pred`, `target`: `[B, maps, H, W]`; map 0 holds logits / soft targets. On the flex CPU
+/// device in one fused pass ([`crate::ops::loss`]), elsewhere by [`from_tensor_ops`].
 pub fn loss(pred: Tensor<4>, target: Tensor<4>) -> LossParts {
+    if !on_flex(&pred.device()) {
+        return from_tensor_ops(pred, target);
+    }
+    let (total, terms) = <Dispatch as CpuOps>::milsd_loss(pred.into_dispatch(), target.into_dispatch());
+    let terms = Tensor::<1>::from_dispatch(terms).into_data().try_to_vec::<f32>().unwrap_or_default();
+    let term = |i: usize| terms.get(i).copied().unwrap_or(f32::NAN);
+    LossParts { total: Tensor::from_dispatch(total), center: term(0), geometry: term(1) }
+}
+
+/// The loss from burn's tensor operations, on any backend.
+pub fn from_tensor_ops(pred: Tensor<4>, target: Tensor<4>) -> LossParts {
     let [b, c, h, w] = pred.dims();
     let logits = pred.clone().narrow(1, 0, 1);
     let y = target.clone().narrow(1, 0, 1);

@@ -1,7 +1,7 @@
 //! [`CpuOps`] under autodiff: each operation records a backward pass that calls the inner
 //! backend's gradient operations (the flex kernels on the CPU).
 
-use super::CpuOps;
+use super::{CpuOps, Triple};
 use burn::backend::autodiff::NodeId;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
@@ -54,6 +54,24 @@ impl<B: CpuOps, C: CheckpointStrategy> CpuOps for Autodiff<B, C> {
         }
     }
 
+    fn milsd_loss(
+        pred: FloatTensor<Self>,
+        target: FloatTensor<Self>,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>) {
+        let prep = LossGrad.prepare::<C>([pred.node()]).compute_bound().stateful();
+        let (total, terms, grad) = B::milsd_loss_and_grad(pred.into_primitive(), target.into_primitive());
+        let total = match prep {
+            OpsKind::Tracked(prep) => prep.finish(grad, total),
+            OpsKind::UnTracked(prep) => prep.finish(total),
+        };
+        (total, Self::from_inner(terms))
+    }
+
+    fn milsd_loss_and_grad(pred: FloatTensor<Self>, target: FloatTensor<Self>) -> Triple<Self> {
+        let (total, terms, grad) = B::milsd_loss_and_grad(pred.into_primitive(), target.into_primitive());
+        (Self::from_inner(total), Self::from_inner(terms), Self::from_inner(grad))
+    }
+
     fn milsd_upsample2x(x: FloatTensor<Self>) -> FloatTensor<Self> {
         let prep = UpsampleGrad.prepare::<C>([x.node()]).compute_bound();
         prep.stateless(B::milsd_upsample2x(x.into_primitive()))
@@ -101,6 +119,25 @@ impl<B: CpuOps> Backward<B, 3> for BnReluGrad {
             if let Some(node) = node {
                 grads.register::<B>(node.id, g);
             }
+        }
+    }
+}
+
+/// The backward pass of [`CpuOps::milsd_loss`]: the gradient its forward pass computed,
+/// scaled by the total's.
+#[derive(Debug)]
+struct LossGrad;
+
+impl<B: CpuOps> Backward<B, 1> for LossGrad {
+    /// `d total / d pred`.
+    type State = B::FloatTensorPrimitive;
+
+    fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let [node] = ops.parents;
+        let grad = grads.consume::<B>(&ops.node);
+        if let Some(node) = node {
+            let scale = B::float_reshape(grad, [1, 1, 1, 1].into());
+            grads.register::<B>(node.id, B::float_mul(ops.state, scale));
         }
     }
 }

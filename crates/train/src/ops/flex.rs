@@ -4,15 +4,15 @@
 
 use super::{
     CpuOps, bn_relu, burns_bn_relu_train, burns_bn_relu_train_grad, burns_upsample2x, burns_upsample2x_grad,
-    conv, upsample,
+    conv, loss, upsample,
 };
 use bn_relu::{Planes, Stats};
 use burn::backend::Flex;
 use burn::backend::TensorMetadata;
 use burn::backend::flex::FlexTensor;
-use burn::backend::ops::ModuleOps;
+use burn::backend::ops::{FloatTensorOps, ModuleOps};
 use burn::tensor::ops::ConvOptions;
-use burn::tensor::{DType, Shape, TensorData};
+use burn::tensor::{DType, FloatDType, Shape, TensorData};
 use conv::ConvShape;
 
 /// The kernels' geometry for these tensors, if they compute it (f32, groups 1,
@@ -159,6 +159,19 @@ impl CpuOps for Flex {
         let (dx, dgamma, dbeta) = bn_relu::backward(&p, values(&x), params, &stats, values(&grad));
         let c = [p.channels];
         (tensor(dx, x.shape()), tensor(dgamma, c), tensor(dbeta, c))
+    }
+
+    fn milsd_loss_and_grad(pred: FlexTensor, target: FlexTensor) -> (FlexTensor, FlexTensor, FlexTensor) {
+        let [pred, target] = [pred, target].map(|t| dense(Self::float_cast(t, FloatDType::F32)));
+        let shape = pred.shape();
+        assert!(
+            shape.num_dims() == 4 && shape == target.shape(),
+            "milsd_loss: prediction {shape:?} and target {:?} must be the same [B, maps, H, W]",
+            target.shape()
+        );
+        let s = loss::Maps { batch: shape[0], maps: shape[1], plane: shape[2] * shape[3] };
+        let ([total, center, geometry], grad) = loss::loss_and_grad(&s, values(&pred), values(&target));
+        (tensor(vec![total], [1]), tensor(vec![center, geometry], [2]), tensor(grad, shape))
     }
 
     fn milsd_upsample2x(x: FlexTensor) -> FlexTensor {

@@ -12,6 +12,7 @@
 //! passes; on every other device (wgpu, cuda) to burn's own operations, unchanged.
 pub mod bn_relu;
 pub mod conv;
+pub mod loss;
 pub mod upsample;
 
 mod autodiff;
@@ -84,6 +85,20 @@ pub trait CpuOps: Backend {
     fn milsd_upsample2x_grad(grad: FloatTensor<Self>) -> FloatTensor<Self> {
         burns_upsample2x_grad::<Self>(grad)
     }
+    /// The loss of [`crate::loss`] of `pred` against `target` (`[B, maps, H, W]`): the
+    /// total `[1]` (tracked under autodiff) and the center and geometry terms `[2]`.
+    fn milsd_loss(
+        pred: FloatTensor<Self>,
+        target: FloatTensor<Self>,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>) {
+        let (total, terms, _) = Self::milsd_loss_and_grad(pred, target);
+        (total, terms)
+    }
+    /// [`CpuOps::milsd_loss`] (untracked) and the gradient of its total with respect to `pred`.
+    fn milsd_loss_and_grad(
+        pred: FloatTensor<Self>,
+        target: FloatTensor<Self>,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
 }
 
 pub(crate) type Triple<B> = (FloatTensor<B>, FloatTensor<B>, FloatTensor<B>);
@@ -128,7 +143,7 @@ pub(crate) fn burns_upsample2x_grad<B: Backend>(grad: FloatTensor<B>) -> FloatTe
 }
 
 /// Whether tensors on `device` run on the flex CPU backend (with or without autodiff).
-fn on_flex(device: &Device) -> bool {
+pub(crate) fn on_flex(device: &Device) -> bool {
     *device == Device::flex() || *device == Device::flex().autodiff()
 }
 
@@ -280,6 +295,29 @@ mod tests {
                 diff1(ours.running_var.value_sync(), theirs.running_var.value_sync()) < 1e-4,
                 "{shape:?}: running variance"
             );
+        }
+    }
+
+    /// The fused loss against the same loss from burn's tensor operations: total, both
+    /// terms and the gradient of the total, for v6 (4 maps) and v1 (1 map), with and
+    /// without cells above the mask threshold.
+    #[test]
+    fn fused_loss_matches_burns_tensor_ops() {
+        use crate::loss::{from_tensor_ops, loss};
+        let device = Device::flex().autodiff();
+        for (maps, level) in [(4, 0.5), (1, 0.5), (4, -1.0)] {
+            let shape = [3, maps, 9, 7];
+            let pred = values::<4>(shape, 0.0, 2.0, &device).require_grad();
+            // Targets in [0, 1] around the 0.1 threshold (level −1: all below it).
+            let target = values::<4>(shape, level, 0.25, &device).clamp(0.0, 1.0).detach();
+            let (a, b) = (loss(pred.clone(), target.clone()), from_tensor_ops(pred.clone(), target));
+            let (ta, tb) = (a.total.clone().into_scalar::<f32>(), b.total.clone().into_scalar::<f32>());
+            assert!((ta - tb).abs() < 1e-5 * tb.abs().max(1.0), "{maps} maps: total {ta} vs {tb}");
+            assert!((a.center - b.center).abs() < 1e-5, "{maps} maps: center {} vs {}", a.center, b.center);
+            assert!((a.geometry - b.geometry).abs() < 1e-5, "{maps} maps: geometry");
+            let (ga, gb) = (a.total.backward(), b.total.backward());
+            let d = (pred.grad(&ga).unwrap() - pred.grad(&gb).unwrap()).abs().max().into_scalar::<f32>();
+            assert!(d < 1e-6, "{maps} maps: gradient differs by {d}");
         }
     }
 
