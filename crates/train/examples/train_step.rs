@@ -1,7 +1,8 @@
 //! Times MiLSD's training step on this machine: the network at `--width` (default 1),
 //! batch `--batch` (16) of 256x256 synthetic frames, forward, loss (BCE on the center
 //! plus 2 × L1 on the geometry), backward and an Adam update, on burn's flex CPU
-//! backend. `bench/train_throughput` runs it beside the same step in PyTorch.
+//! backend (the batches' tensors are made before the timed steps).
+//! `bench/train_throughput` runs it beside the same step in PyTorch.
 //!
 //! Usage: cargo run --release -p milsd-train --example train_step -- [--width W] [--batch B] [--steps N]
 
@@ -29,11 +30,14 @@ fn main() {
     let mut model = net.init(&device);
     let mut optim = AdamConfig::new().init();
     let frames = render_synth(7, batch * 2);
+    // Two batches' input and target tensors, made before the timing (as in the PyTorch
+    // script, whose tensors are ready before its steps).
+    let batches: Vec<_> =
+        frames.chunks(batch).map(|chunk| tensors(chunk, net.repr.repr(), &device)).collect();
     let mut timed = 0.0;
     for step in 0..warmup + steps {
-        let chunk = &frames[(step % 2) * batch..(step % 2 + 1) * batch];
+        let (x, t) = batches[step % 2].clone();
         let t0 = Instant::now();
-        let (x, t) = tensors(chunk, net.repr.repr(), &device);
         let parts = loss(model.forward(x), t);
         let grads = GradientsParams::from_grads(parts.total.backward(), &model);
         model = optim.step(1e-3, model, grads);

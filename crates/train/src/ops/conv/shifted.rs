@@ -37,27 +37,34 @@ impl Grid {
         s.cin * self.plane + s.k
     }
 
-    /// `xp` becomes the zero-padded planes of image `x`.
+    /// `xp` (a reused buffer) becomes the zero-padded planes of image `x`; each element is
+    /// written once.
     fn pad(&self, s: &ConvShape, x: &[f32], xp: &mut Vec<f32>) {
-        xp.clear();
+        let (p, w) = (s.pad, s.w);
         xp.resize(self.padded_len(s), 0.0);
-        for (c, plane) in x.chunks_exact(s.h * s.w).enumerate() {
-            for (y, line) in plane.chunks_exact(s.w).enumerate() {
-                let at = c * self.plane + (y + s.pad) * self.wp + s.pad;
-                xp[at..at + s.w].copy_from_slice(line);
+        let (planes, slack) = xp.split_at_mut(s.cin * self.plane);
+        for (plane, out) in x.chunks_exact(s.h * w).zip(planes.chunks_exact_mut(self.plane)) {
+            let (top, rest) = out.split_at_mut(p * self.wp);
+            let (rows, bottom) = rest.split_at_mut(s.h * self.wp);
+            top.fill(0.0);
+            bottom.fill(0.0);
+            for (line, row) in plane.chunks_exact(w).zip(rows.chunks_exact_mut(self.wp)) {
+                row[..p].fill(0.0);
+                row[p..p + w].copy_from_slice(line);
+                row[p + w..].fill(0.0);
             }
         }
+        slack.fill(0.0);
     }
 
-    /// `wide` becomes the output gradient `dy` of one image on the wider grid, zero in the
-    /// dropped columns.
+    /// `wide` (a reused buffer) becomes the output gradient `dy` of one image on the wider
+    /// grid, zero in the dropped columns.
     fn widen(&self, s: &ConvShape, dy: &[f32], wide: &mut Vec<f32>) {
         let wo = s.wo();
-        wide.clear();
         wide.resize(s.cout * self.n, 0.0);
-        for (row, line) in dy.chunks_exact(wo).enumerate() {
-            let at = row / s.ho() * self.n + row % s.ho() * self.wp;
-            wide[at..at + wo].copy_from_slice(line);
+        for (line, row) in dy.chunks_exact(wo).zip(wide.chunks_exact_mut(self.wp)) {
+            row[..wo].copy_from_slice(line);
+            row[wo..].fill(0.0);
         }
     }
 }
