@@ -1,13 +1,16 @@
 //! Batch norm with the batch's own statistics fused with the ReLU that follows it in every
 //! MiLSD layer, forward and backward, on NCHW `f32` slices: two passes over the activation
 //! each way, planes in parallel, per-channel sums in f64 added in image order (so a run
-//! is reproducible however the threads shared the work).
+//! is reproducible however the threads shared the work). The per-plane loops are compiled
+//! for AVX2 and AVX-512 too and chosen at run time (`multiversion`): the same operations in
+//! the same order, so the same bits on every machine.
 //!
 //! Forward, per channel with `n = B·H·W`: `μ = Σx/n`, `σ² = Σx²/n − μ²` (biased, as burn's
 //! `batch_norm_train` returns for the running statistics), `a = γ/√(σ²+ε)`, `b = β − μ·a`,
 //! `y = max(0, a·x + b)`. Backward with `x̂ = (x−μ)/√(σ²+ε)` and `g = dy` where `a·x + b > 0`
 //! (else 0): `dβ = Σg`, `dγ = Σg·x̂`, `dx = a·(g − dβ/n − x̂·dγ/n)`.
 
+use multiversion::multiversion;
 use rayon::prelude::*;
 
 /// The layout of an activation `[batch, channels, plane]`.
@@ -38,22 +41,33 @@ impl Planes {
     }
 }
 
-/// `(Σ a_i·b_i, Σ c_i)` in f64 over a plane, eight lanes at a time (vectorizes).
+/// `(Σ a_i, Σ b_i)` over a plane for `(a_i, b_i) = f(i)`: sixteen lanes of f32 over blocks
+/// of 256 elements, each block's lanes then added into f64 (converting every element to
+/// f64 took a tenth of the training step; a block's f32 sum of 16 terms per lane keeps
+/// about six significant digits before it meets the f64 total).
+#[multiversion(targets = "simd")]
 fn sums(n: usize, f: impl Fn(usize) -> (f32, f32)) -> (f64, f64) {
-    let (mut s, mut q) = ([0.0f64; 8], [0.0f64; 8]);
-    for base in (0..n - n % 8).step_by(8) {
-        for l in 0..8 {
-            let (a, b) = f(base + l);
-            s[l] += a as f64;
-            q[l] += b as f64;
+    const LANES: usize = 16;
+    const BLOCK: usize = 16 * LANES;
+    let (mut s, mut q) = (0.0f64, 0.0f64);
+    for base in (0..n - n % BLOCK).step_by(BLOCK) {
+        let (mut bs, mut bq) = ([0.0f32; LANES], [0.0f32; LANES]);
+        for row in (base..base + BLOCK).step_by(LANES) {
+            for l in 0..LANES {
+                let (a, b) = f(row + l);
+                bs[l] += a;
+                bq[l] += b;
+            }
         }
+        s += bs.iter().map(|&v| v as f64).sum::<f64>();
+        q += bq.iter().map(|&v| v as f64).sum::<f64>();
     }
-    for i in n - n % 8..n {
+    for i in n - n % BLOCK..n {
         let (a, b) = f(i);
-        s[0] += a as f64;
-        q[0] += b as f64;
+        s += a as f64;
+        q += b as f64;
     }
-    (s.iter().sum(), q.iter().sum())
+    (s, q)
 }
 
 /// Per-channel batch statistics and the affine map they give.
@@ -92,9 +106,30 @@ pub fn forward(p: &Planes, x: &[f32], gamma: &[f32], beta: &[f32], eps: f64) -> 
     let mut y = vec![0.0; x.len()];
     y.par_chunks_mut(p.plane).enumerate().for_each(|(i, y)| {
         let (a, b, _) = stats.affine(i % p.channels, gamma, beta, eps);
-        y.iter_mut().zip(plane(i)).for_each(|(y, &x)| *y = (a * x + b).max(0.0));
+        affine_relu(y, plane(i), a, b);
     });
     (y, stats)
+}
+
+/// `y = max(0, a·x + b)` over a plane.
+#[multiversion(targets = "simd")]
+fn affine_relu(y: &mut [f32], x: &[f32], a: f32, b: f32) {
+    y.iter_mut().zip(x).for_each(|(y, &x)| *y = (a * x + b).max(0.0));
+}
+
+/// `dx = a·(g − mg − x̂·mgx)` over a plane, with `(g, x̂) = at(x, dy)`.
+#[multiversion(targets = "simd")]
+fn input_grad(
+    dx: &mut [f32],
+    x: &[f32],
+    dy: &[f32],
+    at: impl Fn(f32, f32) -> (f32, f32),
+    (a, mg, mgx): (f32, f32, f32),
+) {
+    for ((d, &x), &g) in dx.iter_mut().zip(x).zip(dy) {
+        let (g, xh) = at(x, g);
+        *d = a * (g - mg - xh * mgx);
+    }
 }
 
 /// The backward pass: `(dx, dγ, dβ)` from the output gradient `dy`.
@@ -125,10 +160,7 @@ pub fn backward<'a>(
         let c = i % p.channels;
         let (a, at) = (stats.affine(c, gamma, beta, eps).0, grad_at(c));
         let (mg, mgx) = ((sums[c].0 / p.count()) as f32, (sums[c].1 / p.count()) as f32);
-        for ((d, &x), &g) in dx.iter_mut().zip(plane(x, i)).zip(plane(dy, i)) {
-            let (g, xh) = at(x, g);
-            *d = a * (g - mg - xh * mgx);
-        }
+        input_grad(dx, plane(x, i), plane(dy, i), at, (a, mg, mgx));
     });
     (dx, dgamma, dbeta)
 }
