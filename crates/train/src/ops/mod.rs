@@ -4,12 +4,14 @@
 //! weights) and batch norm out of a dozen whole-tensor elementwise passes each way. Measured
 //! on this 2-core machine for the W=1 network at batch 16, the convolution gradients took
 //! 310 ms and batch norm + ReLU 265 ms of a 640 ms training step. [`conv`] computes
-//! convolutions as im2col + GEMM (`gemm`), [`bn_relu`] batch norm fused with the ReLU after
-//! it, in two passes each way.
+//! convolutions as GEMMs (`gemm`), [`bn_relu`] batch norm fused with the ReLU after it, in
+//! two passes each way, [`upsample`] the x2 upsampling and [`loss`] the loss with its
+//! gradient in one pass.
 //!
-//! [`conv2d`] and [`bn_relu_train`] route through the [`CpuOps`] backend extension: on the
-//! flex CPU device (with or without autodiff) to these kernels, with handwritten backward
-//! passes; on every other device (wgpu, cuda) to burn's own operations, unchanged.
+//! [`conv2d`], [`bn_relu_train`], [`upsample2x`] and [`crate::loss::loss`] route through
+//! the [`CpuOps`] backend extension: on the flex CPU device (with or without autodiff) to
+//! these kernels, with handwritten backward passes; on every other device (wgpu, cuda) to
+//! burn's own operations, unchanged.
 pub mod bn_relu;
 pub mod conv;
 pub mod loss;
