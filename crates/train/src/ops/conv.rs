@@ -8,7 +8,7 @@
 //! - weight gradient: `dW = Σ_images dy · colsᵀ`
 //!
 //! A stride-1 convolution skips the patch matrix: on the zero-padded input, the patch row
-//! of tap `(ky, kx)` is the padded plane itself shifted by `ky·W_p + kx` (see [`Grid`]), so
+//! of tap `(ky, kx)` is the padded plane itself shifted by `ky·W_p + kx` (module `shifted`), so
 //! each of the three products is `k²` GEMMs on strided views of the padded planes. The
 //! patch matrix repeats every input `k²` times; copying it in and scattering it back took a
 //! quarter of the training step.
