@@ -7,11 +7,11 @@
 //! - input gradient: `dcols = Wᵀ · dy`, scattered back into `dx` (col2im)
 //! - weight gradient: `dW = Σ_images dy · colsᵀ`
 //!
-//! A stride-1 convolution skips the patch matrix: on the zero-padded input, the patch row
-//! of tap `(ky, kx)` is the padded plane itself shifted by `ky·W_p + kx` (module `shifted`), so
-//! each of the three products is `k²` GEMMs on strided views of the padded planes. The
-//! patch matrix repeats every input `k²` times; copying it in and scattering it back took a
-//! quarter of the training step.
+//! A convolution of four input channels or more skips the patch matrix: on the zero-padded
+//! input (split into `s²` phases at stride `s`), the patch row of tap `(ky, kx)` is a padded
+//! plane itself, shifted (module `shifted`), so each of the three products is `k²` GEMMs on
+//! strided views. The patch matrix repeats every input `k²` times; copying it in and
+//! scattering it back took a quarter of the training step.
 
 use rayon::prelude::*;
 
@@ -131,6 +131,15 @@ fn matmul(
     }
 }
 
+/// Whether `s` goes through [`shifted`]'s views, else through a patch matrix: views when
+/// each tap's GEMM sums at least 4 input channels. With one (the grayscale input layer),
+/// the patch matrix's single `K = k²` GEMM is faster (measured, W=1 batch 16: 1→8 stride 2
+/// forward 2.4 ms against 3.2, weight gradient 2.1 against 2.5; 8→16 stride 2 the other
+/// way: 5.1 against 3.4 and 5.8 against 2.8).
+fn uses_views(s: &ConvShape) -> bool {
+    !s.pointwise() && s.cin >= 4
+}
+
 /// A rayon task's working buffers, kept across its images.
 type Scratch = (Vec<f32>, Vec<f32>);
 
@@ -209,7 +218,7 @@ pub fn forward(s: &ConvShape, x: &[f32], w: &[f32]) -> Vec<f32> {
             if s.pointwise() {
                 return matmul((s.cout, p, kk), (y, p, 1, false), (w, kk, 1), (x, p, 1));
             }
-            if s.stride == 1 {
+            if uses_views(s) {
                 return shifted::forward(s, x, w, y, buf);
             }
             let buf = &mut buf.0;
@@ -234,7 +243,7 @@ pub fn input_grad(s: &ConvShape, w: &[f32], dy: &[f32]) -> Vec<f32> {
             if s.pointwise() {
                 return matmul((kk, p, s.cout), (dx, p, 1, false), (w, 1, kk), (dy, p, 1));
             }
-            if s.stride == 1 {
+            if uses_views(s) {
                 return shifted::input_grad(s, w, dy, dx, buf);
             }
             let buf = &mut buf.0;
@@ -262,7 +271,7 @@ pub fn weight_grad(s: &ConvShape, x: &[f32], dy: &[f32]) -> Vec<f32> {
             if s.pointwise() {
                 return matmul((s.cout, kk, p), (dw, kk, 1, false), (dy, p, 1), (x, 1, p));
             }
-            if s.stride == 1 {
+            if uses_views(s) {
                 return shifted::weight_grad(s, x, dy, dw, buf);
             }
             let buf = &mut buf.0;
