@@ -1,5 +1,5 @@
-//! 2-D convolution and its two gradients on NCHW `f32` slices, as im2col + GEMM, one image
-//! per rayon task; `reference` holds the plain loops they are tested against.
+//! 2-D convolution and its two gradients on NCHW `f32` slices, as GEMMs, one image per
+//! rayon task; `reference` holds the plain loops they are tested against.
 //!
 //! Per image, with `cols[K × P]` the im2col patch matrix (`K = C_in·k²` rows, `P = H_o·W_o`
 //! output pixels) and the weights `W[C_out × K]`:

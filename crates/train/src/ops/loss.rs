@@ -42,7 +42,8 @@ fn sign(d: f32) -> f32 {
     }
 }
 
-/// The loss of `pred` against `target` (both laid out as `s`) and `d total / d pred`.
+/// The loss of `pred` against `target` (each `s.batch · s.maps · s.plane` values, laid out
+/// as `s`) and `d total / d pred`.
 pub fn loss_and_grad(s: &Maps, pred: &[f32], target: &[f32]) -> (Terms, Vec<f32>) {
     let image = s.maps * s.plane;
     let pos: usize =
