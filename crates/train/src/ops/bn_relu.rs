@@ -10,6 +10,7 @@
 //! `y = max(0, a·x + b)`. Backward with `x̂ = (x−μ)/√(σ²+ε)` and `g = dy` where `a·x + b > 0`
 //! (else 0): `dβ = Σg`, `dγ = Σg·x̂`, `dx = a·(g − dβ/n − x̂·dγ/n)`.
 
+use super::zeros;
 use multiversion::multiversion;
 use rayon::prelude::*;
 
@@ -103,7 +104,7 @@ pub fn forward(p: &Planes, x: &[f32], gamma: &[f32], beta: &[f32], eps: f64) -> 
         })
         .unzip();
     let stats = Stats { mean, var };
-    let mut y = vec![0.0; x.len()];
+    let mut y = zeros(x.len());
     y.par_chunks_mut(p.plane).enumerate().for_each(|(i, y)| {
         let (a, b, _) = stats.affine(i % p.channels, gamma, beta, eps);
         affine_relu(y, plane(i), a, b);
@@ -155,7 +156,7 @@ pub fn backward<'a>(
     });
     let dbeta: Vec<f32> = sums.iter().map(|s| s.0 as f32).collect();
     let dgamma: Vec<f32> = sums.iter().map(|s| s.1 as f32).collect();
-    let mut dx = vec![0.0; x.len()];
+    let mut dx = zeros(x.len());
     dx.par_chunks_mut(p.plane).enumerate().for_each(|(i, dx)| {
         let c = i % p.channels;
         let (a, at) = (stats.affine(c, gamma, beta, eps).0, grad_at(c));

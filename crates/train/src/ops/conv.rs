@@ -13,6 +13,7 @@
 //! strided views. The patch matrix repeats every input `k²` times; copying it in and
 //! scattering it back took a quarter of the training step.
 
+use super::zeros;
 use rayon::prelude::*;
 
 mod shifted;
@@ -211,7 +212,7 @@ fn col2im(s: &ConvShape, cols: &[f32], (r0, r1): (usize, usize), dx: &mut [f32])
 /// `y[B, C_out, H_o, W_o] = conv(x[B, C_in, H, W], w[C_out, C_in, k, k])`.
 pub fn forward(s: &ConvShape, x: &[f32], w: &[f32]) -> Vec<f32> {
     let (kk, p, wo) = (s.patch(), s.pixels(), s.wo());
-    let mut y = vec![0.0; s.batch * s.cout * p];
+    let mut y = zeros(s.batch * s.cout * p);
     y.par_chunks_mut(s.cout * p).zip(x.par_chunks(s.image())).for_each_init(
         Scratch::default,
         |buf, (y, x)| {
@@ -236,7 +237,7 @@ pub fn forward(s: &ConvShape, x: &[f32], w: &[f32]) -> Vec<f32> {
 /// `dx[B, C_in, H, W]` from the output gradient `dy[B, C_out, H_o, W_o]`.
 pub fn input_grad(s: &ConvShape, w: &[f32], dy: &[f32]) -> Vec<f32> {
     let (kk, p, wo) = (s.patch(), s.pixels(), s.wo());
-    let mut dx = vec![0.0; s.batch * s.image()];
+    let mut dx = zeros(s.batch * s.image());
     dx.par_chunks_mut(s.image()).zip(dy.par_chunks(s.cout * p)).for_each_init(
         Scratch::default,
         |buf, (dx, dy)| {
@@ -263,7 +264,7 @@ pub fn input_grad(s: &ConvShape, w: &[f32], dy: &[f32]) -> Vec<f32> {
 /// depend on how the threads shared the work: a run is reproducible).
 pub fn weight_grad(s: &ConvShape, x: &[f32], dy: &[f32]) -> Vec<f32> {
     let (kk, p, wo) = (s.patch(), s.pixels(), s.wo());
-    let mut parts = vec![0.0f32; s.batch * s.cout * kk];
+    let mut parts = zeros(s.batch * s.cout * kk);
     parts
         .par_chunks_mut(s.cout * kk)
         .zip(x.par_chunks(s.image()).zip(dy.par_chunks(s.cout * p)))

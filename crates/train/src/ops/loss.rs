@@ -4,6 +4,7 @@
 //! took about a tenth of the W=1 training step. Images in parallel, sums in f64 added in
 //! image order (reproducible however the threads shared the work).
 
+use super::zeros;
 use crate::loss::{GEOMETRY_WEIGHT, MAX_POS_WEIGHT};
 use milsd_data::targets::MASK_THRESHOLD;
 use rayon::prelude::*;
@@ -52,7 +53,7 @@ pub fn loss_and_grad(s: &Maps, pred: &[f32], target: &[f32]) -> (Terms, Vec<f32>
     let p = (pos / n).max(1.0 / n);
     let pw = ((1.0 - p) / p).min(MAX_POS_WEIGHT);
     let geo_scale = GEOMETRY_WEIGHT / pos.max(1.0);
-    let mut grad = vec![0.0; pred.len()];
+    let mut grad = zeros(pred.len());
     let sums: Vec<(f64, f64)> = grad
         .par_chunks_mut(image)
         .zip(pred.par_chunks(image).zip(target.par_chunks(image)))

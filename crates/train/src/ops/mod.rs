@@ -105,6 +105,16 @@ pub trait CpuOps: Backend {
 
 pub(crate) type Triple<B> = (FloatTensor<B>, FloatTensor<B>, FloatTensor<B>);
 
+/// `n` zeros, written by the rayon pool: a kernel's output buffer. (`vec![0.0; n]` zeroes
+/// reused memory on the calling thread alone, an 8 MB activation at a time, while the
+/// other core waits.)
+pub(crate) fn zeros(n: usize) -> Vec<f32> {
+    use rayon::prelude::*;
+    let mut v = Vec::with_capacity(n);
+    v.par_extend(rayon::iter::repeat_n(0.0f32, n));
+    v
+}
+
 /// burn's batch norm (training) and ReLU.
 pub(crate) fn burns_bn_relu_train<B: Backend>(
     x: FloatTensor<B>,

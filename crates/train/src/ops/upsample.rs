@@ -1,11 +1,12 @@
 //! Nearest-neighbour x2 upsampling of NCHW `f32` planes and its gradient (each input
 //! pixel's gradient is the sum of its 2x2 output block), planes in parallel.
 
+use super::zeros;
 use rayon::prelude::*;
 
 /// `[n planes of h × w]` → `[n planes of 2h × 2w]`.
 pub fn forward(x: &[f32], h: usize, w: usize) -> Vec<f32> {
-    let mut y = vec![0.0; x.len() * 4];
+    let mut y = zeros(x.len() * 4);
     if h * w == 0 {
         return y;
     }
@@ -23,7 +24,7 @@ pub fn forward(x: &[f32], h: usize, w: usize) -> Vec<f32> {
 
 /// The gradient of [`forward`]: `dy` of `[n planes of 2h × 2w]` → `[n planes of h × w]`.
 pub fn backward(dy: &[f32], h: usize, w: usize) -> Vec<f32> {
-    let mut dx = vec![0.0; dy.len() / 4];
+    let mut dx = zeros(dy.len() / 4);
     if h * w == 0 {
         return dx;
     }
