@@ -64,6 +64,25 @@ fn tensor(values: Vec<f32>, shape: impl Into<Shape>) -> FlexTensor {
     FlexTensor::from_data(TensorData::new(values, shape))
 }
 
+/// burn's operands of a convolution gradient.
+type GradOperands = (FlexTensor, FlexTensor, FlexTensor, ConvOptions<2>);
+
+/// A convolution gradient: `kernel(shape, x, weight, output gradient)` → `(values, shape)`
+/// where the kernels compute the geometry ([`geometry`], [`fits`]), else burn's `fallback`.
+fn conv_grad(
+    (x, weight, grad, options): GradOperands,
+    kernel: impl Fn(&ConvShape, &[f32], &[f32], &[f32]) -> (Vec<f32>, [usize; 4]),
+    fallback: fn(FlexTensor, FlexTensor, FlexTensor, ConvOptions<2>) -> FlexTensor,
+) -> FlexTensor {
+    let s = geometry(&x, &weight, &options).filter(|s| fits(&grad, s));
+    let Some(s) = s else {
+        return fallback(x, weight, grad, options);
+    };
+    let [x, weight, grad] = [x, weight, grad].map(dense);
+    let (v, shape) = kernel(&s, values(&x), values(&weight), values(&grad));
+    tensor(v, shape)
+}
+
 fn all_f32(ts: &[&FlexTensor]) -> bool {
     ts.iter().all(|t| t.dtype() == DType::F32)
 }
@@ -100,13 +119,10 @@ impl CpuOps for Flex {
         grad: FlexTensor,
         options: ConvOptions<2>,
     ) -> FlexTensor {
-        let s = geometry(&x, &weight, &options).filter(|s| fits(&grad, s));
-        let Some(s) = s else {
-            return Self::conv2d_x_backward(x, weight, grad, options);
+        let kernel = |s: &ConvShape, _: &[f32], w: &[f32], g: &[f32]| {
+            (conv::input_grad(s, w, g), [s.batch, s.cin, s.h, s.w])
         };
-        let (weight, grad) = (dense(weight), dense(grad));
-        let dx = conv::input_grad(&s, values(&weight), values(&grad));
-        tensor(dx, [s.batch, s.cin, s.h, s.w])
+        conv_grad((x, weight, grad, options), kernel, Self::conv2d_x_backward)
     }
 
     fn milsd_conv2d_weight_grad(
@@ -115,13 +131,10 @@ impl CpuOps for Flex {
         grad: FlexTensor,
         options: ConvOptions<2>,
     ) -> FlexTensor {
-        let s = geometry(&x, &weight, &options).filter(|s| fits(&grad, s));
-        let Some(s) = s else {
-            return Self::conv2d_weight_backward(x, weight, grad, options);
+        let kernel = |s: &ConvShape, x: &[f32], _: &[f32], g: &[f32]| {
+            (conv::weight_grad(s, x, g), [s.cout, s.cin, s.k, s.k])
         };
-        let (x, grad) = (dense(x), dense(grad));
-        let dw = conv::weight_grad(&s, values(&x), values(&grad));
-        tensor(dw, [s.cout, s.cin, s.k, s.k])
+        conv_grad((x, weight, grad, options), kernel, Self::conv2d_weight_backward)
     }
 
     fn milsd_bn_relu_train(
