@@ -13,7 +13,7 @@
 //! `(ky mod s, kx mod s)` at `(oy + ky/s, ox + kx/s)`: the same shifted views, on phase
 //! planes of width `W_q = ⌈W_p/s⌉`.
 
-use super::{ConvShape, matmul};
+use super::{ConvShape, Scratch, matmul};
 
 /// The padded, phase-split layout of one image: `[phase][channel][row][column]`.
 struct Grid {
@@ -120,13 +120,7 @@ impl Grid {
 }
 
 /// `y` (one image, `[C_out, H_o, W_o]`) of input `x`: `y_wide = Σ_taps W_tap · view_tap`.
-pub(super) fn forward(
-    s: &ConvShape,
-    x: &[f32],
-    w: &[f32],
-    y: &mut [f32],
-    (xp, wide): &mut (Vec<f32>, Vec<f32>),
-) {
+pub(super) fn forward(s: &ConvShape, x: &[f32], w: &[f32], y: &mut [f32], (xp, wide): &mut Scratch) {
     let (g, kk, taps, wo) = (Grid::new(s), s.patch(), s.k * s.k, s.wo());
     g.pad(s, x, xp);
     wide.resize(s.cout * g.n, 0.0);
@@ -141,13 +135,7 @@ pub(super) fn forward(
 
 /// `dx` (one image, `[C_in, H, W]`) of output gradient `dy`: each tap's `W_tapᵀ · dy_wide`
 /// added onto its shifted view of the padded input gradient, whose interior is `dx`.
-pub(super) fn input_grad(
-    s: &ConvShape,
-    w: &[f32],
-    dy: &[f32],
-    dx: &mut [f32],
-    (dxp, wide): &mut (Vec<f32>, Vec<f32>),
-) {
+pub(super) fn input_grad(s: &ConvShape, w: &[f32], dy: &[f32], dx: &mut [f32], (dxp, wide): &mut Scratch) {
     let (g, kk, taps) = (Grid::new(s), s.patch(), s.k * s.k);
     g.widen(s, dy, wide);
     dxp.clear();
@@ -160,13 +148,7 @@ pub(super) fn input_grad(
 }
 
 /// One image's part of `dw` (`[C_out, C_in, k, k]`): tap `t`'s column is `dy_wide · view_tᵀ`.
-pub(super) fn weight_grad(
-    s: &ConvShape,
-    x: &[f32],
-    dy: &[f32],
-    dw: &mut [f32],
-    (xp, wide): &mut (Vec<f32>, Vec<f32>),
-) {
+pub(super) fn weight_grad(s: &ConvShape, x: &[f32], dy: &[f32], dw: &mut [f32], (xp, wide): &mut Scratch) {
     let (g, kk, taps) = (Grid::new(s), s.patch(), s.k * s.k);
     g.pad(s, x, xp);
     g.widen(s, dy, wide);
