@@ -55,7 +55,7 @@ fn main() {
     // The host run: same crate, same kernels, same pipeline, same decoder.
     let tta = std::env::var("MILSD_TTA").is_ok_and(|v| v == "1");
     let head = model.head();
-    let tta_len = if tta { TtaAccumulator::len_for(head.out_h, head.out_w, head.out_c) } else { 0 };
+    let tta_len = if tta { TtaAccumulator::len_for(head.out_h, head.out_w, head.spec.out_c) } else { 0 };
     let band: usize = match std::env::var("MILSD_BAND") {
         Ok(v) => v.parse().unwrap_or_else(|_| panic!("MILSD_BAND {v:?}: a number of rows")),
         Err(_) => 0,
@@ -129,7 +129,7 @@ fn main() {
 /// equal the reference kernels. Written as `[u32 length][model]…`; each one's plain
 /// plan fits the firmware's arena, which it reuses after the main run.
 fn conformance_models(path: &std::path::Path, arena_bytes: usize) {
-    use milsd_core::{LayerKind, Representation};
+    use milsd_core::{LayerKind, LayerSpec, Representation};
     use milsd_export::{FloatLayer, FloatNetwork, quantize, write_model};
     let mut state = 0x4D49_4C53_445F_4B31u64;
     let mut next = move |n: u64| {
@@ -149,12 +149,17 @@ fn conformance_models(path: &std::path::Path, arena_bytes: usize) {
             let three = kind == LayerKind::Conv3x3;
             let stride = if three && next(3) == 0 { 2 } else { 1 };
             let upsample = three && stride == 1 && next(5) == 0;
+            let dilation = if three && next(3) == 0 { 2 + next(3) as usize } else { 1 };
             let out_c = if last { 4 } else { 1 + next(20) as usize };
-            let fan_in = kind.kernel() * kind.kernel() * c;
+            let spec = match kind {
+                LayerKind::Conv3x3 => LayerSpec { upsample, ..LayerSpec::conv3x3(c, out_c, stride, !last) }.dilated(dilation),
+                LayerKind::Conv1x1 => LayerSpec::conv1x1(c, out_c, !last),
+            };
+            let fan_in = spec.weights_per_channel();
             let scale = (6.0 / fan_in as f32).sqrt();
             let weights = (0..out_c * fan_in).map(|_| (next(2001) as f32 / 1000.0 - 1.0) * scale).collect();
             let bias = (0..out_c).map(|_| next(201) as f32 / 1000.0 - 0.1).collect();
-            layers.push(FloatLayer { kind, stride, relu: !last, upsample, in_c: c, out_c, weights, bias });
+            layers.push(FloatLayer { spec, weights, bias });
             c = out_c;
         }
         let net = FloatNetwork { input: (h, w), width: 1, representation: Representation::FClip, layers };

@@ -150,7 +150,7 @@ fn run() -> bool {
             s.score
         );
     }
-    let macs = model.macs() as u64;
+    let macs = model.macs();
     // Network passes: four views with TTA, and the verifier's pass when streamed.
     let views = if config::TTA { 4 } else { 1 } + (config::VERIFY && config::BAND_ROWS != 0) as u64;
     hprintln!(
@@ -176,10 +176,10 @@ fn run() -> bool {
             i,
             l.in_h,
             l.in_w,
-            l.in_c,
+            l.spec.in_c,
             l.out_h,
             l.out_w,
-            l.out_c,
+            l.spec.out_c,
             n,
             n as f32 / l.macs() as f32
         );

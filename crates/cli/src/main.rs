@@ -9,7 +9,14 @@ use std::process::ExitCode;
 
 /// MiLSD: a learned line-segment detector for microcontrollers and laptops.
 #[derive(Parser)]
-#[command(name = "milsd", version, about, long_about = None)]
+#[command(
+    name = "milsd",
+    version,
+    about,
+    long_about = None,
+    after_help = "Training (train, train-verifier, score-run, export --run) is in the build with \
+                  `--features train`."
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -20,9 +27,16 @@ struct Cli {
 enum Command {
     Detect(cmd::detect::Args),
     Eval(cmd::eval::Args),
+    #[cfg(feature = "train")]
     Train(cmd::train::Args),
+    #[cfg(feature = "train")]
     TrainVerifier(cmd::train_verifier::Args),
+    #[cfg(feature = "train")]
     ScoreRun(cmd::score::Args),
+    /// A subcommand this build does not have (the training commands without `--features train`).
+    #[cfg(not(feature = "train"))]
+    #[command(external_subcommand)]
+    Other(Vec<String>),
     Synth(cmd::synth::Args),
     Export(cmd::export::Args),
     Frame(cmd::frame::Args),
@@ -30,14 +44,29 @@ enum Command {
     Bench(cmd::bench::Args),
 }
 
+/// A subcommand this build lacks: the training commands say how to get them.
+#[cfg(not(feature = "train"))]
+fn unknown_command(args: &[String]) -> anyhow::Result<()> {
+    let name = args.first().map_or("", String::as_str);
+    if cmd::TRAIN_COMMANDS.contains(&name) {
+        anyhow::bail!("`milsd {name}` needs the training stack: {}", cmd::TRAIN_BUILD);
+    }
+    anyhow::bail!("unknown subcommand {name:?} (see milsd --help)")
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Detect(a) => cmd::detect::run(a),
         Command::Eval(a) => cmd::eval::run(a),
+        #[cfg(feature = "train")]
         Command::Train(a) => cmd::train::run(a),
+        #[cfg(feature = "train")]
         Command::TrainVerifier(a) => cmd::train_verifier::run(a),
+        #[cfg(feature = "train")]
         Command::ScoreRun(a) => cmd::score::run(a),
+        #[cfg(not(feature = "train"))]
+        Command::Other(args) => unknown_command(&args),
         Command::Synth(a) => cmd::synth::run(a),
         Command::Export(a) => cmd::export::run(a),
         Command::Frame(a) => cmd::frame::run(a),

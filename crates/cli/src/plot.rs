@@ -4,7 +4,7 @@
 
 use anyhow::{Context, Result};
 use image::{Rgb, RgbImage};
-use imageproc::drawing::draw_line_segment_mut;
+use milsd_data::draw::{Pen, line};
 use milsd_eval::Curve;
 use std::path::Path;
 
@@ -16,14 +16,15 @@ pub fn pr_plot(path: &Path, curves: &[Curve]) -> Result<()> {
     let py = |p: f64| h as f32 - m - p as f32 * (h as f32 - 2.0 * m);
     for k in 0..=10 {
         let t = k as f64 / 10.0;
-        draw_line_segment_mut(&mut img, (px(t), py(0.0)), (px(t), py(1.0)), Rgb([225, 225, 225]));
-        draw_line_segment_mut(&mut img, (px(0.0), py(t)), (px(1.0), py(t)), Rgb([225, 225, 225]));
+        let grid = Pen::solid([225, 225, 225]);
+        line(&mut img, (px(t), py(0.0)), (px(t), py(1.0)), grid);
+        line(&mut img, (px(0.0), py(t)), (px(1.0), py(t)), grid);
     }
-    let colours = [Rgb([30, 80, 220]), Rgb([20, 160, 60]), Rgb([220, 40, 40])];
+    let colours = [[30, 80, 220], [20, 160, 60], [220, 40, 40]];
     for (c, colour) in curves.iter().zip(colours) {
         let pts: Vec<(f32, f32)> = c.recall.iter().zip(&c.precision).map(|(&r, &p)| (px(r), py(p))).collect();
         for seg in pts.windows(2) {
-            draw_line_segment_mut(&mut img, seg[0], seg[1], colour);
+            line(&mut img, seg[0], seg[1], Pen::solid(colour));
         }
     }
     img.save(path).with_context(|| format!("{}: cannot write", path.display()))

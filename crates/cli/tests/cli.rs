@@ -122,8 +122,30 @@ fn bad_inputs_give_one_line_errors() {
     assert_one_line_error(c, "CRC-32");
     let mut c = milsd();
     c.args(["train", "--synth", "2", "--device", "tpu", "--out"]).arg(d.join("run"));
-    assert_one_line_error(c, "unknown device \"tpu\"");
+    if cfg!(feature = "train") {
+        assert_one_line_error(c, "unknown device \"tpu\"");
+    } else {
+        assert_one_line_error(c, "--features train");
+    }
     assert!(!d.join("run").exists(), "a refused run wrote nothing");
+}
+
+#[cfg(not(feature = "train"))]
+#[test]
+fn a_build_without_the_training_stack_says_how_to_get_it() {
+    for sub in ["train", "train-verifier", "score-run"] {
+        let mut c = milsd();
+        c.args([sub, "--out", "x"]);
+        assert_one_line_error(c, "needs the training stack");
+    }
+    let mut c = milsd();
+    c.args(["export", "--run", "runs/w1", "--out", "x.milsd"]);
+    assert_one_line_error(c, "--features train");
+    let mut c = milsd();
+    c.arg("detcet");
+    assert_one_line_error(c, "unknown subcommand \"detcet\"");
+    let help = milsd().arg("--help").output().unwrap();
+    assert!(String::from_utf8_lossy(&help.stdout).contains("--features train"));
 }
 
 fn milsd_cli_default_model(d: &Path) -> PathBuf {
@@ -212,18 +234,9 @@ fn memory_json_reports_plain_and_streamed_peaks() {
 
 #[test]
 fn every_subcommand_has_help_with_examples() {
-    for sub in [
-        "detect",
-        "eval",
-        "train",
-        "train-verifier",
-        "score-run",
-        "synth",
-        "export",
-        "frame",
-        "memory",
-        "bench",
-    ] {
+    let training: &[&str] =
+        if cfg!(feature = "train") { &["train", "train-verifier", "score-run"] } else { &[] };
+    for &sub in ["detect", "eval", "synth", "export", "frame", "memory", "bench"].iter().chain(training) {
         let out = milsd().args([sub, "--help"]).output().unwrap();
         assert!(out.status.success(), "{sub}");
         let text = String::from_utf8_lossy(&out.stdout);
@@ -231,6 +244,7 @@ fn every_subcommand_has_help_with_examples() {
     }
 }
 
+#[cfg(feature = "train")]
 #[test]
 fn train_verifier_writes_a_model_that_detect_verify_uses() {
     let d = tmp("verifier");
@@ -267,6 +281,7 @@ fn train_verifier_writes_a_model_that_detect_verify_uses() {
     assert_one_line_error(c, "has no LoI verifier section");
 }
 
+#[cfg(feature = "train")]
 #[test]
 fn resume_trains_on_the_images_the_run_started_with() {
     let d = tmp("resume");

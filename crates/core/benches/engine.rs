@@ -4,6 +4,7 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use milsd_core::{Engine, KernelSet, Model, Plan, Representation};
+use milsd_export::network::Arch;
 use milsd_export::{FloatNetwork, quantize, write_model};
 use std::time::{Duration, Instant};
 
@@ -12,7 +13,7 @@ fn frame() -> Vec<u8> {
 }
 
 fn model_bytes(width: u8) -> Vec<u8> {
-    let net = FloatNetwork::milsd_random(width, Representation::FClip, 11);
+    let net = FloatNetwork::milsd_random(width, Representation::FClip, Arch::Paper, 11);
     write_model(&quantize(&net, &[frame()], "bench").unwrap()).unwrap()
 }
 

@@ -220,7 +220,7 @@ impl<'m, 'a> Engine<'m, 'a> {
             rows: head.out_h,
             height: head.out_h,
             width: head.out_w,
-            maps: head.out_c,
+            maps: head.spec.out_c,
             quant,
             representation: self.model.representation(),
         }
@@ -243,7 +243,7 @@ pub(crate) fn loi_grids<'g>(
             ring_rows: ring_rows[0],
             height: src.out_h,
             width: src.out_w,
-            channels: src.out_c,
+            channels: src.spec.out_c,
             quant: [(p.out_scale(0), p.out_zp(0)); 8],
             uniform: true,
         },
@@ -252,7 +252,7 @@ pub(crate) fn loi_grids<'g>(
             ring_rows: ring_rows[1],
             height: head.out_h,
             width: head.out_w,
-            channels: head.out_c,
+            channels: head.spec.out_c,
             quant: head_quant(model),
             uniform: false,
         },
@@ -264,7 +264,7 @@ pub(crate) fn head_quant(model: &Model<'_>) -> [(f32, i32); 8] {
     let head = model.head();
     let p = model.params(head);
     let mut quant = [(0.0, 0); 8];
-    for (c, q) in quant.iter_mut().enumerate().take(head.out_c) {
+    for (c, q) in quant.iter_mut().enumerate().take(head.spec.out_c) {
         *q = (p.out_scale(c), p.out_zp(c));
     }
     quant

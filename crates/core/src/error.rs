@@ -18,13 +18,15 @@ pub enum ModelError {
     LengthMismatch { declared: usize, actual: usize },
     /// The CRC-32 stored at the end does not match the file's contents.
     ChecksumMismatch { stored: u32, computed: u32 },
+    /// The header length or the layer-table offset is not the format's fixed 64.
+    BadHeader { header_len: usize, table: usize },
     /// The output representation code is not 1, 2 or 6.
     UnknownRepresentation { code: u8 },
     /// The layer count is zero or above [`crate::format::MAX_LAYERS`].
     LayerCount { found: usize },
     /// A layer kind code is not a known operator.
     UnknownLayerKind { layer: usize, code: u8 },
-    /// A dimension (channels, height, width or stride) is zero, too large or inconsistent.
+    /// A dimension (channels, height, width, stride or dilation) is zero, too large or inconsistent.
     BadShape { layer: usize },
     /// A layer's input shape does not equal the previous layer's output shape.
     ShapeChain { layer: usize },
@@ -52,19 +54,28 @@ impl fmt::Display for ModelError {
                 write!(f, "model file truncated: need {need} bytes, have {have}")
             }
             BadMagic => write!(f, "not a .milsd model file (bad magic bytes)"),
-            UnsupportedVersion { found } => write!(f, "unsupported .milsd format version {found}"),
+            UnsupportedVersion { found } => write!(
+                f,
+                "unsupported .milsd format version {found} (this build reads versions {}..={}; re-export the model)",
+                crate::format::layout::OLDEST_VERSION,
+                crate::format::VERSION
+            ),
             LengthMismatch { declared, actual } => {
                 write!(f, "model file length {actual} differs from the declared {declared}")
             }
             ChecksumMismatch { stored, computed } => {
                 write!(f, "model file corrupt: CRC-32 {computed:08x} does not match stored {stored:08x}")
             }
+            BadHeader { header_len, table } => write!(
+                f,
+                "malformed header: header length {header_len} and layer table at {table}, the format needs 64 and 64"
+            ),
             UnknownRepresentation { code } => {
                 write!(f, "unknown output representation code {code}")
             }
             LayerCount { found } => write!(f, "invalid layer count {found}"),
             UnknownLayerKind { layer, code } => write!(f, "layer {layer}: unknown kind {code}"),
-            BadShape { layer } => write!(f, "layer {layer}: invalid shape or stride"),
+            BadShape { layer } => write!(f, "layer {layer}: invalid shape, stride or dilation"),
             ShapeChain { layer } => {
                 write!(f, "layer {layer}: input shape differs from the previous layer's output")
             }

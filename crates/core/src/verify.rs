@@ -184,7 +184,7 @@ pub fn score(model: &Model<'_>, v: &Verifier, seg: &Segment, work: &mut [i8], sc
     let mut x: &[i8] = input;
     let mut last: Option<&Layer> = None;
     for layer in v.layers() {
-        let n = layer.out_c.min(hidden.len());
+        let n = layer.spec.out_c.min(hidden.len());
         let (out, rest) = core::mem::take(&mut hidden).split_at_mut(n);
         optimized::conv2d_1x1_s8(layer, &model.params(layer), x, out, scratch);
         x = out;

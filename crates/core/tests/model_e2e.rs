@@ -2,6 +2,7 @@
 //! exporter, run by the int8 engine and compared with the float reference.
 
 use milsd_core::{Engine, KernelSet, Model, Plan, Representation};
+use milsd_export::network::Arch;
 use milsd_export::{FloatNetwork, quantize, write_model};
 use support::{frame, random_model};
 
@@ -36,7 +37,7 @@ fn planned_arena_equals_hand_count_w1() {
 
 #[test]
 fn planned_arena_equals_hand_count_w4() {
-    let net = FloatNetwork::milsd_random(4, Representation::FClip, 1);
+    let net = FloatNetwork::milsd_random(4, Representation::FClip, Arch::Paper, 1);
     let q = quantize(&net, &[frame(1)], "random-w4").unwrap();
     let bytes = write_model(&q).unwrap();
     let model = Model::parse(&bytes).unwrap();
@@ -65,7 +66,7 @@ fn int8_engine_tracks_float_reference() {
     let q = run(&bytes, &pixels, KernelSet::Optimized);
     let f = float.forward_frame(&pixels);
     let head = model.params(model.head());
-    let maps = model.head().out_c;
+    let maps = model.head().spec.out_c;
     for m in 0..maps {
         let (s, zp) = (head.out_scale(m), head.out_zp(m));
         let (mut max_err, mut sum_err, mut lo, mut hi) = (0f32, 0f32, f32::MAX, f32::MIN);

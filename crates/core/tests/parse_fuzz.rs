@@ -8,6 +8,7 @@ use milsd_core::format::{CRC_LEN, crc32};
 use milsd_core::pipeline::detect;
 use milsd_core::stream::{StreamConfig, StreamEngine, StreamPlan};
 use milsd_core::{DecodeOptions, Engine, Model, Plan, Representation, Segment};
+use milsd_export::network::Arch;
 use milsd_export::{FloatNetwork, quantize, quantize_verifier, write_model};
 use support::dense;
 
@@ -19,7 +20,7 @@ fn valid() -> &'static [u8] {
     static BYTES: OnceLock<Vec<u8>> = OnceLock::new();
     BYTES.get_or_init(|| {
         // A small network keeps each accepted run fast: 32x32 input, W=1.
-        let mut net = FloatNetwork::milsd_random(1, Representation::FClip, 3);
+        let mut net = FloatNetwork::milsd_random(1, Representation::FClip, Arch::Paper, 3);
         net.input = (32, 32);
         let frame: Vec<u8> = (0..32 * 32).map(|i| (i * 7 % 256) as u8).collect();
         let mut q = quantize(&net, &[frame], "fuzz").unwrap();
@@ -116,5 +117,58 @@ proptest! {
         b.extend(extra);
         let b = if sealed { reseal(b) } else { b };
         parse_and_maybe_run(&b);
+    }
+}
+
+#[test]
+fn the_header_length_and_the_table_offset_are_checked() {
+    use milsd_core::ModelError::BadHeader;
+    let mut b = valid().to_vec();
+    b[10..12].copy_from_slice(&999u16.to_le_bytes());
+    assert_eq!(Model::parse(&reseal(b)).err(), Some(BadHeader { header_len: 999, table: 64 }));
+    let mut b = valid().to_vec();
+    b[36..40].copy_from_slice(&0xdead_beefu32.to_le_bytes());
+    assert_eq!(Model::parse(&reseal(b)).err(), Some(BadHeader { header_len: 64, table: 0xdead_beef }));
+}
+
+#[test]
+fn dilation_is_versioned() {
+    use milsd_core::ModelError::{BadShape, UnsupportedVersion};
+    let b = valid().to_vec();
+    // Layer 0's record: byte 3 is its dilation (1).
+    let dilation = 64 + 3;
+    assert_eq!(b[dilation], 1);
+    // As version 1: every layer record's byte 3 zero (record 7 is the verifier's, whose
+    // byte 3 is the sampled layer).
+    let mut v1 = b.clone();
+    v1[8..10].copy_from_slice(&1u16.to_le_bytes());
+    for r in (0..7).chain(8..10) {
+        v1[64 + r * 48 + 3] = 0;
+    }
+    let set = |version: u16, d: u8| {
+        let mut b = if version == 1 { v1.clone() } else { b.clone() };
+        b[8..10].copy_from_slice(&version.to_le_bytes());
+        b[dilation] = d;
+        Model::parse(&reseal(b)).map(|m| m.layer(0).unwrap().spec.dilation)
+    };
+    // Version 1 kept the byte at 0 and meant dilation 1; it loads, and nothing else does.
+    assert_eq!(set(1, 0), Ok(1));
+    assert_eq!(set(1, 1), Err(BadShape { layer: 0 }));
+    assert_eq!(set(2, 3), Ok(3));
+    assert_eq!(set(2, 0), Err(BadShape { layer: 0 }));
+    assert_eq!(set(2, 9), Err(BadShape { layer: 0 }));
+    assert_eq!(set(3, 1), Err(UnsupportedVersion { found: 3 }));
+    // A 1x1 layer (layer 5) cannot be dilated.
+    let mut b5 = b.clone();
+    b5[64 + 5 * 48 + 3] = 2;
+    assert_eq!(Model::parse(&reseal(b5)).err(), Some(BadShape { layer: 5 }));
+}
+
+#[test]
+fn the_shipped_models_load() {
+    for name in ["milsd-w1-v6.milsd", "milsd-w4-v6.milsd"] {
+        let bytes = std::fs::read(format!("{}/../../models/{name}", env!("CARGO_MANIFEST_DIR"))).unwrap();
+        let model = Model::parse(&bytes).unwrap();
+        assert!(model.layers().all(|l| l.spec.dilation >= 1), "{name}");
     }
 }

@@ -6,7 +6,9 @@ use milsd_core::decode::TtaAccumulator;
 use milsd_core::pipeline::detect;
 use milsd_core::stream::{StreamConfig, StreamEngine, StreamPlan};
 use milsd_core::{DecodeOptions, Engine, EngineError, Model, Plan, Representation, Segment};
-use support::{frame, random_model};
+use milsd_export::network::Arch;
+use milsd_export::{FloatNetwork, quantize, write_model};
+use support::{frame, random_model, random_model_of};
 
 mod support;
 
@@ -19,7 +21,7 @@ fn plain(model: &Model<'_>, pixels: &[u8], opts: &DecodeOptions, tta: bool) -> V
     let mut engine = Engine::new(model, bytemuck::cast_slice_mut(&mut arena)).unwrap();
     let head = model.head();
     let mut acc =
-        vec![0i16; if tta { TtaAccumulator::len_for(head.out_h, head.out_w, head.out_c) } else { 0 }];
+        vec![0i16; if tta { TtaAccumulator::len_for(head.out_h, head.out_w, head.spec.out_c) } else { 0 }];
     let mut linker = vec![0u16; 2 * head.out_h * head.out_w];
     let mut out = vec![Segment::default(); opts.top_k];
     let n = detect(&mut engine, pixels, opts, &mut acc, &mut linker, &mut out).unwrap();
@@ -84,6 +86,49 @@ fn streamed_equals_plain_with_tta() {
 fn streamed_equals_plain_w4() {
     let wide = DecodeOptions { threshold: 0.0, ..Default::default() };
     assert!(check(&random_model(4, Representation::FClip, 1), &[1, 6], false, &wide) > 50);
+}
+
+#[test]
+fn streamed_equals_plain_dilated() {
+    // Dilated rings hold 2d + 1 rows; bands smaller and larger than the dilation.
+    let wide = DecodeOptions { threshold: 0.0, ..Default::default() };
+    for arch in [Arch::D123, Arch::D235] {
+        assert!(check(&random_model_of(1, Representation::FClip, arch, 5), BANDS, false, &wide) > 50);
+        assert!(check(&random_model_of(1, Representation::FClip, arch, 6), &[1, 4], true, &wide) > 50);
+    }
+    assert!(check(&random_model_of(4, Representation::FClip, Arch::D235, 8), &[1, 7], false, &wide) > 50);
+}
+
+#[test]
+fn streamed_equals_plain_one_layer_dilated() {
+    // Each layer alone at a dilation larger than the band and than 2: a row near the top
+    // (bottom) border reads lower (higher) rows than the rows below (above) it, which the
+    // rings must keep; the stride-2 layers and the upsampling head included.
+    let wide = DecodeOptions { threshold: 0.0, ..Default::default() };
+    for (layer, d) in [(0, 2), (1, 3), (2, 5), (3, 5), (4, 5), (6, 2)] {
+        let mut net = FloatNetwork::milsd_random(1, Representation::FClip, Arch::Paper, 5);
+        net.layers[layer].spec.dilation = d;
+        let bytes = write_model(&quantize(&net, &[frame(0), frame(5)], "dilated").unwrap()).unwrap();
+        assert!(check(&bytes, &[1, 2, 3, 17], false, &wide) > 50, "layer {layer} at dilation {d}");
+    }
+}
+
+#[test]
+fn streamed_arena_equals_hand_count_dilated() {
+    // As the W=1 hand count below, but the three stride-1 3x3 layers read 2d + 1 rows of
+    // their input rings: d123 holds 3, 5, 7 rows of 1024, 2048, 2048 bytes; d235 5, 7, 11.
+    let common = 768 + 3072 + 256 + 1024 + 1536 + 1200 + 576;
+    for (arch, rows, inner) in [
+        (Arch::D123, [3, 3, 3, 5, 7, 0, 2, 3], 3 * 1024 + (5 + 7) * 2048),
+        (Arch::D235, [3, 3, 5, 7, 11, 0, 2, 3], 5 * 1024 + (7 + 11) * 2048),
+    ] {
+        let bytes = random_model_of(1, Representation::FClip, arch, 7);
+        let model = Model::parse(&bytes).unwrap();
+        let plan = StreamPlan::new(&model, StreamConfig::default());
+        let got: Vec<usize> = (0..plan.ring_count()).map(|i| plan.ring_rows(i)).collect();
+        assert_eq!(got, rows, "{arch:?}");
+        assert_eq!(plan.arena_bytes(), common + inner, "{arch:?}");
+    }
 }
 
 #[test]

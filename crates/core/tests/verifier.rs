@@ -16,10 +16,11 @@ fn forward(mlp: &[FloatLayer], x: &[f32]) -> Vec<Vec<f32>> {
     let mut acts = vec![x.to_vec()];
     for l in mlp {
         let inp = acts.last().unwrap();
-        let y: Vec<f32> = (0..l.out_c)
+        let y: Vec<f32> = (0..l.spec.out_c)
             .map(|o| {
-                let v = l.bias[o] + (0..l.in_c).map(|i| l.weights[o * l.in_c + i] * inp[i]).sum::<f32>();
-                if l.relu { v.max(0.0) } else { v }
+                let v = l.bias[o]
+                    + (0..l.spec.in_c).map(|i| l.weights[o * l.spec.in_c + i] * inp[i]).sum::<f32>();
+                if l.spec.relu { v.max(0.0) } else { v }
             })
             .collect();
         acts.push(y);

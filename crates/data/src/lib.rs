@@ -9,9 +9,11 @@
 //!   images with one JSON per image; labels scaled to the 128 grid and clipped;
 //! - [`synth`]: seeded procedural scenes with exact segment labels;
 //! - [`targets`]: segments → training maps for v1, v2 and v6;
-//! - [`augment`]: flips and crops that transform image and labels together.
+//! - [`augment`]: flips and crops that transform image and labels together;
+//! - [`draw`]: segments and plot curves drawn into RGB images.
 
 pub mod augment;
+pub mod draw;
 pub mod labels;
 pub mod preprocess;
 pub mod resize;

@@ -14,8 +14,10 @@
 //! 4. AP is the area under the precision envelope made monotone from the right, with
 //!    recall padded by 0 and 1 and precision by 0 and 0; reported ×100.
 
+pub mod by_length;
 mod files;
 
+pub use by_length::{Bucket, by_length};
 pub use files::{EvalError, GtEntry, PredEntry, match_files, read_gt, read_pred};
 
 /// A segment `[x1, y1, x2, y2]`.

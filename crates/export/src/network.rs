@@ -1,24 +1,14 @@
 //! The MiLSD network in f32, BN folded. Its forward pass is the float reference.
 
 use milsd_core::format::{INPUT_ZERO_POINT, Model};
-use milsd_core::{LayerKind, Representation};
+use milsd_core::{LayerSpec, Representation};
 use rand::{Rng, SeedableRng, rngs::StdRng};
 
 /// One convolution with folded BN.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FloatLayer {
-    /// 3x3 (pad 1) or 1x1.
-    pub kind: LayerKind,
-    /// 1 or 2.
-    pub stride: usize,
-    /// ReLU after the convolution.
-    pub relu: bool,
-    /// Nearest x2 upsampling of the input before the convolution.
-    pub upsample: bool,
-    /// Input channels.
-    pub in_c: usize,
-    /// Output channels.
-    pub out_c: usize,
+    /// What it computes.
+    pub spec: LayerSpec,
     /// `[out_c][ky][kx][in_c]`.
     pub weights: Vec<f32>,
     /// `[out_c]`.
@@ -38,33 +28,92 @@ pub struct FloatNetwork {
     pub layers: Vec<FloatLayer>,
 }
 
-/// Channel plan of the MiLSD network for width `w`: `(kind, stride, relu, upsample, in, out)`.
-pub fn milsd_topology(w: usize, repr: Representation) -> Vec<(LayerKind, usize, bool, bool, usize, usize)> {
-    use LayerKind::*;
+/// The backbone variant: the paper's network, or one whose stride-1 3x3 layers are
+/// dilated to widen the receptive field (the paper's sees 35 input pixels).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+pub enum Arch {
+    /// The paper's network: every 3x3 at dilation 1.
+    #[default]
+    #[serde(rename = "paper")]
+    Paper,
+    /// Layers 3–5 at dilations 1, 2, 3 (receptive field 59 px).
+    #[serde(rename = "d123")]
+    D123,
+    /// Layers 3–5 at dilations 2, 3, 5 (receptive field 91 px).
+    #[serde(rename = "d235")]
+    D235,
+}
+
+impl Arch {
+    /// Every variant, for listings.
+    pub const ALL: [Arch; 3] = [Arch::Paper, Arch::D123, Arch::D235];
+
+    /// The name used on the command line and in run configs.
+    pub fn name(self) -> &'static str {
+        match self {
+            Arch::Paper => "paper",
+            Arch::D123 => "d123",
+            Arch::D235 => "d235",
+        }
+    }
+    /// The variant of a name.
+    pub fn parse(name: &str) -> Option<Arch> {
+        Arch::ALL.into_iter().find(|a| a.name() == name)
+    }
+    /// Dilations of the three stride-1 3x3 layers of the backbone.
+    pub fn dilations(self) -> [usize; 3] {
+        match self {
+            Arch::Paper => [1, 1, 1],
+            Arch::D123 => [1, 2, 3],
+            Arch::D235 => [2, 3, 5],
+        }
+    }
+}
+
+/// The layers of the MiLSD network of width `w` for `repr`'s head: five 3x3 conv+ReLU
+/// (strides 2, 2, 1, 1, 1; channels 8W, 16W, 32W, 32W, 32W), a 1x1 reduce to max(8, 8W),
+/// then the 3x3 head on the nearest-x2-upsampled features.
+pub fn milsd_topology(w: usize, repr: Representation, arch: Arch) -> Vec<LayerSpec> {
     let reduce = (8 * w).max(8);
+    let [d3, d4, d5] = arch.dilations();
     vec![
-        (Conv3x3, 2, true, false, 1, 8 * w),
-        (Conv3x3, 2, true, false, 8 * w, 16 * w),
-        (Conv3x3, 1, true, false, 16 * w, 32 * w),
-        (Conv3x3, 1, true, false, 32 * w, 32 * w),
-        (Conv3x3, 1, true, false, 32 * w, 32 * w),
-        (Conv1x1, 1, true, false, 32 * w, reduce),
-        (Conv3x3, 1, false, true, reduce, repr.maps()),
+        LayerSpec::conv3x3(1, 8 * w, 2, true),
+        LayerSpec::conv3x3(8 * w, 16 * w, 2, true),
+        LayerSpec::conv3x3(16 * w, 32 * w, 1, true).dilated(d3),
+        LayerSpec::conv3x3(32 * w, 32 * w, 1, true).dilated(d4),
+        LayerSpec::conv3x3(32 * w, 32 * w, 1, true).dilated(d5),
+        LayerSpec::conv1x1(32 * w, reduce, true),
+        LayerSpec::conv3x3(reduce, repr.maps(), 1, false).upsampled(),
     ]
+}
+
+/// Input pixels one output cell of `layers` sees along an axis.
+pub fn receptive_field(layers: &[LayerSpec]) -> usize {
+    // Walk from the input: each layer adds (k − 1)·d input steps of its input's pixel
+    // spacing; strides multiply the spacing, an upsampling halves it.
+    let (mut field, mut spacing) = (1.0f64, 1.0f64);
+    for l in layers {
+        if l.upsample {
+            spacing /= 2.0;
+        }
+        field += ((l.kernel() - 1) * l.dilation) as f64 * spacing;
+        spacing *= l.stride as f64;
+    }
+    field.round() as usize
 }
 
 impl FloatNetwork {
     /// The MiLSD network (DESIGN.md) with He-initialised weights from `seed`.
-    pub fn milsd_random(width: u8, representation: Representation, seed: u64) -> Self {
+    pub fn milsd_random(width: u8, representation: Representation, arch: Arch, seed: u64) -> Self {
         let mut rng = StdRng::seed_from_u64(seed);
-        let layers = milsd_topology(width as usize, representation)
+        let layers = milsd_topology(width as usize, representation, arch)
             .into_iter()
-            .map(|(kind, stride, relu, upsample, in_c, out_c)| {
-                let fan_in = kind.kernel() * kind.kernel() * in_c;
+            .map(|spec| {
+                let fan_in = spec.weights_per_channel();
                 let bound = (6.0 / fan_in as f32).sqrt();
-                let weights = (0..out_c * fan_in).map(|_| rng.random_range(-bound..bound)).collect();
-                let bias = (0..out_c).map(|_| rng.random_range(-0.1..0.1)).collect();
-                FloatLayer { kind, stride, relu, upsample, in_c, out_c, weights, bias }
+                let weights = (0..spec.out_c * fan_in).map(|_| rng.random_range(-bound..bound)).collect();
+                let bias = (0..spec.out_c).map(|_| rng.random_range(-0.1..0.1)).collect();
+                FloatLayer { spec, weights, bias }
             })
             .collect();
         FloatNetwork { input: (256, 256), width, representation, layers }
@@ -84,18 +133,10 @@ impl FloatNetwork {
                     .enumerate()
                     .map(|(i, &q)| q as f32 * p.weight_scale.get(i / per))
                     .collect();
-                let bias =
-                    (0..l.out_c).map(|c| p.bias.get(c) as f32 * l.in_scale * p.weight_scale.get(c)).collect();
-                FloatLayer {
-                    kind: l.kind,
-                    stride: l.stride,
-                    relu: l.relu,
-                    upsample: l.upsample,
-                    in_c: l.in_c,
-                    out_c: l.out_c,
-                    weights,
-                    bias,
-                }
+                let bias = (0..l.spec.out_c)
+                    .map(|c| p.bias.get(c) as f32 * l.in_scale * p.weight_scale.get(c))
+                    .collect();
+                FloatLayer { spec: l.spec, weights, bias }
             })
             .collect();
         FloatNetwork {
@@ -131,47 +172,53 @@ impl FloatNetwork {
         self.forward_all(&Self::frame_to_real(pixels)).pop().map(|o| o.0).unwrap_or_default()
     }
 
+    /// Output `(height, width)` of every layer, in order.
+    pub fn shapes(&self) -> Vec<(usize, usize)> {
+        let mut hw = self.input;
+        self.layers
+            .iter()
+            .map(|l| {
+                hw = l.spec.out_size(hw);
+                hw
+            })
+            .collect()
+    }
+
     /// Multiply-accumulates per frame.
-    pub fn macs(&self) -> usize {
-        let (mut h, mut w) = self.input;
-        let mut total = 0;
-        for l in &self.layers {
-            let up = if l.upsample { 2 } else { 1 };
-            h = (h * up).div_ceil(l.stride);
-            w = (w * up).div_ceil(l.stride);
-            total += h * w * l.out_c * l.kind.kernel() * l.kind.kernel() * l.in_c;
-        }
-        total
+    pub fn macs(&self) -> u64 {
+        let inputs = std::iter::once(self.input).chain(self.shapes());
+        self.layers.iter().zip(inputs).map(|(l, hw)| l.spec.macs(hw)).sum()
     }
 }
 
-/// One float convolution on `[h, w, in_c]` (pad 1 for 3x3), ReLU if set.
+/// One float convolution on `[h, w, in_c]` (padding = dilation for 3x3), ReLU if set.
 fn conv_f32(l: &FloatLayer, x: &[f32], h: usize, w: usize) -> (Vec<f32>, usize, usize) {
-    let up = if l.upsample { 2 } else { 1 };
+    let spec = &l.spec;
+    let up = if spec.upsample { 2 } else { 1 };
     let (vh, vw) = (h * up, w * up);
-    let (oh, ow) = (vh.div_ceil(l.stride), vw.div_ceil(l.stride));
-    let k = l.kind.kernel();
-    let pad = (k / 2) as isize;
-    let mut y = vec![0f32; oh * ow * l.out_c];
+    let (oh, ow) = spec.out_size((h, w));
+    let (k, d, pad) = (spec.kernel(), spec.dilation as isize, spec.pad() as isize);
+    let (in_c, out_c) = (spec.in_c, spec.out_c);
+    let mut y = vec![0f32; oh * ow * out_c];
     for oy in 0..oh {
         for ox in 0..ow {
-            for oc in 0..l.out_c {
+            for oc in 0..out_c {
                 let mut acc = l.bias[oc];
                 for ky in 0..k {
                     for kx in 0..k {
-                        let iy = (oy * l.stride + ky) as isize - pad;
-                        let ix = (ox * l.stride + kx) as isize - pad;
+                        let iy = (oy * spec.stride) as isize + ky as isize * d - pad;
+                        let ix = (ox * spec.stride) as isize + kx as isize * d - pad;
                         if iy < 0 || ix < 0 || iy >= vh as isize || ix >= vw as isize {
                             continue;
                         }
-                        let src = ((iy as usize / up) * w + ix as usize / up) * l.in_c;
-                        let wo = ((oc * k + ky) * k + kx) * l.in_c;
-                        for ic in 0..l.in_c {
+                        let src = ((iy as usize / up) * w + ix as usize / up) * in_c;
+                        let wo = ((oc * k + ky) * k + kx) * in_c;
+                        for ic in 0..in_c {
                             acc += x[src + ic] * l.weights[wo + ic];
                         }
                     }
                 }
-                y[(oy * ow + ox) * l.out_c + oc] = if l.relu { acc.max(0.0) } else { acc };
+                y[(oy * ow + ox) * out_c + oc] = if spec.relu { acc.max(0.0) } else { acc };
             }
         }
     }

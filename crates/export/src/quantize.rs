@@ -8,23 +8,13 @@
 use crate::{ExportError, FloatLayer, FloatNetwork};
 use milsd_core::format::INPUT_SCALE;
 use milsd_core::quant::quantize_multiplier;
-use milsd_core::{LayerKind, Representation};
+use milsd_core::{LayerSpec, Representation};
 
 /// One quantized layer, ready to be written.
 #[derive(Debug, Clone, PartialEq)]
 pub struct QuantLayer {
-    /// Operator.
-    pub kind: LayerKind,
-    /// 1 or 2.
-    pub stride: usize,
-    /// Fused ReLU.
-    pub relu: bool,
-    /// Fused nearest x2 upsampling of the input.
-    pub upsample: bool,
-    /// Input channels.
-    pub in_c: usize,
-    /// Output channels.
-    pub out_c: usize,
+    /// What it computes.
+    pub spec: LayerSpec,
     /// Stored input `(h, w)`.
     pub in_hw: (usize, usize),
     /// Output `(h, w)`.
@@ -66,14 +56,9 @@ impl QuantizedModel {
     pub fn from_model(model: &milsd_core::Model<'_>) -> QuantizedModel {
         let layer = |l: &milsd_core::Layer| {
             let p = model.params(l);
-            let c = l.out_c;
+            let c = l.spec.out_c;
             QuantLayer {
-                kind: l.kind,
-                stride: l.stride,
-                relu: l.relu,
-                upsample: l.upsample,
-                in_c: l.in_c,
-                out_c: c,
+                spec: l.spec,
                 in_hw: (l.in_h, l.in_w),
                 out_hw: (l.out_h, l.out_w),
                 weights: p.weights.to_vec(),
@@ -153,10 +138,10 @@ pub fn calibrate(net: &FloatNetwork, calibration: &[Vec<u8>]) -> Result<Ranges, 
             return Err(ExportError::NonFinite { layer: i, what: "weights" });
         }
     }
-    let mut ranges: Ranges = net.layers.iter().map(|l| vec![(f32::MAX, f32::MIN); l.out_c]).collect();
+    let mut ranges: Ranges = net.layers.iter().map(|l| vec![(f32::MAX, f32::MIN); l.spec.out_c]).collect();
     for f in &frames {
         for (i, (y, _, _)) in net.forward_all(&FloatNetwork::frame_to_real(f)).into_iter().enumerate() {
-            let c = net.layers[i].out_c;
+            let c = net.layers[i].spec.out_c;
             for (k, v) in y.iter().enumerate() {
                 if !v.is_finite() {
                     return Err(ExportError::NonFinite { layer: i, what: "activations" });
@@ -188,19 +173,13 @@ pub fn quantize_with_ranges(
     name: &str,
 ) -> Result<QuantizedModel, ExportError> {
     let n = net.layers.len();
-    if ranges.len() != n || ranges.iter().zip(&net.layers).any(|(r, l)| r.len() != l.out_c) {
+    if ranges.len() != n || ranges.iter().zip(&net.layers).any(|(r, l)| r.len() != l.spec.out_c) {
         return Err(ExportError::Shape {
             layer: ranges.len().min(n),
             what: "ranges do not match the layers",
         });
     }
-    let (mut shapes, (mut h, mut w)) = (Vec::with_capacity(n), net.input);
-    for l in &net.layers {
-        let up = if l.upsample { 2 } else { 1 };
-        h = (h * up).div_ceil(l.stride);
-        w = (w * up).div_ceil(l.stride);
-        shapes.push((h, w));
-    }
+    let shapes = net.shapes();
     let mut layers = Vec::with_capacity(n);
     let (mut in_scale, mut in_hw) = (INPUT_SCALE, net.input);
     for (i, l) in net.layers.iter().enumerate() {
@@ -209,7 +188,7 @@ pub fn quantize_with_ranges(
         } else {
             let lo = ranges[i].iter().map(|r| r.0).fold(f32::MAX, f32::min);
             let hi = ranges[i].iter().map(|r| r.1).fold(f32::MIN, f32::max);
-            vec![asymmetric(if l.relu { 0.0 } else { lo }, hi); l.out_c]
+            vec![asymmetric(if l.spec.relu { 0.0 } else { lo }, hi); l.spec.out_c]
         };
         layers.push(quantize_layer(l, in_scale, (in_hw, shapes[i]), out_q.clone()));
         in_scale = out_q[0].0;
@@ -233,7 +212,7 @@ fn quantize_layer(
     (in_hw, out_hw): ((usize, usize), (usize, usize)),
     out_q: Vec<(f32, i32)>,
 ) -> QuantLayer {
-    let per = l.weights.len() / l.out_c.max(1);
+    let per = l.spec.weights_per_channel();
     let mut weights = Vec::with_capacity(l.weights.len());
     let (mut bias, mut multiplier, mut shift, mut weight_scale) = (vec![], vec![], vec![], vec![]);
     for ((ws_f, &b_f), &(out_s, _)) in l.weights.chunks_exact(per.max(1)).zip(&l.bias).zip(&out_q) {
@@ -247,22 +226,7 @@ fn quantize_layer(
         shift.push(s);
         weight_scale.push(s_w);
     }
-    QuantLayer {
-        kind: l.kind,
-        stride: l.stride,
-        relu: l.relu,
-        upsample: l.upsample,
-        in_c: l.in_c,
-        out_c: l.out_c,
-        in_hw,
-        out_hw,
-        weights,
-        bias,
-        multiplier,
-        shift,
-        weight_scale,
-        out_q,
-    }
+    QuantLayer { spec: l.spec, in_hw, out_hw, weights, bias, multiplier, shift, weight_scale, out_q }
 }
 
 /// Quantize a float verifier MLP (1x1 layers over real-valued features): fold each
@@ -274,7 +238,7 @@ pub fn quantize_verifier(
     ranges: &[(f32, f32)],
     (candidates, samples, bins, source_layer): (usize, usize, usize, usize),
 ) -> Result<QuantVerifier, ExportError> {
-    if mlp.is_empty() || ranges.len() != mlp.len() || mlp[0].in_c != feature_scales.len() {
+    if mlp.is_empty() || ranges.len() != mlp.len() || mlp[0].spec.in_c != feature_scales.len() {
         return Err(ExportError::Shape { layer: 0, what: "verifier layers, ranges and features disagree" });
     }
     let mut layers = Vec::with_capacity(mlp.len());
@@ -282,7 +246,7 @@ pub fn quantize_verifier(
     for (j, (l, &(lo, hi))) in mlp.iter().zip(ranges).enumerate() {
         let mut l = l.clone();
         if j == 0 {
-            for row in l.weights.chunks_exact_mut(l.in_c) {
+            for row in l.weights.chunks_exact_mut(l.spec.in_c) {
                 for (w, s) in row.iter_mut().zip(feature_scales) {
                     *w *= s;
                 }
@@ -291,8 +255,8 @@ pub fn quantize_verifier(
         if l.weights.iter().chain(&l.bias).any(|v| !v.is_finite()) {
             return Err(ExportError::NonFinite { layer: j, what: "verifier weights" });
         }
-        let q = asymmetric(if l.relu { 0.0 } else { lo }, hi);
-        layers.push(quantize_layer(&l, in_scale, ((1, 1), (1, 1)), vec![q; l.out_c]));
+        let q = asymmetric(if l.spec.relu { 0.0 } else { lo }, hi);
+        layers.push(quantize_layer(&l, in_scale, ((1, 1), (1, 1)), vec![q; l.spec.out_c]));
         in_scale = q.0;
     }
     Ok(QuantVerifier {

@@ -2,12 +2,15 @@
 
 use crate::QuantLayer;
 use crate::{ExportError, QuantizedModel};
-use milsd_core::format::{
-    CRC_LEN, FLAG_VERIFIER, HEADER_LEN, INPUT_SCALE, INPUT_ZERO_POINT, LAYER_LEN, MAGIC, VERSION, crc32,
+use milsd_core::format::layout::{
+    self, Array, CRC_LEN, FLAG_RELU, FLAG_UPSAMPLE, FLAG_VERIFIER, HEADER_LEN, LAYER_LEN, MAGIC, VERSION,
+    header, record,
 };
+use milsd_core::format::{INPUT_SCALE, INPUT_ZERO_POINT, crc32};
+use milsd_core::kernels::scratch_len_of;
 use milsd_core::plan::VerifierNeeds;
 use milsd_core::stream::{StreamConfig, StreamPlan};
-use milsd_core::{LayerKind, Model, Plan};
+use milsd_core::{Model, Plan};
 
 fn put_u16(b: &mut [u8], o: usize, v: usize) {
     b[o..o + 2].copy_from_slice(&(v as u16).to_le_bytes());
@@ -34,55 +37,52 @@ fn le_bytes<T: Copy, const N: usize>(v: &[T], f: impl Fn(T) -> [u8; N]) -> Vec<u
 pub fn write_model(q: &QuantizedModel) -> Result<Vec<u8>, ExportError> {
     let n = q.layers.len();
     let v_records = q.verifier.as_ref().map_or(0, |v| 1 + v.layers.len());
-    let mut out = vec![0u8; HEADER_LEN + (n + v_records) * LAYER_LEN];
-    out[..8].copy_from_slice(&MAGIC);
-    put_u16(&mut out, 8, VERSION as usize);
-    put_u16(&mut out, 10, HEADER_LEN);
-    out[16] = q.representation.code();
-    out[17] = q.width;
-    out[18] = n as u8;
-    out[19] = if q.verifier.is_some() { FLAG_VERIFIER } else { 0 };
-    put_u16(&mut out, 20, q.input.0);
-    put_u16(&mut out, 22, q.input.1);
-    put_u32(&mut out, 24, INPUT_SCALE.to_bits());
-    put_u32(&mut out, 28, INPUT_ZERO_POINT as u32);
-    let kernel = |l: &QuantLayer| match l.kind {
-        LayerKind::Conv3x3 => 9,
-        LayerKind::Conv1x1 => 1,
-    };
+    let mut out = vec![0u8; layout::record_at(n + v_records)];
+    out[..MAGIC.len()].copy_from_slice(&MAGIC);
+    put_u16(&mut out, header::VERSION, VERSION as usize);
+    put_u16(&mut out, header::HEADER_LEN, HEADER_LEN);
+    out[header::REPRESENTATION] = q.representation.code();
+    out[header::WIDTH] = q.width;
+    out[header::LAYERS] = n as u8;
+    out[header::FLAGS] = if q.verifier.is_some() { FLAG_VERIFIER } else { 0 };
+    put_u16(&mut out, header::INPUT_H, q.input.0);
+    put_u16(&mut out, header::INPUT_W, q.input.1);
+    put_u32(&mut out, header::INPUT_SCALE, INPUT_SCALE.to_bits());
+    put_u32(&mut out, header::INPUT_ZP, INPUT_ZERO_POINT as u32);
     let verifier = q.verifier.as_ref().map(|v| VerifierNeeds {
-        work_bytes: v.feature_scales.len() + v.layers.iter().map(|l| l.out_c).sum::<usize>(),
-        scratch: v.layers.iter().map(|l| l.in_c).max().unwrap_or(0),
+        work_bytes: v.feature_scales.len() + v.layers.iter().map(|l| l.spec.out_c).sum::<usize>(),
+        scratch: v.layers.iter().map(|l| scratch_len_of(&l.spec)).max().unwrap_or(0),
     });
     let plan = Plan::from_sizes(
         q.input.0 * q.input.1,
-        q.layers.iter().map(|l| (l.out_hw.0 * l.out_hw.1 * l.out_c, kernel(l) * l.in_c)),
+        q.layers.iter().map(|l| (l.out_hw.0 * l.out_hw.1 * l.spec.out_c, scratch_len_of(&l.spec))),
         verifier,
     );
-    put_u32(&mut out, 32, plan.arena_bytes() as u32);
-    put_u32(&mut out, 36, HEADER_LEN as u32);
+    put_u32(&mut out, header::ARENA, plan.arena_bytes() as u32);
+    put_u32(&mut out, header::TABLE, HEADER_LEN as u32);
     let name = q.name.as_bytes();
-    let keep = name.len().min(23);
-    out[40..40 + keep].copy_from_slice(&name[..keep]);
+    let keep = name.len().min(header::NAME_LEN - 1);
+    out[header::NAME..header::NAME + keep].copy_from_slice(&name[..keep]);
     for (i, l) in q.layers.iter().enumerate() {
-        write_layer(&mut out, HEADER_LEN + i * LAYER_LEN, l);
+        write_layer(&mut out, layout::record_at(i), l);
     }
     if let Some(v) = &q.verifier {
-        let r = HEADER_LEN + n * LAYER_LEN;
-        out[r] = v.layers.len() as u8;
-        out[r + 1] = v.samples as u8;
-        out[r + 2] = v.bins as u8;
-        out[r + 3] = v.source_layer as u8;
-        put_u16(&mut out, r + 4, v.candidates);
-        put_u16(&mut out, r + 6, v.feature_scales.len());
+        use layout::verifier as f;
+        let r = layout::record_at(n);
+        out[r + f::LAYERS] = v.layers.len() as u8;
+        out[r + f::SAMPLES] = v.samples as u8;
+        out[r + f::BINS] = v.bins as u8;
+        out[r + f::SOURCE] = v.source_layer as u8;
+        put_u16(&mut out, r + f::CANDIDATES, v.candidates);
+        put_u16(&mut out, r + f::FEATURES, v.feature_scales.len());
         let scales = append(&mut out, &le_bytes(&v.feature_scales, f32::to_le_bytes));
-        put_u32(&mut out, r + 8, scales as u32);
+        put_u32(&mut out, r + f::SCALES, scales as u32);
         for (j, l) in v.layers.iter().enumerate() {
-            write_layer(&mut out, r + (1 + j) * LAYER_LEN, l);
+            write_layer(&mut out, layout::record_at(n + 1 + j), l);
         }
     }
     let total = out.len() + CRC_LEN;
-    put_u32(&mut out, 12, total as u32);
+    put_u32(&mut out, header::FILE_LEN, total as u32);
     let crc = crc32(&out);
     out.extend_from_slice(&crc.to_le_bytes());
     Model::parse(&out)?;
@@ -91,28 +91,32 @@ pub fn write_model(q: &QuantizedModel) -> Result<Vec<u8>, ExportError> {
 
 /// One layer record at `r` and its data arrays at the end of `out`.
 fn write_layer(out: &mut Vec<u8>, r: usize, l: &QuantLayer) {
-    out[r] = match l.kind {
-        LayerKind::Conv3x3 => 0,
-        LayerKind::Conv1x1 => 1,
-    };
-    out[r + 1] = l.stride as u8;
-    out[r + 2] = l.relu as u8 | (l.upsample as u8) << 1;
-    put_u16(out, r + 4, l.in_c);
-    put_u16(out, r + 6, l.out_c);
-    put_u16(out, r + 8, l.in_hw.0);
-    put_u16(out, r + 10, l.in_hw.1);
-    put_u16(out, r + 12, l.out_hw.0);
-    put_u16(out, r + 14, l.out_hw.1);
-    let w = append(out, &le_bytes(&l.weights, i8::to_le_bytes));
-    let b = append(out, &le_bytes(&l.bias, i32::to_le_bytes));
-    let m = append(out, &le_bytes(&l.multiplier, i32::to_le_bytes));
-    let s = append(out, &le_bytes(&l.shift, i32::to_le_bytes));
-    let ws = append(out, &le_bytes(&l.weight_scale, f32::to_le_bytes));
+    debug_assert!(r + LAYER_LEN <= out.len());
+    let spec = &l.spec;
+    out[r + record::KIND] = layout::kind_code(spec.kind);
+    out[r + record::STRIDE] = spec.stride as u8;
+    out[r + record::FLAGS] =
+        if spec.relu { FLAG_RELU } else { 0 } | if spec.upsample { FLAG_UPSAMPLE } else { 0 };
+    out[r + record::DILATION] = spec.dilation as u8;
+    put_u16(out, r + record::IN_C, spec.in_c);
+    put_u16(out, r + record::OUT_C, spec.out_c);
+    put_u16(out, r + record::IN_H, l.in_hw.0);
+    put_u16(out, r + record::IN_W, l.in_hw.1);
+    put_u16(out, r + record::OUT_H, l.out_hw.0);
+    put_u16(out, r + record::OUT_W, l.out_hw.1);
     let oq: Vec<u8> =
         l.out_q.iter().flat_map(|&(s, z)| s.to_le_bytes().into_iter().chain(z.to_le_bytes())).collect();
-    let q = append(out, &oq);
-    for (k, off) in [w, b, m, s, ws, q].into_iter().enumerate() {
-        put_u32(out, r + 16 + 4 * k, off as u32);
+    for array in Array::ALL {
+        let data = match array {
+            Array::Weights => le_bytes(&l.weights, i8::to_le_bytes),
+            Array::Bias => le_bytes(&l.bias, i32::to_le_bytes),
+            Array::Multiplier => le_bytes(&l.multiplier, i32::to_le_bytes),
+            Array::Shift => le_bytes(&l.shift, i32::to_le_bytes),
+            Array::WeightScale => le_bytes(&l.weight_scale, f32::to_le_bytes),
+            Array::OutQuant => oq.clone(),
+        };
+        let at = append(out, &data);
+        put_u32(out, r + array.field(), at as u32);
     }
 }
 

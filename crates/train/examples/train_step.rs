@@ -26,7 +26,7 @@ fn main() {
         (arg("--width", 1), arg("--batch", 16), arg("--steps", 20), arg("--warmup", 3));
     let device = milsd_train::cpu_device();
     device.seed(42);
-    let net = NetConfig { width, repr: ReprName::V6 };
+    let net = NetConfig::paper(width, ReprName::V6);
     let mut model = net.init(&device);
     let mut optim = AdamConfig::new().init();
     let frames = render_synth(7, batch * 2);

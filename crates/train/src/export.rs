@@ -6,7 +6,6 @@ use crate::TrainError;
 use crate::model::{MilsdNet, NetConfig, fold_bn};
 use crate::quant::FakeQuant;
 use burn::tensor::Tensor;
-use milsd_export::network::milsd_topology;
 use milsd_export::{FloatLayer, FloatNetwork, calibrate, quantize_with_ranges, write_model};
 
 fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
@@ -33,7 +32,7 @@ fn ohwi(w: Tensor<4>) -> Vec<f32> {
 /// The model as a float network with BN folded (what the exporter and the float
 /// reference run).
 pub fn to_float_network(model: &MilsdNet, cfg: &NetConfig) -> FloatNetwork {
-    let topo = milsd_topology(cfg.width, cfg.repr.repr());
+    let specs = cfg.layers();
     // (weights, bias) of every convolution in order: the BN-folded body, then the head.
     let body = model.layers.iter().map(|l| {
         let (w, b) = fold_bn(l);
@@ -44,17 +43,8 @@ pub fn to_float_network(model: &MilsdNet, cfg: &NetConfig) -> FloatNetwork {
     let head = std::iter::once((ohwi(model.head.weight.val()), head_bias));
     let layers = body
         .chain(head)
-        .zip(&topo)
-        .map(|((weights, bias), &(kind, stride, relu, upsample, in_c, out_c))| FloatLayer {
-            kind,
-            stride,
-            relu,
-            upsample,
-            in_c,
-            out_c,
-            weights,
-            bias,
-        })
+        .zip(specs)
+        .map(|((weights, bias), spec)| FloatLayer { spec, weights, bias })
         .collect();
     FloatNetwork { input: (256, 256), width: cfg.width as u8, representation: cfg.repr.repr(), layers }
 }

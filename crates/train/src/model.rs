@@ -11,8 +11,9 @@ use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
 use burn::tensor::ops::ConvOptions;
 use burn::tensor::{Device, Tensor};
+use milsd_core::LayerSpec;
 use milsd_core::Representation;
-use milsd_export::network::milsd_topology;
+use milsd_export::network::{Arch, milsd_topology};
 
 /// A convolution followed by batch norm and ReLU.
 #[derive(Module, Debug)]
@@ -39,6 +40,9 @@ pub struct NetConfig {
     pub width: usize,
     /// Representation name ("v1", "v2", "v6").
     pub repr: ReprName,
+    /// Backbone variant ("paper" in configs written before it existed).
+    #[serde(default)]
+    pub arch: Arch,
 }
 
 /// Representation as stored in configs.
@@ -76,34 +80,35 @@ impl ReprName {
 }
 
 impl NetConfig {
-    /// Stride of each conv layer (head included) in order.
-    pub fn strides(&self) -> Vec<usize> {
-        milsd_topology(self.width, self.repr.repr()).iter().map(|t| t.1).collect()
+    /// The paper's network of width `width` with `repr`'s head.
+    pub fn paper(width: usize, repr: ReprName) -> Self {
+        NetConfig { width, repr, arch: Arch::Paper }
+    }
+
+    /// The layers, head included, in order.
+    pub fn layers(&self) -> Vec<LayerSpec> {
+        milsd_topology(self.width, self.repr.repr(), self.arch)
     }
 
     /// A freshly initialised network.
     pub fn init(&self, device: &Device) -> MilsdNet {
-        let topo = milsd_topology(self.width, self.repr.repr());
-        let (last, body) = topo.split_last().expect("topology has a head");
+        let conv = |l: &LayerSpec| {
+            let (k, p, d) = (l.kernel(), l.pad(), l.dilation);
+            Conv2dConfig::new([l.in_c, l.out_c], [k, k])
+                .with_stride([l.stride, l.stride])
+                .with_dilation([d, d])
+                .with_padding(PaddingConfig2d::Explicit(p, p, p, p))
+        };
+        let specs = self.layers();
+        let (last, body) = specs.split_last().expect("topology has a head");
         let layers = body
             .iter()
-            .map(|&(kind, stride, _, _, cin, cout)| {
-                let k = kind.kernel();
-                let p = k / 2;
-                ConvBn {
-                    conv: Conv2dConfig::new([cin, cout], [k, k])
-                        .with_stride([stride, stride])
-                        .with_padding(PaddingConfig2d::Explicit(p, p, p, p))
-                        .with_bias(false)
-                        .init(device),
-                    bn: BatchNormConfig::new(cout).init(device),
-                }
+            .map(|l| ConvBn {
+                conv: conv(l).with_bias(false).init(device),
+                bn: BatchNormConfig::new(l.out_c).init(device),
             })
             .collect();
-        let head = Conv2dConfig::new([last.4, last.5], [3, 3])
-            .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
-            .init(device);
-        MilsdNet { layers, head }
+        MilsdNet { layers, head: conv(last).init(device) }
     }
 }
 
@@ -149,7 +154,7 @@ fn conv_options(c: &Conv2d) -> ConvOptions<2> {
         PaddingConfig2d::Explicit(t, _, _, _) => t,
         _ => 0,
     };
-    ConvOptions::new(c.stride, [pad, pad], [1, 1], 1)
+    ConvOptions::new(c.stride, [pad, pad], c.dilation, 1)
 }
 
 /// A layer's convolution (and bias) through [`conv2d`], which has fast CPU gradients.

@@ -3,7 +3,7 @@
 //! of the loss range). No text: no font ships offline; the numbers are in metrics.csv.
 
 use image::{Rgb, RgbImage};
-use imageproc::drawing::draw_line_segment_mut;
+use milsd_data::draw::{Pen, line};
 use std::path::Path;
 
 const W: u32 = 800;
@@ -19,18 +19,13 @@ pub fn loss_plot(path: &Path, history: &[(usize, f64, f64)]) -> Result<(), Strin
     let (lo, hi) = if lo < hi { (lo as f32, hi as f32) } else { (0.0, 1.0) };
     let px = |e: f32| M + e / max_e * (W as f32 - 2.0 * M);
     let py = |v: f32| H as f32 - M - (v - lo) / (hi - lo) * (H as f32 - 2.0 * M);
-    let grid = Rgb([225, 225, 225]);
+    let grid = Pen::solid([225, 225, 225]);
     for k in 0..=10 {
         let t = k as f32 / 10.0;
-        draw_line_segment_mut(&mut img, (px(t * max_e), M), (px(t * max_e), H as f32 - M), grid);
-        draw_line_segment_mut(
-            &mut img,
-            (M, py(lo + t * (hi - lo))),
-            (W as f32 - M, py(lo + t * (hi - lo))),
-            grid,
-        );
+        line(&mut img, (px(t * max_e), M), (px(t * max_e), H as f32 - M), grid);
+        line(&mut img, (M, py(lo + t * (hi - lo))), (W as f32 - M, py(lo + t * (hi - lo))), grid);
     }
-    for (series, colour) in [(1usize, Rgb([30, 80, 220])), (2, Rgb([220, 40, 40]))] {
+    for (series, colour) in [(1usize, [30, 80, 220]), (2, [220, 40, 40])] {
         let pts: Vec<(f32, f32)> = history
             .iter()
             .map(|h| (h.0 as f32, if series == 1 { h.1 } else { h.2 } as f32))
@@ -38,7 +33,7 @@ pub fn loss_plot(path: &Path, history: &[(usize, f64, f64)]) -> Result<(), Strin
             .map(|(e, v)| (px(e), py(v)))
             .collect();
         for w in pts.windows(2) {
-            draw_line_segment_mut(&mut img, w[0], w[1], colour);
+            line(&mut img, w[0], w[1], Pen::solid(colour));
         }
     }
     img.save(path).map_err(|e| e.to_string())

@@ -52,7 +52,7 @@ pub struct TrainConfig {
 impl Default for TrainConfig {
     fn default() -> Self {
         TrainConfig {
-            net: NetConfig { width: 1, repr: crate::model::ReprName::V6 },
+            net: NetConfig::paper(1, crate::model::ReprName::V6),
             batch: 16,
             epochs: 300,
             epoch_samples: 1024,

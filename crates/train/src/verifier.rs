@@ -17,7 +17,7 @@ use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::{Device, Tensor, TensorData};
 use milsd_core::pipeline::detect;
 use milsd_core::verify::{GEOMETRY, Sampling, features_f32, quantize};
-use milsd_core::{DecodeOptions, Engine, LayerKind, Model, Plan, Segment};
+use milsd_core::{DecodeOptions, Engine, LayerSpec, Model, Plan, Segment};
 use milsd_eval::{ImageEval, true_positives};
 use milsd_export::{FloatLayer, QuantizedModel, quantize_verifier, write_model};
 use rand::SeedableRng;
@@ -98,7 +98,7 @@ pub fn collect(
 ) -> Result<CandidateSet, TrainError> {
     let n = model.layer_count();
     let src = model.layer(n.saturating_sub(2)).ok_or_else(|| TrainError::Config("model too small".into()))?;
-    let features = (src.out_c + model.head().out_c) * cfg.bins + GEOMETRY;
+    let features = (src.spec.out_c + model.head().spec.out_c) * cfg.bins + GEOMETRY;
     let sampling = Sampling { samples: cfg.samples, bins: cfg.bins, head_width: model.head().out_w };
     let mut arena = vec![0u32; Plan::plain(model).arena_bytes().div_ceil(4)];
     let mut engine = Engine::new(model, bytemuck::cast_slice_mut(&mut arena))
@@ -185,12 +185,7 @@ impl Mlp {
                     .map(|(o, i)| w[i * d_out + o])
                     .collect();
                 FloatLayer {
-                    kind: LayerKind::Conv1x1,
-                    stride: 1,
-                    relu: i < last,
-                    upsample: false,
-                    in_c: d_in,
-                    out_c: d_out,
+                    spec: LayerSpec::conv1x1(d_in, d_out, i < last),
                     weights,
                     bias: bias.unwrap_or_else(|| vec![0.0; d_out]),
                 }
@@ -247,15 +242,12 @@ pub fn activation_ranges(layers: &[FloatLayer], x: &[f32], features: usize) -> V
     for row in x.chunks_exact(features) {
         let mut a = row.to_vec();
         for (l, r) in layers.iter().zip(ranges.iter_mut()) {
-            a = (0..l.out_c)
+            let n_in = l.spec.in_c;
+            a = (0..l.spec.out_c)
                 .map(|o| {
                     let v = l.bias[o]
-                        + l.weights[o * l.in_c..(o + 1) * l.in_c]
-                            .iter()
-                            .zip(&a)
-                            .map(|(w, v)| w * v)
-                            .sum::<f32>();
-                    if l.relu { v.max(0.0) } else { v }
+                        + l.weights[o * n_in..(o + 1) * n_in].iter().zip(&a).map(|(w, v)| w * v).sum::<f32>();
+                    if l.spec.relu { v.max(0.0) } else { v }
                 })
                 .collect();
             for &v in &a {

@@ -5,6 +5,7 @@
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams};
 use milsd_core::{DecodeOptions, Engine, Model, Plan, Segment};
+use milsd_export::network::Arch;
 use milsd_train::cpu_device;
 use milsd_train::data::{Frame, TrainSet, render_synth, tensors};
 use milsd_train::evaluate::{FloatMaps, decode_maps, evaluate, predict};
@@ -16,7 +17,7 @@ use milsd_train::training::{Run, TrainConfig};
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
-const W1: NetConfig = NetConfig { width: 1, repr: ReprName::V6 };
+const W1: NetConfig = NetConfig { width: 1, repr: ReprName::V6, arch: Arch::Paper };
 
 /// The tests of this file run one at a time: burn's initialisation draws from one global
 /// generator and parallel float reductions split by load, so concurrent tests would make

@@ -3,10 +3,11 @@
 use super::{check_writable, collect_images, model_bytes, parse_model};
 use anyhow::{Context, Result, bail};
 use base64::Engine as _;
-use image::{DynamicImage, Rgb, RgbImage};
+use image::{DynamicImage, RgbImage};
 use milsd_core::decode::TtaAccumulator;
 use milsd_core::pipeline::{decode_maps, infer};
 use milsd_core::{DecodeOptions, Engine, Model, Plan, Segment};
+use milsd_data::draw::{Pen, line};
 use milsd_data::preprocess::{load_image, to_frame, to_gray};
 use serde::Serialize;
 use std::io::Write;
@@ -128,7 +129,7 @@ impl<'m> Detector<'m> {
     /// Buffers for `model`; TTA buffers only when asked for.
     pub fn new(model: &'m Model<'m>, tta: bool, opts: DecodeOptions) -> Self {
         let head = model.head();
-        let tta_len = if tta { TtaAccumulator::len_for(head.out_h, head.out_w, head.out_c) } else { 0 };
+        let tta_len = if tta { TtaAccumulator::len_for(head.out_h, head.out_w, head.spec.out_c) } else { 0 };
         Detector {
             model,
             // u32 storage keeps the arena 4-byte aligned, as the engine requires.
@@ -193,26 +194,9 @@ pub fn lsd_segments(gray: &image::GrayImage) -> Result<Vec<Seg>> {
 
 fn draw_png(img: &DynamicImage, segs: &[Seg], path: &Path) -> Result<()> {
     let mut rgb: RgbImage = img.to_rgb8();
-    let colour = [255.0f32, 40.0, 200.0];
     for s in segs {
-        let alpha = s.score.clamp(0.15, 1.0);
-        let len = (s.x2 - s.x1).hypot(s.y2 - s.y1).max(1.0);
-        let steps = (len * 2.0) as usize + 1;
-        for k in 0..=steps {
-            let t = k as f32 / steps as f32;
-            let (x, y) = (s.x1 + t * (s.x2 - s.x1), s.y1 + t * (s.y2 - s.y1));
-            for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
-                let (px, py) = (x as i64 + dx, y as i64 + dy);
-                if px < 0 || py < 0 || px >= rgb.width() as i64 || py >= rgb.height() as i64 {
-                    continue;
-                }
-                let p = rgb.get_pixel_mut(px as u32, py as u32);
-                let blended: [u8; 3] = std::array::from_fn(|c| {
-                    (p.0[c] as f32 * (1.0 - alpha) + colour[c] * alpha).round() as u8
-                });
-                *p = Rgb(blended);
-            }
-        }
+        let pen = Pen { colour: [255, 40, 200], alpha: s.score.clamp(0.15, 1.0), width: 2 };
+        line(&mut rgb, (s.x1, s.y1), (s.x2, s.y2), pen);
     }
     rgb.save(path).with_context(|| format!("{}: cannot write PNG", path.display()))
 }

@@ -1,7 +1,8 @@
 //! `milsd eval`.
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use milsd_data::labels::read_subset;
+use milsd_eval::by_length::{Bucket, DEFAULT_EDGES, by_length};
 use milsd_eval::{match_files, match_image, oracle_summary, read_gt, read_pred, sap, summary};
 use std::path::PathBuf;
 
@@ -12,6 +13,7 @@ use std::path::PathBuf;
 ///   milsd eval --gt gt.json --pred pred.json --json
 ///   milsd eval --gt gt.json --pred pred.json --report report/   PR curves + per-image counts
 ///   milsd eval --gt gt.json --pred pred.json --oracle    the ceiling of the candidate set
+///   milsd eval --gt gt.json --pred pred.json --by-length  recall and sAP per GT length
 #[derive(clap::Args)]
 #[command(verbatim_doc_comment)]
 pub struct Args {
@@ -35,6 +37,15 @@ pub struct Args {
     /// the object holds the oracle's figures.
     #[arg(long)]
     oracle: bool,
+    /// Also report per GT length bucket (cells of the 128² grid): share of GT, recall
+    /// at distance 5/10/15 over each image's top 300 (and over predictions scored at
+    /// least 0.25), and sAP against that bucket's GT alone. With --json the object
+    /// holds "by_length": [...].
+    #[arg(long)]
+    by_length: bool,
+    /// Bucket edges for --by-length, ascending, comma-separated.
+    #[arg(long, value_delimiter = ',', default_values_t = DEFAULT_EDGES)]
+    length_edges: Vec<f64>,
 }
 
 /// Run `milsd eval`.
@@ -72,14 +83,51 @@ pub fn run(a: Args) -> Result<()> {
         crate::plot::pr_plot(&dir.join("pr.png"), &curves)?;
     }
     let o = a.oracle.then(|| oracle_summary(&images));
+    let edges = &a.length_edges;
+    if a.by_length
+        && (edges.iter().any(|e| !e.is_finite() || *e <= 0.0) || edges.windows(2).any(|w| w[0] >= w[1]))
+    {
+        bail!("--length-edges must be positive and ascending, e.g. 8,17,32");
+    }
+    let buckets = a.by_length.then(|| by_length(&images, edges));
     if a.json {
-        println!("{}", serde_json::to_string(&o.unwrap_or(s))?);
+        let mut v = serde_json::to_value(o.unwrap_or(s))?;
+        if let Some(b) = &buckets {
+            v["by_length"] = serde_json::to_value(b)?;
+        }
+        println!("{v}");
     } else {
         println!("images {}  gt {}  pred {}", s.images, s.gt, s.pred);
         println!("sAP5 {:.1}  sAP10 {:.1}  sAP15 {:.1}", s.sap5, s.sap10, s.sap15);
         if let Some(o) = o {
             println!("oracle sAP5 {:.1}  sAP10 {:.1}  sAP15 {:.1}", o.sap5, o.sap10, o.sap15);
         }
+        if let Some(b) = &buckets {
+            print_buckets(b);
+        }
     }
     Ok(())
+}
+
+/// The per-length table: recall in %, sAP as usual.
+fn print_buckets(buckets: &[Bucket]) {
+    println!(
+        "{:<11} {:>6} {:>6}  {:>20}  {:>20}  {:>17}",
+        "length", "gt", "share", "recall 5/10/15", "recall@0.25 5/10/15", "sAP5/10/15"
+    );
+    let pct = |r: [f64; 3]| format!("{:.0}/{:.0}/{:.0} %", 100.0 * r[0], 100.0 * r[1], 100.0 * r[2]);
+    for b in buckets {
+        let range = match b.to {
+            Some(to) => format!("[{}, {})", b.from, to),
+            None => format!("[{}, inf)", b.from),
+        };
+        println!(
+            "{range:<11} {:>6} {:>5.0}%  {:>20}  {:>20}  {:>17}",
+            b.gt,
+            100.0 * b.share,
+            pct(b.recall),
+            pct(b.recall_scored),
+            format!("{:.1}/{:.1}/{:.1}", b.sap[0], b.sap[1], b.sap[2])
+        );
+    }
 }

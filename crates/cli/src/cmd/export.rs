@@ -2,8 +2,7 @@
 
 use super::{check_writable, model_bytes, parse_model};
 use anyhow::{Context, Result, bail};
-use milsd_train::training::TrainConfig;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// Export a trained run to .milsd, or a .milsd model to a C header for firmware.
 ///
@@ -43,14 +42,7 @@ pub fn run(a: Args) -> Result<()> {
         check_writable(p, a.force)?;
     }
     let bytes = match &a.run {
-        Some(dir) => {
-            let p = dir.join("config.json");
-            let text = std::fs::read_to_string(&p)
-                .with_context(|| format!("{}: not a training run", p.display()))?;
-            let config: TrainConfig =
-                serde_json::from_str(&text).with_context(|| format!("{}: invalid", p.display()))?;
-            milsd_train::training::export_checkpoint(dir, &config)?
-        }
+        Some(dir) => export_run(dir)?,
         None => model_bytes(a.model.as_deref())?,
     };
     parse_model(&bytes, a.model.as_deref())?;
@@ -69,4 +61,20 @@ pub fn run(a: Args) -> Result<()> {
         eprintln!("wrote {}", p.display());
     }
     Ok(())
+}
+
+/// The `.milsd` bytes of a training run's last checkpoint.
+#[cfg(feature = "train")]
+fn export_run(dir: &Path) -> Result<Vec<u8>> {
+    let p = dir.join("config.json");
+    let text = std::fs::read_to_string(&p).with_context(|| format!("{}: not a training run", p.display()))?;
+    let config: milsd_train::training::TrainConfig =
+        serde_json::from_str(&text).with_context(|| format!("{}: invalid", p.display()))?;
+    Ok(milsd_train::training::export_checkpoint(dir, &config)?)
+}
+
+/// Without the training stack a run's checkpoint cannot be read.
+#[cfg(not(feature = "train"))]
+fn export_run(dir: &Path) -> Result<Vec<u8>> {
+    bail!("{}: exporting a training run needs the training stack: {}", dir.display(), super::TRAIN_BUILD)
 }

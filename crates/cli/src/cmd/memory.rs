@@ -49,14 +49,14 @@ struct LayerRow {
     live_bytes: usize,
     ring_rows: usize,
     ring_bytes: usize,
-    macs: usize,
+    macs: u64,
 }
 
 #[derive(Serialize)]
 struct Report {
     model: String,
     parameters: usize,
-    macs: usize,
+    macs: u64,
     layers: Vec<LayerRow>,
     arena_bytes: usize,
     decode_state_bytes: usize,
@@ -95,17 +95,18 @@ pub fn run(a: Args) -> Result<()> {
         .enumerate()
         .map(|(i, l)| {
             let scratch = milsd_core::kernels::scratch_len(l) * 2;
-            let k = l.kind.kernel();
+            let k = l.spec.kind.kernel();
             LayerRow {
                 layer: i,
                 op: format!(
-                    "conv{k}x{k} s{}{}{}",
-                    l.stride,
-                    if l.relu { " relu" } else { "" },
-                    if l.upsample { " (after nearest x2)" } else { "" }
+                    "conv{k}x{k} s{}{}{}{}",
+                    l.spec.stride,
+                    if l.spec.dilation > 1 { format!(" d{}", l.spec.dilation) } else { String::new() },
+                    if l.spec.relu { " relu" } else { "" },
+                    if l.spec.upsample { " (after nearest x2)" } else { "" }
                 ),
-                input: [l.in_h, l.in_w, l.in_c],
-                output: [l.out_h, l.out_w, l.out_c],
+                input: [l.in_h, l.in_w, l.spec.in_c],
+                output: [l.out_h, l.out_w, l.spec.out_c],
                 input_bytes: l.input_bytes(),
                 output_bytes: l.output_bytes(),
                 scratch_bytes: scratch,
@@ -120,7 +121,7 @@ pub fn run(a: Args) -> Result<()> {
     let segments = a.top_k * std::mem::size_of::<Segment>();
     let decode_state = segments
         + if model.representation() == Representation::Heatmap { 4 * head.out_h * head.out_w } else { 0 };
-    let tta = TtaAccumulator::len_for(head.out_h, head.out_w, head.out_c) * 2;
+    let tta = TtaAccumulator::len_for(head.out_h, head.out_w, head.spec.out_c) * 2;
     let arena = plan.arena_bytes();
     let (h, w) = model.input_size();
     let frame = h * w;

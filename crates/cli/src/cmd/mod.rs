@@ -6,10 +6,23 @@ pub mod eval;
 pub mod export;
 pub mod frame;
 pub mod memory;
+#[cfg(feature = "train")]
 pub mod score;
 pub mod synth;
+#[cfg(feature = "train")]
 pub mod train;
+#[cfg(feature = "train")]
 pub mod train_verifier;
+
+/// How to get the commands that need the training stack (burn), which the default build
+/// leaves out.
+#[cfg(not(feature = "train"))]
+pub const TRAIN_BUILD: &str = "build milsd with `--features train` \
+    (cargo run --release -p milsd-cli --features train -- …, or cargo install --path crates/cli --features train)";
+
+/// The subcommands only a build with the training stack has.
+#[cfg(not(feature = "train"))]
+pub const TRAIN_COMMANDS: [&str; 3] = ["train", "train-verifier", "score-run"];
 
 use anyhow::{Context, Result, bail};
 use std::path::{Path, PathBuf};

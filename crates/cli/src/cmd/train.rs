@@ -2,6 +2,7 @@
 
 use anyhow::{Context, Result, bail};
 use milsd_data::labels::{Sample, Skipped, load_folder, load_lcnn, load_york};
+use milsd_export::network::Arch;
 use milsd_train::data::{TrainSet, load_real, render_synth};
 use milsd_train::model::{NetConfig, ReprName};
 use milsd_train::quant::QuantScheme;
@@ -50,6 +51,10 @@ pub struct Args {
     /// Output representation: v6 (F-Clip), v2 (center + displacement), v1 (heatmap).
     #[arg(long, default_value = "v6")]
     repr: String,
+    /// Backbone: paper (the paper's network), d123 or d235 (its three stride-1 3x3
+    /// layers dilated 1, 2, 3 or 2, 3, 5: receptive field 59 or 91 px instead of 35).
+    #[arg(long, default_value = "paper", value_parser = ["paper", "d123", "d235"])]
+    arch: String,
     /// Batch size.
     #[arg(long, default_value_t = 16)]
     batch: usize,
@@ -190,7 +195,7 @@ pub fn run(a: Args) -> Result<()> {
             bail!("--batch, --epochs and --width must be positive (width at most 16)");
         }
         TrainConfig {
-            net: NetConfig { width: a.width, repr },
+            net: NetConfig { width: a.width, repr, arch: Arch::parse(&a.arch).unwrap_or_default() },
             batch: a.batch,
             epochs: a.epochs,
             epoch_samples: a.epoch_samples,

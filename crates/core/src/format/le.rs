@@ -1,12 +1,24 @@
 //! Little-endian views of unaligned arrays inside the model bytes. A flash image
 //! gives no alignment guarantee, so 32-bit values are assembled from bytes.
 
-/// Read a `u32` at byte offset `o` (caller guarantees `o + 4 <= b.len()`).
+/// Read a `u32` at byte offset `o` (0 past the end: callers check lengths first).
 pub(crate) fn u32_at(b: &[u8], o: usize) -> u32 {
-    match b.get(o..o + 4) {
-        Some(s) => u32::from_le_bytes([s[0], s[1], s[2], s[3]]),
-        None => 0,
-    }
+    b.get(o..).and_then(|s| s.first_chunk::<4>()).map_or(0, |s| u32::from_le_bytes(*s))
+}
+
+/// Read a `u16` at byte offset `o`, widened (0 past the end).
+pub(crate) fn u16_at(b: &[u8], o: usize) -> usize {
+    b.get(o..).and_then(|s| s.first_chunk::<2>()).map_or(0, |s| u16::from_le_bytes(*s) as usize)
+}
+
+/// Read a byte at offset `o` (0 past the end).
+pub(crate) fn u8_at(b: &[u8], o: usize) -> u8 {
+    b.get(o).copied().unwrap_or(0)
+}
+
+/// Whether every byte of `range` (within `b`) is zero; a range past the end is not.
+pub(crate) fn zeros(b: &[u8], range: core::ops::Range<usize>) -> bool {
+    b.get(range).is_some_and(|r| r.iter().all(|&x| x == 0))
 }
 
 /// Read an `i32` at byte offset `o`.

@@ -5,22 +5,17 @@
 //! parameter has been checked, so the engine reads the file without further checks
 //! and without any possibility of an out-of-bounds access.
 
+pub mod layout;
 mod le;
 
+pub use crate::layer::{LayerKind, LayerSpec, MAX_DILATION};
+pub use layout::{CRC_LEN, FLAG_VERIFIER, HEADER_LEN, LAYER_LEN, MAGIC, VERSION};
 pub use le::{LeF32s, LeI32s};
 
 use crate::error::ModelError;
 use crate::plan::Plan;
 use crate::quant::multiplier_is_valid;
 
-/// First eight bytes of every `.milsd` file (the CR LF catches text-mode mangling).
-pub const MAGIC: [u8; 8] = *b"MILSD\0\r\n";
-/// The format version this build reads and writes.
-pub const VERSION: u16 = 1;
-/// Size of the fixed header in bytes.
-pub const HEADER_LEN: usize = 64;
-/// Size of one layer record in bytes.
-pub const LAYER_LEN: usize = 48;
 /// Most layers a model may have (the MiLSD network has 7).
 pub const MAX_LAYERS: usize = 16;
 /// Largest height or width of any tensor.
@@ -31,10 +26,6 @@ pub const MAX_CHANNELS: usize = 512;
 pub const INPUT_ZERO_POINT: i32 = -128;
 /// Scale of the input frame.
 pub const INPUT_SCALE: f32 = 1.0 / 255.0;
-/// Bytes of the trailing CRC-32.
-pub const CRC_LEN: usize = 4;
-/// Header flag (byte 19): an LoI verifier section follows the layer table.
-pub const FLAG_VERIFIER: u8 = 1;
 /// Most fully connected layers of a verifier.
 pub const MAX_VERIFIER_LAYERS: usize = 4;
 /// Most candidates a verifier re-scores.
@@ -87,40 +78,12 @@ impl Representation {
     }
 }
 
-/// Operator of one layer.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum LayerKind {
-    /// 3x3 convolution, pad 1.
-    Conv3x3,
-    /// 1x1 convolution.
-    Conv1x1,
-}
-
-impl LayerKind {
-    /// Kernel side length.
-    pub fn kernel(self) -> usize {
-        match self {
-            LayerKind::Conv3x3 => 3,
-            LayerKind::Conv1x1 => 1,
-        }
-    }
-}
-
-/// One validated layer: shapes and the byte ranges of its parameters.
+/// One validated layer: what it computes, the shapes it runs on and the byte ranges of
+/// its parameters.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Layer {
-    /// Operator.
-    pub kind: LayerKind,
-    /// 1 or 2.
-    pub stride: usize,
-    /// ReLU fused into the requantization clamp.
-    pub relu: bool,
-    /// The input is nearest-upsampled x2 before the convolution (fused, never stored).
-    pub upsample: bool,
-    /// Input channels.
-    pub in_c: usize,
-    /// Output channels.
-    pub out_c: usize,
+    /// What the layer computes.
+    pub spec: LayerSpec,
     /// Stored input height (before the fused upsample).
     pub in_h: usize,
     /// Stored input width (before the fused upsample).
@@ -143,20 +106,20 @@ pub struct Layer {
 
 impl Layer {
     /// Multiply-accumulates of this layer for one frame.
-    pub fn macs(&self) -> usize {
-        self.out_h * self.out_w * self.out_c * self.kind.kernel() * self.kind.kernel() * self.in_c
+    pub fn macs(&self) -> u64 {
+        self.spec.macs((self.in_h, self.in_w))
     }
     /// Bytes of the stored input tensor, `[in_h, in_w, in_c]` int8.
     pub fn input_bytes(&self) -> usize {
-        self.in_h * self.in_w * self.in_c
+        self.in_h * self.in_w * self.spec.in_c
     }
     /// Bytes of the output tensor, `[out_h, out_w, out_c]` int8.
     pub fn output_bytes(&self) -> usize {
-        self.out_h * self.out_w * self.out_c
+        self.out_h * self.out_w * self.spec.out_c
     }
     /// Weights per output channel (`k·k·in_c`).
     pub fn weights_per_channel(&self) -> usize {
-        self.kind.kernel() * self.kind.kernel() * self.in_c
+        self.spec.weights_per_channel()
     }
 }
 
@@ -242,28 +205,25 @@ impl Verifier {
     }
     /// Bytes the MLP needs for its input vector and every hidden activation.
     pub fn work_bytes(&self) -> usize {
-        self.features + self.layers().map(|l| l.out_c).sum::<usize>()
+        self.features + self.layers().map(|l| l.spec.out_c).sum::<usize>()
     }
-}
-
-fn u16_at(b: &[u8], o: usize) -> usize {
-    u16::from_le_bytes([b[o], b[o + 1]]) as usize
 }
 
 impl<'a> Model<'a> {
     /// Parse and validate a model file. Never panics; every failure is a [`ModelError`].
     pub fn parse(bytes: &'a [u8]) -> Result<Self, ModelError> {
+        use layout::header as h;
         if bytes.len() < HEADER_LEN + CRC_LEN {
             return Err(ModelError::Truncated { need: HEADER_LEN + CRC_LEN, have: bytes.len() });
         }
-        if bytes[..8] != MAGIC {
+        if bytes.get(..MAGIC.len()) != Some(&MAGIC[..]) {
             return Err(ModelError::BadMagic);
         }
-        let version = u16_at(bytes, 8) as u16;
-        if version != VERSION {
+        let version = le::u16_at(bytes, h::VERSION) as u16;
+        if !(layout::OLDEST_VERSION..=VERSION).contains(&version) {
             return Err(ModelError::UnsupportedVersion { found: version });
         }
-        let declared = le::u32_at(bytes, 12) as usize;
+        let declared = le::u32_at(bytes, h::FILE_LEN) as usize;
         if declared != bytes.len() {
             if declared > bytes.len() {
                 return Err(ModelError::Truncated { need: declared, have: bytes.len() });
@@ -272,44 +232,54 @@ impl<'a> Model<'a> {
         }
         let body = bytes.len() - CRC_LEN;
         let stored = le::u32_at(bytes, body);
-        let computed = crc32(&bytes[..body]);
+        let computed = crc32(bytes.get(..body).unwrap_or(&[]));
         if stored != computed {
             return Err(ModelError::ChecksumMismatch { stored, computed });
         }
-        let representation = Representation::from_code(bytes[16])
-            .ok_or(ModelError::UnknownRepresentation { code: bytes[16] })?;
-        let width = bytes[17];
-        let n_layers = bytes[18] as usize;
+        // The header and the layer table have one fixed place; a file saying otherwise
+        // was not written by this format.
+        let header_len = le::u16_at(bytes, h::HEADER_LEN);
+        let table = le::u32_at(bytes, h::TABLE) as usize;
+        if header_len != HEADER_LEN || table != HEADER_LEN {
+            return Err(ModelError::BadHeader { header_len, table });
+        }
+        let code = le::u8_at(bytes, h::REPRESENTATION);
+        let representation =
+            Representation::from_code(code).ok_or(ModelError::UnknownRepresentation { code })?;
+        let width = le::u8_at(bytes, h::WIDTH);
+        let n_layers = le::u8_at(bytes, h::LAYERS) as usize;
         if n_layers == 0 || n_layers > MAX_LAYERS {
             return Err(ModelError::LayerCount { found: n_layers });
         }
-        let table_end = HEADER_LEN + n_layers * LAYER_LEN;
+        let table_end = layout::record_at(n_layers);
         if table_end > body {
             return Err(ModelError::Truncated { need: table_end + CRC_LEN, have: bytes.len() });
         }
-        let input_h = u16_at(bytes, 20);
-        let input_w = u16_at(bytes, 22);
-        let input_scale = le::f32_at(bytes, 24);
-        let input_zp = le::i32_at(bytes, 28);
-        let recorded_arena = le::u32_at(bytes, 32) as usize;
-        let mut name = [0u8; 24];
-        name.copy_from_slice(&bytes[40..64]);
+        let input_h = le::u16_at(bytes, h::INPUT_H);
+        let input_w = le::u16_at(bytes, h::INPUT_W);
+        let input_scale = le::f32_at(bytes, h::INPUT_SCALE);
+        let input_zp = le::i32_at(bytes, h::INPUT_ZP);
+        let recorded_arena = le::u32_at(bytes, h::ARENA) as usize;
+        let mut name = [0u8; h::NAME_LEN];
+        if let Some(stored) = bytes.get(h::NAME..h::NAME + h::NAME_LEN) {
+            name.copy_from_slice(stored);
+        }
         // The frame convention is fixed: pixel p is stored as p − 128 (zero point −128).
         if !scale_ok(input_scale) || input_zp != INPUT_ZERO_POINT {
             return Err(ModelError::BadQuantization { layer: 0 });
         }
 
+        let file = File { bytes, body, version };
         let mut layers = [None; MAX_LAYERS];
-        let (mut h, mut w, mut c) = (input_h, input_w, 1usize);
+        let (mut hw, mut c) = ((input_h, input_w), 1usize);
         let (mut zp, mut scale) = (input_zp, input_scale);
         for (i, slot) in layers.iter_mut().enumerate().take(n_layers) {
-            let layer = parse_layer(bytes, body, i, (h, w, c), (zp, scale))?;
+            let layer = parse_layer(&file, i, (hw.0, hw.1, c), (zp, scale))?;
             let p = layer_params_of(bytes, &layer);
             let last = i + 1 == n_layers;
             validate_quant(&layer, &p, i, last)?;
-            h = layer.out_h;
-            w = layer.out_w;
-            c = layer.out_c;
+            hw = (layer.out_h, layer.out_w);
+            c = layer.spec.out_c;
             zp = p.out_zp(0);
             scale = p.out_scale(0);
             *slot = Some(layer);
@@ -317,9 +287,9 @@ impl<'a> Model<'a> {
         if c != representation.maps() {
             return Err(ModelError::HeadMismatch { expected: representation.maps(), found: c });
         }
-        let verifier = match bytes[19] {
+        let verifier = match le::u8_at(bytes, h::FLAGS) {
             0 => None,
-            FLAG_VERIFIER => Some(parse_verifier(bytes, body, &layers[..n_layers])?),
+            FLAG_VERIFIER => Some(parse_verifier(&file, layers.get(..n_layers).unwrap_or(&[]))?),
             _ => return Err(ModelError::BadVerifier),
         };
         let model = Model {
@@ -387,19 +357,19 @@ impl<'a> Model<'a> {
     /// The head layer (the last one).
     pub fn head(&self) -> &Layer {
         // n_layers ≥ 1 is validated, so the last slot is filled.
-        self.layers[..self.n_layers].iter().rev().flatten().next().unwrap_or_else(|| unreachable_layer())
+        self.layers().last().unwrap_or_else(|| unreachable_layer())
     }
     /// The LoI verifier section, if the file has one.
     pub fn verifier(&self) -> Option<&Verifier> {
         self.verifier.as_ref()
     }
     /// Total multiply-accumulates per frame.
-    pub fn macs(&self) -> usize {
+    pub fn macs(&self) -> u64 {
         self.layers().map(Layer::macs).sum()
     }
     /// Number of weights and biases (the parameter count with BN folded).
     pub fn parameters(&self) -> usize {
-        self.layers().map(|l| l.out_c * l.weights_per_channel() + l.out_c).sum()
+        self.layers().map(|l| l.spec.parameters()).sum()
     }
 }
 
@@ -408,12 +378,7 @@ fn unreachable_layer() -> &'static Layer {
     // Model::parse rejects models without layers; this is never reached. Returning a
     // static instead of panicking keeps the "no panic on any input" promise provable.
     static EMPTY: Layer = Layer {
-        kind: LayerKind::Conv1x1,
-        stride: 1,
-        relu: false,
-        upsample: false,
-        in_c: 0,
-        out_c: 0,
+        spec: LayerSpec::conv1x1(0, 0, false),
         in_h: 0,
         in_w: 0,
         out_h: 0,
@@ -453,101 +418,126 @@ fn check_range(layer: usize, body: usize, offset: usize, len: usize) -> Result<u
     }
 }
 
-fn parse_layer(
-    b: &[u8],
+/// The file being parsed: its bytes, where the data region ends (the CRC follows) and
+/// its format version.
+struct File<'a> {
+    bytes: &'a [u8],
     body: usize,
+    version: u16,
+}
+
+impl File<'_> {
+    fn u8(&self, o: usize) -> u8 {
+        le::u8_at(self.bytes, o)
+    }
+    fn u16(&self, o: usize) -> usize {
+        le::u16_at(self.bytes, o)
+    }
+    fn u32(&self, o: usize) -> usize {
+        le::u32_at(self.bytes, o) as usize
+    }
+}
+
+/// Layer record `i`, whose input is `(h, w, c)` at `(in_zp, in_scale)`.
+fn parse_layer(
+    f: &File<'_>,
     i: usize,
     (h, w, c): (usize, usize, usize),
     (in_zp, in_scale): (i32, f32),
 ) -> Result<Layer, ModelError> {
-    let r = HEADER_LEN + i * LAYER_LEN;
-    let kind = match b[r] {
-        0 => LayerKind::Conv3x3,
-        1 => LayerKind::Conv1x1,
-        code => return Err(ModelError::UnknownLayerKind { layer: i, code }),
-    };
-    let stride = b[r + 1] as usize;
-    let flags = b[r + 2];
-    let relu = flags & 1 != 0;
-    let upsample = flags & 2 != 0;
-    let in_c = u16_at(b, r + 4);
-    let out_c = u16_at(b, r + 6);
-    let in_h = u16_at(b, r + 8);
-    let in_w = u16_at(b, r + 10);
-    let out_h = u16_at(b, r + 12);
-    let out_w = u16_at(b, r + 14);
+    use layout::record as r;
+    let at = layout::record_at(i);
+    let code = f.u8(at + r::KIND);
+    let kind = layout::kind_of_code(code).ok_or(ModelError::UnknownLayerKind { layer: i, code })?;
+    let flags = f.u8(at + r::FLAGS);
     let bad = ModelError::BadShape { layer: i };
-    if flags & !3 != 0 || b[r + 3] != 0 || b[r + 40..r + 48].iter().any(|&x| x != 0) {
+    // Version 1 kept the dilation byte reserved (0): every layer had dilation 1.
+    let dilation = match (f.version, f.u8(at + r::DILATION)) {
+        (1, 0) => 1,
+        (1, _) => return Err(bad),
+        (_, d) => d as usize,
+    };
+    let spec = LayerSpec {
+        kind,
+        stride: f.u8(at + r::STRIDE) as usize,
+        dilation,
+        relu: flags & layout::FLAG_RELU != 0,
+        upsample: flags & layout::FLAG_UPSAMPLE != 0,
+        in_c: f.u16(at + r::IN_C),
+        out_c: f.u16(at + r::OUT_C),
+    };
+    let (in_h, in_w) = (f.u16(at + r::IN_H), f.u16(at + r::IN_W));
+    let (out_h, out_w) = (f.u16(at + r::OUT_H), f.u16(at + r::OUT_W));
+    let known_flags = layout::FLAG_RELU | layout::FLAG_UPSAMPLE;
+    if flags & !known_flags != 0 || !le::zeros(f.bytes, at + r::RESERVED.start..at + r::RESERVED.end) {
         return Err(bad);
     }
-    if !(1..=2).contains(&stride) || (kind == LayerKind::Conv1x1 && (stride != 1 || upsample)) {
+    let dilation_ok = match kind {
+        LayerKind::Conv3x3 => (1..=MAX_DILATION).contains(&spec.dilation),
+        LayerKind::Conv1x1 => spec.dilation == 1,
+    };
+    if !(1..=2).contains(&spec.stride)
+        || !dilation_ok
+        || (kind == LayerKind::Conv1x1 && (spec.stride != 1 || spec.upsample))
+    {
         return Err(bad);
     }
     let dims_ok = |v: usize, max: usize| (1..=max).contains(&v);
-    if !dims_ok(in_c, MAX_CHANNELS)
-        || !dims_ok(out_c, MAX_CHANNELS)
+    if !dims_ok(spec.in_c, MAX_CHANNELS)
+        || !dims_ok(spec.out_c, MAX_CHANNELS)
         || !dims_ok(in_h, MAX_DIM)
         || !dims_ok(in_w, MAX_DIM)
     {
         return Err(bad);
     }
-    let up = if upsample { 2 } else { 1 };
-    // pad 1 for 3x3 and 0 for 1x1: out = ceil(in_eff / stride) in both cases.
-    let (eh, ew) = (in_h * up, in_w * up);
-    if out_h != eh.div_ceil(stride) || out_w != ew.div_ceil(stride) || out_h > MAX_DIM || out_w > MAX_DIM {
+    if (out_h, out_w) != spec.out_size((in_h, in_w)) || out_h > MAX_DIM || out_w > MAX_DIM {
         return Err(bad);
     }
-    if (in_h, in_w, in_c) != (h, w, c) {
+    if (in_h, in_w, spec.in_c) != (h, w, c) {
         return Err(ModelError::ShapeChain { layer: i });
     }
-    let k = kind.kernel();
-    let n_w = out_c * k * k * in_c;
-    let at = |o: usize| le::u32_at(b, r + o) as usize;
-    let weights = check_range(i, body, at(16), n_w)?;
-    let bias = check_range(i, body, at(20), out_c * 4)?;
-    let mult = check_range(i, body, at(24), out_c * 4)?;
-    let shift = check_range(i, body, at(28), out_c * 4)?;
-    let wscale = check_range(i, body, at(32), out_c * 4)?;
-    let outq = check_range(i, body, at(36), out_c * 8)?;
+    let n_w = spec.weights_per_channel() * spec.out_c;
+    let array = |a: layout::Array| {
+        check_range(i, f.body, f.u32(at + a.field()), a.bytes(spec.out_c, spec.weights_per_channel()))
+    };
+    use layout::Array as A;
     Ok(Layer {
-        kind,
-        stride,
-        relu,
-        upsample,
-        in_c,
-        out_c,
+        spec,
         in_h,
         in_w,
         out_h,
         out_w,
         in_zp,
         in_scale,
-        weights: (weights, n_w),
-        bias,
-        mult,
-        shift,
-        wscale,
-        outq,
+        weights: (array(A::Weights)?, n_w),
+        bias: array(A::Bias)?,
+        mult: array(A::Multiplier)?,
+        shift: array(A::Shift)?,
+        wscale: array(A::WeightScale)?,
+        outq: array(A::OutQuant)?,
     })
 }
 
 /// The verifier record after the layer table and its MLP layer records after it.
-fn parse_verifier(b: &[u8], body: usize, backbone: &[Option<Layer>]) -> Result<Verifier, ModelError> {
+fn parse_verifier(f: &File<'_>, backbone: &[Option<Layer>]) -> Result<Verifier, ModelError> {
+    use layout::verifier as v;
     let n = backbone.len();
-    let r = HEADER_LEN + n * LAYER_LEN;
+    let r = layout::record_at(n);
     let bad = ModelError::BadVerifier;
-    if r + LAYER_LEN > body {
-        return Err(ModelError::Truncated { need: r + LAYER_LEN + CRC_LEN, have: b.len() });
+    if r + LAYER_LEN > f.body {
+        return Err(ModelError::Truncated { need: r + LAYER_LEN + CRC_LEN, have: f.bytes.len() });
     }
-    let (m, samples, bins, source_layer) =
-        (b[r] as usize, b[r + 1] as usize, b[r + 2] as usize, b[r + 3] as usize);
-    let (candidates, features) = (u16_at(b, r + 4), u16_at(b, r + 6));
+    let m = f.u8(r + v::LAYERS) as usize;
+    let samples = f.u8(r + v::SAMPLES) as usize;
+    let bins = f.u8(r + v::BINS) as usize;
+    let source_layer = f.u8(r + v::SOURCE) as usize;
+    let (candidates, features) = (f.u16(r + v::CANDIDATES), f.u16(r + v::FEATURES));
     if !(1..=MAX_VERIFIER_LAYERS).contains(&m)
         || !(1..=8).contains(&bins)
         || !(2..=64).contains(&samples)
         || !samples.is_multiple_of(bins)
         || !(1..=MAX_CANDIDATES).contains(&candidates)
-        || b[r + 12..r + LAYER_LEN].iter().any(|&x| x != 0)
+        || !le::zeros(f.bytes, r + v::RESERVED.start..r + v::RESERVED.end)
     {
         return Err(bad);
     }
@@ -555,29 +545,29 @@ fn parse_verifier(b: &[u8], body: usize, backbone: &[Option<Layer>]) -> Result<V
     let (Some(Some(src)), Some(Some(head))) = (backbone.get(source_layer), backbone.last()) else {
         return Err(bad);
     };
-    if source_layer + 2 != n || features != (src.out_c + head.out_c) * bins + 4 {
+    if source_layer + 2 != n || features != (src.spec.out_c + head.spec.out_c) * bins + 4 {
         return Err(bad);
     }
-    let scales = check_range(n, body, le::u32_at(b, r + 8) as usize, 4 * features)?;
-    if (0..features).any(|j| !scale_ok(le::f32_at(b, scales + 4 * j))) {
+    let scales = check_range(n, f.body, f.u32(r + v::SCALES), 4 * features)?;
+    if (0..features).any(|j| !scale_ok(le::f32_at(f.bytes, scales + 4 * j))) {
         return Err(bad);
     }
-    let end = r + (1 + m) * LAYER_LEN;
-    if end > body {
-        return Err(ModelError::Truncated { need: end + CRC_LEN, have: b.len() });
+    let end = layout::record_at(n + 1 + m);
+    if end > f.body {
+        return Err(ModelError::Truncated { need: end + CRC_LEN, have: f.bytes.len() });
     }
     let mut layers = [None; MAX_VERIFIER_LAYERS];
     // Inputs are symmetric int8 with their scales folded into the first layer's weights.
     let (mut c, mut zp, mut scale) = (features, 0, 1.0);
     for (j, slot) in layers.iter_mut().enumerate().take(m) {
         let i = n + 1 + j;
-        let layer = parse_layer(b, body, i, (1, 1, c), (zp, scale))?;
-        if layer.kind != LayerKind::Conv1x1 {
+        let layer = parse_layer(f, i, (1, 1, c), (zp, scale))?;
+        if layer.spec.kind != LayerKind::Conv1x1 {
             return Err(bad);
         }
-        let p = layer_params_of(b, &layer);
+        let p = layer_params_of(f.bytes, &layer);
         validate_quant(&layer, &p, i, false)?;
-        (c, zp, scale) = (layer.out_c, p.out_zp(0), p.out_scale(0));
+        (c, zp, scale) = (layer.spec.out_c, p.out_zp(0), p.out_scale(0));
         *slot = Some(layer);
     }
     if c != 1 {
@@ -587,7 +577,7 @@ fn parse_verifier(b: &[u8], body: usize, backbone: &[Option<Layer>]) -> Result<V
 }
 
 fn layer_params_of<'a>(b: &'a [u8], l: &Layer) -> LayerParams<'a> {
-    let n = l.out_c * 4;
+    let n = l.spec.out_c * 4;
     // Ranges were checked against the file length in `parse_layer`; `get` keeps this
     // function panic-free even if called with a layer of another model.
     let slice = |o: usize, len: usize| b.get(o..o + len).unwrap_or(&[]);
@@ -597,13 +587,13 @@ fn layer_params_of<'a>(b: &'a [u8], l: &Layer) -> LayerParams<'a> {
         multiplier: LeI32s::new(slice(l.mult, n)),
         shift: LeI32s::new(slice(l.shift, n)),
         weight_scale: LeF32s::new(slice(l.wscale, n)),
-        out_q: slice(l.outq, l.out_c * 8),
+        out_q: slice(l.outq, l.spec.out_c * 8),
     }
 }
 
 fn validate_quant(l: &Layer, p: &LayerParams<'_>, i: usize, last: bool) -> Result<(), ModelError> {
     let (zp0, s0) = (p.out_zp(0), p.out_scale(0));
-    for c in 0..l.out_c {
+    for c in 0..l.spec.out_c {
         let (m, s) = (p.multiplier.get(c), p.shift.get(c));
         if !multiplier_is_valid(m, s) {
             return Err(ModelError::BadMultiplier { layer: i, channel: c });
@@ -632,22 +622,16 @@ pub(crate) mod testing {
     }
 
     impl OwnedLayer {
-        #[allow(clippy::too_many_arguments)]
+        /// `spec` on a stored input of `in_hw`, reading zero point `in_zp`; one entry of
+        /// `bias`, `mult`, `shift` and `out_zp` per output channel.
         pub fn new(
-            kind: LayerKind,
-            stride: usize,
-            relu: bool,
-            upsample: bool,
-            (in_h, in_w, in_c): (usize, usize, usize),
-            out_c: usize,
+            spec: LayerSpec,
+            in_hw: (usize, usize),
             in_zp: i32,
             weights: &[i8],
-            bias: &[i32],
-            mult: &[i32],
-            shift: &[i32],
-            out_zp: &[i32],
+            (bias, mult, shift, out_zp): (&[i32], &[i32], &[i32], &[i32]),
         ) -> Self {
-            let up = if upsample { 2 } else { 1 };
+            let out_c = spec.out_c;
             let mut blob = Vec::new();
             let mut push = |bytes: &[u8]| {
                 let at = blob.len();
@@ -664,17 +648,13 @@ pub(crate) mod testing {
             let oq: Vec<u8> =
                 out_zp.iter().flat_map(|z| 0.1f32.to_le_bytes().into_iter().chain(z.to_le_bytes())).collect();
             let q_off = push(&oq);
+            let (out_h, out_w) = spec.out_size(in_hw);
             let layer = Layer {
-                kind,
-                stride,
-                relu,
-                upsample,
-                in_c,
-                out_c,
-                in_h,
-                in_w,
-                out_h: (in_h * up).div_ceil(stride),
-                out_w: (in_w * up).div_ceil(stride),
+                spec,
+                in_h: in_hw.0,
+                in_w: in_hw.1,
+                out_h,
+                out_w,
                 in_zp,
                 in_scale: 0.01,
                 weights: (w_off, weights.len()),

@@ -1,21 +1,18 @@
 //! Conformance of the optimised kernels with the reference kernels: bit-exact on
-//! random shapes, strides, channel counts (odd ones included) and values.
+//! random shapes, strides, dilations (larger than the input too), channel counts (odd
+//! ones included) and values.
 
 use super::{KernelSet, reference, run_layer, scratch_len};
-use crate::format::LayerKind;
 use crate::format::testing::OwnedLayer;
+use crate::format::{LayerKind, LayerSpec};
 use proptest::prelude::*;
 use std::vec;
 use std::vec::Vec;
 
 #[derive(Debug, Clone)]
 struct Case {
-    kind: LayerKind,
-    stride: usize,
-    relu: bool,
-    upsample: bool,
+    spec: LayerSpec,
     shape: (usize, usize, usize),
-    out_c: usize,
     in_zp: i32,
     input: Vec<i8>,
     weights: Vec<i8>,
@@ -28,7 +25,7 @@ struct Case {
 fn case() -> impl Strategy<Value = Case> {
     (
         prop_oneof![Just(LayerKind::Conv3x3), Just(LayerKind::Conv1x1)],
-        1usize..=2,
+        (1usize..=2, prop_oneof![3 => Just(1usize), 2 => 2usize..=5]),
         any::<bool>(),
         any::<bool>(),
         (1usize..=9, 1usize..=9, 1usize..=19),
@@ -36,8 +33,13 @@ fn case() -> impl Strategy<Value = Case> {
         // −128 (every MiLSD layer's input) takes the u8 VNNI path where the CPU has it.
         prop_oneof![Just(-128i32), -128i32..=127],
     )
-        .prop_flat_map(|(kind, stride, relu, upsample, (h, w, c), out_c, in_zp)| {
-            let (stride, upsample) = if kind == LayerKind::Conv1x1 { (1, false) } else { (stride, upsample) };
+        .prop_flat_map(|(kind, (stride, dilation), relu, upsample, (h, w, c), out_c, in_zp)| {
+            let spec = match kind {
+                LayerKind::Conv3x3 => {
+                    LayerSpec { upsample, ..LayerSpec::conv3x3(c, out_c, stride, relu) }.dilated(dilation)
+                }
+                LayerKind::Conv1x1 => LayerSpec::conv1x1(c, out_c, relu),
+            };
             let k = kind.kernel();
             (
                 proptest::collection::vec(any::<i8>(), h * w * c),
@@ -48,12 +50,8 @@ fn case() -> impl Strategy<Value = Case> {
                 proptest::collection::vec(-128i32..=127, out_c),
             )
                 .prop_map(move |(input, weights, bias, mult, shift, out_zp)| Case {
-                    kind,
-                    stride,
-                    relu,
-                    upsample,
+                    spec,
                     shape: (h, w, c),
-                    out_c,
                     in_zp,
                     input,
                     weights,
@@ -65,11 +63,9 @@ fn case() -> impl Strategy<Value = Case> {
         })
 }
 
-fn owned(c: &Case, upsample: bool, shape: (usize, usize, usize)) -> OwnedLayer {
-    OwnedLayer::new(
-        c.kind, c.stride, c.relu, upsample, shape, c.out_c, c.in_zp, &c.weights, &c.bias, &c.mult, &c.shift,
-        &c.out_zp,
-    )
+fn owned(c: &Case, upsample: bool, (h, w, _): (usize, usize, usize)) -> OwnedLayer {
+    let spec = LayerSpec { upsample, ..c.spec };
+    OwnedLayer::new(spec, (h, w), c.in_zp, &c.weights, (&c.bias, &c.mult, &c.shift, &c.out_zp))
 }
 
 fn run(set: KernelSet, l: &OwnedLayer, input: &[i8]) -> Vec<i8> {
@@ -84,14 +80,14 @@ proptest! {
 
     #[test]
     fn optimized_equals_reference(c in case()) {
-        let l = owned(&c, c.upsample, c.shape);
+        let l = owned(&c, c.spec.upsample, c.shape);
         let reference = run(KernelSet::Reference, &l, &c.input);
         let optimized = run(KernelSet::Optimized, &l, &c.input);
         prop_assert_eq!(reference, optimized);
     }
 
     #[test]
-    fn fused_upsample_equals_explicit_upsample(c in case().prop_filter("3x3", |c| c.kind == LayerKind::Conv3x3)) {
+    fn fused_upsample_equals_explicit_upsample(c in case().prop_filter("3x3", |c| c.spec.kind == LayerKind::Conv3x3)) {
         let (h, w, ch) = c.shape;
         let fused = owned(&c, true, c.shape);
         let mut up = vec![0i8; 4 * h * w * ch];
@@ -115,20 +111,30 @@ fn conv3x3_golden_by_hand() {
     // multiplier 0.5 (shift 0): the centre sees 9 ones → 4.5 → 5 (ties up),
     // a corner sees 4 → 2, an edge 6 → 3.
     let l = OwnedLayer::new(
-        LayerKind::Conv3x3,
-        1,
-        false,
-        false,
-        (3, 3, 1),
-        1,
+        LayerSpec::conv3x3(1, 1, 1, false),
+        (3, 3),
         0,
         &[1; 9],
-        &[0],
-        &[1 << 30],
-        &[0],
-        &[0],
+        (&[0], &[1 << 30], &[0], &[0]),
     );
     let expect = [2, 3, 2, 3, 5, 3, 2, 3, 2];
     assert_eq!(run(KernelSet::Reference, &l, &[1; 9]), expect);
     assert_eq!(run(KernelSet::Optimized, &l, &[1; 9]), expect);
+}
+
+#[test]
+fn dilated_conv3x3_golden_by_hand() {
+    // 5x5 input holding its column index (zp 0), one output channel with only the
+    // right-hand column of taps set to 1, multiplier 1 (2^30 · 2^1). At dilation 2 pixel
+    // (y, x) sums column x + 2 over the rows y − 2, y, y + 2 that exist: for the
+    // middle row (rows 0, 2, 4 exist) 3·(x + 2) while x + 2 < 5, else 0 (padding).
+    let input: Vec<i8> = (0..25).map(|i| (i % 5) as i8).collect();
+    let weights = [0, 0, 1, 0, 0, 1, 0, 0, 1];
+    let spec = LayerSpec::conv3x3(1, 1, 1, false).dilated(2);
+    let l = OwnedLayer::new(spec, (5, 5), 0, &weights, (&[0], &[1 << 30], &[1], &[0]));
+    let out = run(KernelSet::Reference, &l, &input);
+    assert_eq!(&out[10..15], &[6, 9, 12, 0, 0]);
+    // Rows 0 and 1 see rows y and y + 2 only (y − 2 is padding).
+    assert_eq!(&out[0..5], &[4, 6, 8, 0, 0]);
+    assert_eq!(run(KernelSet::Optimized, &l, &input), out);
 }

@@ -11,7 +11,7 @@ pub mod reference;
 #[cfg(test)]
 mod conformance;
 
-use crate::format::{Layer, LayerKind, LayerParams};
+use crate::format::{Layer, LayerKind, LayerParams, LayerSpec};
 use crate::quant::requantize;
 
 /// Which implementation the engine runs.
@@ -26,7 +26,12 @@ pub enum KernelSet {
 
 /// Scratch elements (i16) the optimised kernel for `layer` needs: one im2col patch.
 pub fn scratch_len(layer: &Layer) -> usize {
-    layer.weights_per_channel()
+    scratch_len_of(&layer.spec)
+}
+
+/// [`scratch_len`] of a layer description (the writer plans with it before a model exists).
+pub const fn scratch_len_of(spec: &LayerSpec) -> usize {
+    spec.weights_per_channel()
 }
 
 /// Run one layer: `input` is `[in_h, in_w, in_c]`, `output` is `[out_h, out_w, out_c]`.
@@ -39,7 +44,7 @@ pub fn run_layer(
     output: &mut [i8],
     scratch: &mut [i16],
 ) {
-    match (set, layer.kind) {
+    match (set, layer.spec.kind) {
         (KernelSet::Reference, LayerKind::Conv3x3) => reference::conv2d_3x3_s8(layer, params, input, output),
         (KernelSet::Reference, LayerKind::Conv1x1) => reference::conv2d_1x1_s8(layer, params, input, output),
         (KernelSet::Optimized, LayerKind::Conv3x3) => {
@@ -52,17 +57,19 @@ pub fn run_layer(
 }
 
 /// The stored input rows that kernel rows `ky = 0, 1, 2` of output row `oy` read
-/// (`None`: the zero padding). Row `oy` covers virtual rows `oy · stride − 1 + ky`; with
-/// the fused upsample, virtual row `v` is stored row `v / 2`. A 1x1 layer reads row `oy`
-/// as its middle entry.
+/// (`None`: the zero padding). Row `oy` covers virtual rows `oy · stride + (ky − 1) · d`
+/// at dilation `d`; with the fused upsample, virtual row `v` is stored row `v / 2`. A 1x1
+/// layer reads row `oy` as its middle entry.
 pub fn source_rows(layer: &Layer, oy: usize) -> [Option<usize>; 3] {
-    if layer.kind == LayerKind::Conv1x1 {
+    let spec = &layer.spec;
+    if spec.kind == LayerKind::Conv1x1 {
         return [None, Some(oy).filter(|&r| r < layer.in_h), None];
     }
-    let shift = layer.upsample as usize;
+    let shift = spec.upsample as usize;
     let vh = layer.in_h << shift;
     core::array::from_fn(|ky| {
-        let v = (oy * layer.stride + ky).wrapping_sub(1);
+        // wrapping: rows above the image become huge and fail the bound, as padding.
+        let v = (oy * spec.stride + ky * spec.dilation).wrapping_sub(spec.dilation);
         (v < vh).then_some(v >> shift)
     })
 }
@@ -71,6 +78,6 @@ pub fn source_rows(layer: &Layer, oy: usize) -> [Option<usize>; 3] {
 #[inline(always)]
 pub(crate) fn requant_channel(layer: &Layer, p: &LayerParams<'_>, c: usize, acc: i32) -> i8 {
     let zp = p.out_zp(c);
-    let act_min = if layer.relu { zp.max(-128) } else { -128 };
+    let act_min = if layer.spec.relu { zp.max(-128) } else { -128 };
     requantize(acc, p.multiplier.get(c), p.shift.get(c), zp, act_min)
 }

@@ -113,7 +113,7 @@ impl<'m, 'a> StreamEngine<'m, 'a> {
             rows: 1,
             height: head.out_h,
             width: head.out_w,
-            maps: head.out_c,
+            maps: head.spec.out_c,
             quant,
             representation: model.representation(),
         };
@@ -135,7 +135,7 @@ impl<'m, 'a> StreamEngine<'m, 'a> {
                 decode_any(&ring_maps(&parts.rings, plan, &probe), opts, linker, out)
             }
             Sink::Tta => {
-                let shape = (head.out_h, head.out_w, head.out_c);
+                let shape = (head.out_h, head.out_w, head.spec.out_c);
                 let sums = bytemuck::try_cast_slice_mut(&mut *parts.tta).unwrap_or(&mut []);
                 let Some(mut acc) = TtaAccumulator::with_shape(sums, shape, quant, model.representation())
                 else {
@@ -304,12 +304,12 @@ fn run_view(
             let params = model.params(layer);
             let (in_rows, out_rows) = (plan.ring_rows(i), plan.ring_rows(i + 1));
             for r in work.rows.0..work.rows.1 {
-                let out_len = layer.out_w * layer.out_c;
+                let out_len = layer.out_w * layer.spec.out_c;
                 let Some((srcs, out)) = row_io(layer, r, (input, in_rows), (&mut *output, out_rows), out_len)
                 else {
                     continue;
                 };
-                match layer.kind {
+                match layer.spec.kind {
                     LayerKind::Conv3x3 => optimized::conv2d_3x3_s8_row(layer, &params, srcs, 0, out, scratch),
                     LayerKind::Conv1x1 => {
                         optimized::conv2d_1x1_s8(layer, &params, srcs[1].unwrap_or(&[]), out, scratch)
@@ -339,7 +339,7 @@ fn row_io<'i, 'o>(
     (output, out_rows): (&'o mut [u8], usize),
     out_len: usize,
 ) -> Option<(InputRows<'i>, &'o mut [i8])> {
-    let in_len = reader.in_w * reader.in_c;
+    let in_len = reader.in_w * reader.spec.in_c;
     let srcs = source_rows(reader, r)
         .map(|s| s.and_then(|s| slot(input, in_rows, in_len, s)).map(bytemuck::cast_slice));
     let at = (r % out_rows.max(1)) * out_len;
@@ -362,15 +362,16 @@ fn fused_rows(
     let (pc, pr) = (model.params(conv), model.params(reduce));
     let chunk: &mut [i8] = bytemuck::cast_slice_mut(chunk);
     for r in rows.0..rows.1 {
-        let out_len = reduce.out_w * reduce.out_c;
+        let out_len = reduce.out_w * reduce.spec.out_c;
         let Some((srcs, out)) = row_io(conv, r, (input, in_rows), (&mut *output, out_rows), out_len) else {
             continue;
         };
         for x0 in (0..conv.out_w).step_by(FUSED_CHUNK) {
             let px = FUSED_CHUNK.min(conv.out_w - x0);
-            let (Some(mid), Some(dst)) =
-                (chunk.get_mut(..px * conv.out_c), out.get_mut(x0 * reduce.out_c..(x0 + px) * reduce.out_c))
-            else {
+            let (Some(mid), Some(dst)) = (
+                chunk.get_mut(..px * conv.spec.out_c),
+                out.get_mut(x0 * reduce.spec.out_c..(x0 + px) * reduce.spec.out_c),
+            ) else {
                 continue;
             };
             optimized::conv2d_3x3_s8_row(conv, &pc, srcs, x0, mid, scratch);

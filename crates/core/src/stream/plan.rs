@@ -102,10 +102,10 @@ impl StreamPlan {
             // The output of a 3x3 fused with the 1x1 after it is one chunk, not rows.
             let fused = is_fused(model, i + 1);
             let row = if fused { FUSED_CHUNK.min(layer.out_w) } else { ring_rows[i + 1] * layer.out_w };
-            rings[i + 1] = take(row * layer.out_c);
+            rings[i + 1] = take(row * layer.spec.out_c);
         }
         let ranks = take(if sink == Sink::Rows { 4 * config.top_k } else { 0 });
-        let tta_len = TtaAccumulator::len_for(head.out_h, head.out_w, head.out_c);
+        let tta_len = TtaAccumulator::len_for(head.out_h, head.out_w, head.spec.out_c);
         let tta = take(if sink == Sink::Tta { 2 * tta_len } else { 0 });
         // The verifier's pooled features and vectors: inside the TTA accumulator when
         // they fit (it is dead once the four views are decoded), else after it.

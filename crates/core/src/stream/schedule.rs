@@ -19,7 +19,7 @@ pub(crate) const FUSED_CHUNK: usize = 8;
 
 /// Whether layer `i` is a 1x1 fused with the 3x3 before it.
 pub(crate) fn is_fused(model: &Model<'_>, i: usize) -> bool {
-    let kind = |i: usize| model.layer(i).map(|l| l.kind);
+    let kind = |i: usize| model.layer(i).map(|l| l.spec.kind);
     i > 0 && kind(i) == Some(LayerKind::Conv1x1) && kind(i - 1) == Some(LayerKind::Conv3x3)
 }
 
@@ -51,15 +51,23 @@ impl<'m> Schedule<'m> {
     }
 }
 
-/// Stored input rows of `layer` that its output rows `..rows` read.
+/// Stored input rows of `layer` that its output rows `..rows` read. Not always what the
+/// last row reads: at dilation `d`, a row whose lower tap falls in the bottom padding
+/// reads lower rows than the rows up to `d` above it, so those are looked at too.
 fn input_rows_needed(layer: &Layer, rows: usize) -> usize {
-    let last = rows.checked_sub(1).map(|r| source_rows(layer, r));
-    last.iter().flatten().flatten().max().map_or(0, |&r| (r + 1).min(layer.in_h))
+    let Some(last) = rows.checked_sub(1) else { return 0 };
+    let from = last.saturating_sub(layer.spec.dilation);
+    let max = (from..=last).flat_map(|r| source_rows(layer, r)).flatten().max();
+    max.map_or(0, |r| (r + 1).min(layer.in_h))
 }
 
-/// The lowest stored input row that output row `oy` of `layer` reads.
+/// The lowest stored input row that output rows `oy..` of `layer` read: what the ring
+/// must still hold. Not always row `oy`'s own lowest row: at dilation `d`, a row whose
+/// upper tap falls in the top padding reads higher rows than row `d / stride` does, so
+/// the rows up to `oy + d` are looked at (from there on each row's lowest row grows).
 fn first_input_row(layer: &Layer, oy: usize) -> usize {
-    source_rows(layer, oy).iter().flatten().min().copied().unwrap_or(oy)
+    let last = oy.saturating_add(layer.spec.dilation).min(layer.out_h.saturating_sub(1)).max(oy);
+    (oy..=last).flat_map(|r| source_rows(layer, r)).flatten().min().unwrap_or(oy)
 }
 
 impl Iterator for Schedule<'_> {

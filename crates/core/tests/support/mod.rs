@@ -1,7 +1,8 @@
 //! Inputs shared by the whole-network tests.
 #![allow(dead_code)] // each test file uses its own part
 
-use milsd_core::{LayerKind, Representation};
+use milsd_core::{LayerSpec, Representation};
+use milsd_export::network::Arch;
 use milsd_export::{FloatLayer, FloatNetwork, quantize, write_model};
 
 /// A deterministic 256² test frame: gradients, a bright box and a few lines.
@@ -18,7 +19,12 @@ pub fn frame(seed: u32) -> Vec<u8> {
 
 /// A randomly initialised MiLSD network, quantized on two frames, as `.milsd` bytes.
 pub fn random_model(width: u8, repr: Representation, seed: u64) -> Vec<u8> {
-    let net = FloatNetwork::milsd_random(width, repr, seed);
+    random_model_of(width, repr, Arch::Paper, seed)
+}
+
+/// [`random_model`] of backbone variant `arch`.
+pub fn random_model_of(width: u8, repr: Representation, arch: Arch, seed: u64) -> Vec<u8> {
+    let net = FloatNetwork::milsd_random(width, repr, arch, seed);
     write_model(&quantize(&net, &[frame(0), frame(5)], "random").expect("quantize")).expect("write")
 }
 
@@ -32,5 +38,5 @@ pub fn dense(in_c: usize, out_c: usize, relu: bool, seed: &mut u64) -> FloatLaye
     let k = 1.5 / (in_c as f32).sqrt();
     let weights = (0..in_c * out_c).map(|_| k * next()).collect();
     let bias = (0..out_c).map(|_| 0.1 * next()).collect();
-    FloatLayer { kind: LayerKind::Conv1x1, stride: 1, relu, upsample: false, in_c, out_c, weights, bias }
+    FloatLayer { spec: LayerSpec::conv1x1(in_c, out_c, relu), weights, bias }
 }

@@ -18,7 +18,8 @@ use rayon::prelude::*;
 
 mod shifted;
 
-/// The geometry of one convolution (groups 1, dilation 1, the same padding on both sides).
+/// The geometry of one convolution (groups 1, the same stride, dilation and padding on
+/// both axes).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ConvShape {
     /// Images in the batch.
@@ -35,18 +36,28 @@ pub struct ConvShape {
     pub k: usize,
     /// Stride (both axes).
     pub stride: usize,
+    /// Spacing of the kernel taps (both axes; 1: adjacent).
+    pub dilation: usize,
     /// Zero padding (each side, both axes).
     pub pad: usize,
 }
 
 impl ConvShape {
+    /// Input pixels the kernel spans along an axis: `d·(k − 1) + 1`.
+    fn span(&self) -> usize {
+        self.dilation * (self.k - 1) + 1
+    }
+    /// Where tap `t` lies from the kernel's first tap, in input pixels.
+    fn tap(&self, t: usize) -> usize {
+        t * self.dilation
+    }
     /// Output height.
     pub fn ho(&self) -> usize {
-        (self.h + 2 * self.pad - self.k) / self.stride + 1
+        (self.h + 2 * self.pad - self.span()) / self.stride + 1
     }
     /// Output width.
     pub fn wo(&self) -> usize {
-        (self.w + 2 * self.pad - self.k) / self.stride + 1
+        (self.w + 2 * self.pad - self.span()) / self.stride + 1
     }
     /// Rows of the patch matrix: `C_in · k²`.
     fn patch(&self) -> usize {
@@ -72,13 +83,15 @@ impl ConvShape {
             && self.cout > 0
             && self.k > 0
             && self.stride > 0
-            && self.h + 2 * self.pad >= self.k
-            && self.w + 2 * self.pad >= self.k
+            && self.dilation > 0
+            && self.h + 2 * self.pad >= self.span()
+            && self.w + 2 * self.pad >= self.span()
     }
 
     /// Output positions `o` (along an axis of `size` inputs and `out` outputs) that read
-    /// input `o·stride + t − pad` inside `[0, size)` for kernel tap `t`: `[lo, hi)`.
+    /// input `o·stride + t·d − pad` inside `[0, size)` for kernel tap `t`: `[lo, hi)`.
     fn inside(&self, t: usize, size: usize, out: usize) -> (usize, usize) {
+        let t = self.tap(t);
         let lo = self.pad.saturating_sub(t).div_ceil(self.stride);
         let hi = if size + self.pad > t { (size + self.pad - t - 1) / self.stride + 1 } else { 0 };
         (lo.min(out), hi.min(out).max(lo.min(out)))
@@ -156,7 +169,7 @@ fn bands(s: &ConvShape) -> impl Iterator<Item = (usize, usize)> {
 }
 
 /// The patch matrix of output rows `[r0, r1)`:
-/// `cols[(c·k + ky)·k + kx][(oy − r0)·W_o + ox] = x[c][oy·s + ky − p][ox·s + kx − p]` (0 outside).
+/// `cols[(c·k + ky)·k + kx][(oy − r0)·W_o + ox] = x[c][oy·s + ky·d − p][ox·s + kx·d − p]` (0 outside).
 fn im2col(s: &ConvShape, x: &[f32], (r0, r1): (usize, usize), cols: &mut [f32]) {
     let (wo, k) = (s.wo(), s.k);
     for (row, out) in cols.chunks_exact_mut((r1 - r0) * wo).enumerate() {
@@ -164,13 +177,13 @@ fn im2col(s: &ConvShape, x: &[f32], (r0, r1): (usize, usize), cols: &mut [f32]) 
         let plane = &x[c * s.h * s.w..(c + 1) * s.h * s.w];
         let (y0, y1) = s.inside(ky, s.h, s.ho());
         let (x0, x1) = s.inside(kx, s.w, wo);
-        let first = (x0 * s.stride + kx).saturating_sub(s.pad);
+        let first = (x0 * s.stride + s.tap(kx)).saturating_sub(s.pad);
         for (oy, o) in (r0..r1).zip(out.chunks_exact_mut(wo)) {
             if oy < y0 || oy >= y1 || x0 == x1 {
                 o.fill(0.0);
                 continue;
             }
-            let line = &plane[(oy * s.stride + ky - s.pad) * s.w..][..s.w];
+            let line = &plane[(oy * s.stride + s.tap(ky) - s.pad) * s.w..][..s.w];
             o[..x0].fill(0.0);
             o[x1..].fill(0.0);
             if s.stride == 1 {
@@ -193,12 +206,12 @@ fn col2im(s: &ConvShape, cols: &[f32], (r0, r1): (usize, usize), dx: &mut [f32])
         let plane = &mut dx[c * s.h * s.w..(c + 1) * s.h * s.w];
         let (y0, y1) = s.inside(ky, s.h, s.ho());
         let (x0, x1) = s.inside(kx, s.w, wo);
-        let first = (x0 * s.stride + kx).saturating_sub(s.pad);
+        let first = (x0 * s.stride + s.tap(kx)).saturating_sub(s.pad);
         for (oy, src) in (r0..r1).zip(col.chunks_exact(wo)) {
             if oy < y0 || oy >= y1 || x0 == x1 {
                 continue;
             }
-            let line = &mut plane[(oy * s.stride + ky - s.pad) * s.w..][..s.w];
+            let line = &mut plane[(oy * s.stride + s.tap(ky) - s.pad) * s.w..][..s.w];
             let src = &src[x0..x1];
             if s.stride == 1 {
                 line[first..first + src.len()].iter_mut().zip(src).for_each(|(d, v)| *d += *v);
@@ -297,7 +310,7 @@ pub mod reference {
 
     /// Input index read by output `o` at tap `t`, if inside.
     fn at(s: &ConvShape, o: usize, t: usize, size: usize) -> Option<usize> {
-        (o * s.stride + t).checked_sub(s.pad).filter(|&i| i < size)
+        (o * s.stride + t * s.dilation).checked_sub(s.pad).filter(|&i| i < size)
     }
 
     /// Calls `f(x index, weight index, y index)` for every multiply of the convolution.
@@ -375,9 +388,10 @@ mod tests {
             1usize..7,
             prop_oneof![Just(1usize), Just(3), Just(5)],
             1usize..4,
-            0usize..3,
+            prop_oneof![2 => Just(1usize), 1 => 2usize..5],
+            0usize..6,
         )
-            .prop_map(|(batch, cin, h, w, cout, k, stride, pad)| ConvShape {
+            .prop_map(|(batch, cin, h, w, cout, k, stride, dilation, pad)| ConvShape {
                 batch,
                 cin,
                 h,
@@ -385,6 +399,7 @@ mod tests {
                 cout,
                 k,
                 stride,
+                dilation,
                 pad,
             })
             .prop_filter("valid", |s| s.valid())
@@ -404,11 +419,17 @@ mod tests {
 
     #[test]
     fn the_networks_layers_equal_the_reference() {
-        // The MiLSD layer geometries at a reduced size (stride 2 with odd and even inputs).
-        for (cin, cout, h, stride, k) in
-            [(1, 8, 32, 2, 3), (8, 16, 17, 2, 3), (16, 32, 16, 1, 3), (32, 8, 16, 1, 1)]
-        {
-            let s = ConvShape { batch: 2, cin, h, w: h, cout, k, stride, pad: k / 2 };
+        // The MiLSD layer geometries at a reduced size (stride 2 with odd and even inputs),
+        // the dilated stride-1 layers included.
+        for (cin, cout, h, stride, k, dilation) in [
+            (1, 8, 32, 2, 3, 1),
+            (8, 16, 17, 2, 3, 1),
+            (16, 32, 16, 1, 3, 1),
+            (16, 32, 16, 1, 3, 2),
+            (32, 32, 13, 1, 3, 5),
+            (32, 8, 16, 1, 1, 1),
+        ] {
+            let s = ConvShape { batch: 2, cin, h, w: h, cout, k, stride, dilation, pad: dilation * (k / 2) };
             let x = ints(s.batch * s.image(), 7);
             let w = ints(s.cout * s.patch(), 8);
             let dy = ints(s.batch * s.cout * s.pixels(), 9);

@@ -15,13 +15,13 @@ use burn::tensor::ops::ConvOptions;
 use burn::tensor::{DType, FloatDType, Shape, TensorData};
 use conv::ConvShape;
 
-/// The kernels' geometry for these tensors, if they compute it (f32, groups 1,
-/// dilation 1, square kernel, the same stride and padding on both axes).
+/// The kernels' geometry for these tensors, if they compute it (f32, groups 1, square
+/// kernel, the same stride, dilation and padding on both axes).
 fn geometry(x: &FlexTensor, w: &FlexTensor, o: &ConvOptions<2>) -> Option<ConvShape> {
     let (xs, ws, pad) = (x.shape(), w.shape(), o.padding_begin());
     let plain = all_f32(&[x, w])
         && o.groups == 1
-        && o.dilation == [1, 1]
+        && o.dilation[0] == o.dilation[1]
         && o.stride[0] == o.stride[1]
         && !o.is_asymmetric()
         && pad[0] == pad[1]
@@ -40,6 +40,7 @@ fn geometry(x: &FlexTensor, w: &FlexTensor, o: &ConvOptions<2>) -> Option<ConvSh
         cout: ws[0],
         k: ws[2],
         stride: o.stride[0],
+        dilation: o.dilation[0],
         pad: pad[0],
     };
     s.valid().then_some(s)

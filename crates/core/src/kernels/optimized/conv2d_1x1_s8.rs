@@ -20,10 +20,10 @@ pub fn conv2d_1x1_s8<'a>(
     output: &mut [i8],
     scratch: &mut [i16],
 ) {
-    let c = layer.in_c;
+    let c = layer.spec.in_c;
     #[cfg(all(feature = "std", target_arch = "x86_64"))]
     if let Some(patch) = super::vnni_patch(layer, scratch, c) {
-        for (src, out) in input.chunks_exact(c).zip(output.chunks_exact_mut(layer.out_c)) {
+        for (src, out) in input.chunks_exact(c).zip(output.chunks_exact_mut(layer.spec.out_c)) {
             super::vnni::widen(patch, src);
             // SAFETY: `vnni_patch` checked the CPU features.
             unsafe { super::vnni::channels(layer, p, patch, out) };
@@ -34,7 +34,7 @@ pub fn conv2d_1x1_s8<'a>(
         return;
     };
     let zp = layer.in_zp as i16;
-    for (src, out) in input.chunks_exact(c).zip(output.chunks_exact_mut(layer.out_c)) {
+    for (src, out) in input.chunks_exact(c).zip(output.chunks_exact_mut(layer.spec.out_c)) {
         widen_minus_zp(patch, src, zp);
         channels_from_patch(layer, p, patch, out);
     }

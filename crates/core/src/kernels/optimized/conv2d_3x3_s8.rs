@@ -2,8 +2,8 @@ use super::{channels_from_patch, widen_minus_zp};
 use crate::format::{Layer, LayerParams};
 use crate::kernels::source_rows;
 
-/// Optimised 3x3 convolution, pad 1, stride 1/2, fused ReLU and fused nearest x2
-/// upsampling of the input, over whole tensors. `scratch` holds at least `9 · in_c`
+/// Optimised 3x3 convolution, stride 1/2, any dilation (padding equal to it), fused ReLU
+/// and fused nearest x2 upsampling of the input, over whole tensors. `scratch` holds at least `9 · in_c`
 /// elements. Computed row by row with [`conv2d_3x3_s8_row`], the kernel the streamed
 /// engine runs, so both executions share one arithmetic.
 pub fn conv2d_3x3_s8(
@@ -13,7 +13,7 @@ pub fn conv2d_3x3_s8(
     output: &mut [i8],
     scratch: &mut [i16],
 ) {
-    let (in_row, out_row) = (layer.in_w * layer.in_c, layer.out_w * layer.out_c);
+    let (in_row, out_row) = (layer.in_w * layer.spec.in_c, layer.out_w * layer.spec.out_c);
     for (oy, out) in output.chunks_exact_mut(out_row).take(layer.out_h).enumerate() {
         let rows = source_rows(layer, oy).map(|r| r.and_then(|r| input.get(r * in_row..(r + 1) * in_row)));
         conv2d_3x3_s8_row(layer, p, rows, 0, out, scratch);
@@ -42,7 +42,7 @@ pub fn conv2d_3x3_s8_row<'a>(
     out: &mut [i8],
     scratch: &mut [i16],
 ) {
-    let c = layer.in_c;
+    let c = layer.spec.in_c;
     let kc = 9 * c;
     #[cfg(all(feature = "std", target_arch = "x86_64"))]
     if let Some(patch) = super::vnni_patch(layer, scratch, kc) {
@@ -52,7 +52,7 @@ pub fn conv2d_3x3_s8_row<'a>(
         });
     }
     #[cfg(all(feature = "dsp", target_arch = "arm"))]
-    if c == 1 {
+    if c == 1 && layer.spec.dilation == 1 {
         return super::cortex_m7::first_layer_row(layer, p, rows, first_col, out);
     }
     let Some(patch) = scratch.get_mut(..kc) else {
@@ -83,16 +83,17 @@ fn each_pixel<T: Copy + Default>(
     widen: impl Fn(&mut [T], &[i8]),
     mut channels: impl FnMut(&mut [T], &mut [i8]),
 ) {
-    let c = layer.in_c;
-    let shift = layer.upsample as usize;
+    let spec = &layer.spec;
+    let (c, d) = (spec.in_c, spec.dilation);
+    let shift = spec.upsample as usize;
     let vw = layer.in_w << shift;
     let cols = layer.out_w.saturating_sub(first_col);
-    for (ox, o) in out.chunks_exact_mut(layer.out_c).take(cols).enumerate() {
+    for (ox, o) in out.chunks_exact_mut(spec.out_c).take(cols).enumerate() {
         let ox = first_col + ox;
-        // Inside the image (no upsample), a kernel row's three taps are one contiguous
-        // run of the input row and of the patch: one conversion instead of three.
-        let ix0 = (ox * layer.stride).wrapping_sub(1);
-        if shift == 0 && ix0.saturating_add(3) <= layer.in_w {
+        // Inside the image (no upsample, no dilation), a kernel row's three taps are one
+        // contiguous run of the input row and of the patch: one conversion instead of three.
+        let ix0 = (ox * spec.stride).wrapping_sub(1);
+        if shift == 0 && d == 1 && ix0.saturating_add(3) <= layer.in_w {
             for (ky, row) in rows.iter().enumerate() {
                 let Some(dst) = patch.get_mut(ky * 3 * c..(ky + 1) * 3 * c) else { return };
                 match row.and_then(|r| r.get(ix0 * c..(ix0 + 3) * c)) {
@@ -107,7 +108,7 @@ fn each_pixel<T: Copy + Default>(
         // two stored pixels a, a + 1, as [a, a+1, a+1] (even ox) or [a, a, a+1] (odd ox):
         // convert the two once and copy the repeated one.
         let a = ox.wrapping_sub(1) >> 1;
-        if shift == 1 && layer.stride == 1 && ox >= 1 && a + 2 <= layer.in_w {
+        if shift == 1 && spec.stride == 1 && d == 1 && ox >= 1 && a + 2 <= layer.in_w {
             // (where the pair goes, where the copy of the middle column goes)
             let (conv, dup) = if ox.is_multiple_of(2) { (0, 2 * c) } else { (c, 0) };
             for (ky, row) in rows.iter().enumerate() {
@@ -125,7 +126,7 @@ fn each_pixel<T: Copy + Default>(
         }
         for (ky, row) in rows.iter().enumerate() {
             for kx in 0..3 {
-                let ix = (ox * layer.stride + kx).wrapping_sub(1);
+                let ix = (ox * spec.stride + kx * d).wrapping_sub(d);
                 let Some(dst) = patch.get_mut((ky * 3 + kx) * c..(ky * 3 + kx + 1) * c) else { return };
                 // wrapping_sub turns −1 into usize::MAX, so one compare covers both edges.
                 let at = (ix >> shift) * c;

@@ -33,7 +33,7 @@ pub(super) fn channels<'a>(
             params(p.multiplier.bytes(), 4),
             params(p.shift.bytes(), 4),
             params(p.out_q_bytes(), 8),
-            layer.relu,
+            layer.spec.relu,
         );
     }
 }
@@ -67,7 +67,7 @@ pub(super) fn first_layer_row(
     first_col: usize,
     out: &mut [i8],
 ) {
-    let shift = layer.upsample as usize;
+    let shift = layer.spec.upsample as usize;
     let vw = layer.in_w << shift;
     let zp = layer.in_zp as i16;
     let tap = |row: Option<&[i8]>, ix: usize| match row.filter(|_| ix < vw).and_then(|r| r.get(ix >> shift)) {
@@ -76,9 +76,9 @@ pub(super) fn first_layer_row(
     };
     let pack = |lo: i16, hi: i16| lo as u16 as u32 | (hi as u16 as u32) << 16;
     let cols = layer.out_w.saturating_sub(first_col);
-    for (ox, o) in out.chunks_exact_mut(layer.out_c).take(cols).enumerate() {
+    for (ox, o) in out.chunks_exact_mut(layer.spec.out_c).take(cols).enumerate() {
         // wrapping: −1 at the left edge becomes usize::MAX, which `tap` reads as padding.
-        let ix = ((first_col + ox) * layer.stride).wrapping_sub(1);
+        let ix = ((first_col + ox) * layer.spec.stride).wrapping_sub(1);
         let v: [i16; 9] = if shift == 0 && ix.checked_add(3).is_some_and(|end| end <= layer.in_w) {
             // Inside the image: each kernel row is three consecutive input bytes.
             let run = |row: Option<&[i8]>| match row.and_then(|r| r.get(ix..ix + 3)) {

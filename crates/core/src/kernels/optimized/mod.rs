@@ -47,7 +47,7 @@ fn channels_from_patch<'a>(layer: &Layer, p: &LayerParams<'a>, patch: &mut [i16]
     let kc = patch.len();
     #[cfg(all(feature = "dsp", target_arch = "arm"))]
     {
-        if !layer.in_c.is_multiple_of(4) {
+        if !layer.spec.in_c.is_multiple_of(4) {
             dsp::order_for_smlad(patch);
         }
         let patch = &*patch;

@@ -186,8 +186,11 @@ fn requant16<'a>(layer: &Layer, p: &LayerParams<'a>, oc: usize, acc: &[i32], out
             _mm512_min_epi32(_mm512_max_epi32(q, _mm512_set1_epi32(-(1 << 30))), _mm512_set1_epi32(1 << 30));
         let q = _mm512_add_epi32(q, zp);
         let q = _mm512_min_epi32(_mm512_max_epi32(q, _mm512_set1_epi32(-128)), _mm512_set1_epi32(127));
-        let q =
-            if layer.relu { _mm512_max_epi32(q, _mm512_max_epi32(zp, _mm512_set1_epi32(-128))) } else { q };
+        let q = if layer.spec.relu {
+            _mm512_max_epi32(q, _mm512_max_epi32(zp, _mm512_set1_epi32(-128)))
+        } else {
+            q
+        };
         _mm512_mask_cvtepi32_storeu_epi8(out.as_mut_ptr().cast(), m16, q);
     }
 }

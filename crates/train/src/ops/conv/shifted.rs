@@ -1,7 +1,8 @@
 //! Convolutions without a patch matrix, one image at a time.
 //!
 //! Stride 1: on the input zero-padded to `H_p × W_p` planes, output `(oy, ox)` reads tap
-//! `(ky, kx)` at padded position `(oy + ky)·W_p + ox + kx`. Computing the outputs at all
+//! `(ky, kx)` at padded position `(oy + ky·d)·W_p + ox + kx·d` (`d` the dilation; below,
+//! `ky`, `kx` stand for the tap's offsets `ky·d`, `kx·d`). Computing the outputs at all
 //! `W_p` columns of each row (the last `k − 1` fall off the image and are dropped) makes
 //! output pixel `j` of that wider grid read padded element `j + ky·W_p + kx`: for each tap,
 //! the patch rows are the padded planes themselves, shifted — a strided view that the GEMM
@@ -42,15 +43,15 @@ impl Grid {
     }
 
     /// Where the shifted view of tap `t` (`t = ky·k + kx`) starts: the position of padded
-    /// element `(ky, kx)`.
+    /// element `(ky·d, kx·d)`.
     fn offset(&self, s: &ConvShape, t: usize) -> usize {
-        self.at(s, 0, t / s.k, t % s.k)
+        self.at(s, 0, s.tap(t / s.k), s.tap(t % s.k))
     }
 
-    /// Floats of the phase planes: the last tap's view runs up to `k / s` past the last
-    /// plane (into columns that are dropped).
+    /// Floats of the phase planes: the last tap's view runs up to `d·(k − 1) / s + 1`
+    /// past the last plane (into columns that are dropped).
     fn padded_len(&self, s: &ConvShape) -> usize {
-        s.stride * s.stride * self.block + s.k
+        s.stride * s.stride * self.block + s.span()
     }
 
     /// `xp` (a reused buffer) becomes the zero-padded, phase-split planes of image `x`.
