@@ -7,12 +7,12 @@
 # one continues.
 #
 # Usage: bench/long_lines.sh [EPOCHS] [ARCH…]   (default: 80 epochs of 1,024 samples;
-#        paper d123 d235). Runs go to runs/long-lines/ARCH, tables to runs/long-lines/.
+#        paper d321 d521). Runs go to runs/long-lines/ARCH, tables to runs/long-lines/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 epochs=${1:-80}
 shift || true
-archs=("${@:-paper d123 d235}")
+archs=("${@:-paper d321 d521}")
 read -r -a archs <<<"${archs[*]}"
 york=../shared/data/york-urban
 bin=${MILSD_BIN:-target/release/milsd}

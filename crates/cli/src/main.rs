@@ -56,6 +56,11 @@ fn unknown_command(args: &[String]) -> anyhow::Result<()> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    // Training frees and re-allocates ~100 MB per step: keep it in the process.
+    #[cfg(feature = "train")]
+    if matches!(cli.command, Command::Train(_) | Command::TrainVerifier(_) | Command::ScoreRun(_)) {
+        milsd_train::keep_freed_memory();
+    }
     let result = match cli.command {
         Command::Detect(a) => cmd::detect::run(a),
         Command::Eval(a) => cmd::eval::run(a),

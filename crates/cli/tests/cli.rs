@@ -312,3 +312,72 @@ fn resume_trains_on_the_images_the_run_started_with() {
     let err = String::from_utf8_lossy(&resumed.stderr);
     assert!(err.contains("training on 3 real images"), "{err}");
 }
+
+#[test]
+fn a_truncated_jpeg_is_an_error_and_the_other_images_still_run() {
+    let d = tmp("truncated");
+    let photo = std::fs::read(shared().join("photos/home.jpg")).unwrap();
+    std::fs::write(d.join("a_whole.jpg"), &photo).unwrap();
+    std::fs::write(d.join("b_cut.jpg"), &photo[..photo.len() / 2]).unwrap();
+    let out = milsd().arg("detect").arg(&d).output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("b_cut.jpg") && err.contains("truncated JPEG"), "{err}");
+    assert!(err.contains("1 of 2 images could not be read"), "{err}");
+    let records: Vec<serde_json::Value> =
+        String::from_utf8_lossy(&out.stdout).lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(records.len(), 1, "the whole image was still detected");
+    assert!(records[0]["image"].as_str().unwrap().ends_with("a_whole.jpg"));
+    assert!(records[0].get("partial").is_none());
+    // --allow-partial detects on the partial decode, says so, and marks the record.
+    let out = milsd().arg("detect").arg(d.join("b_cut.jpg")).arg("--allow-partial").output().unwrap();
+    assert!(out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("warning:"));
+    let rec: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(rec["partial"], true);
+}
+
+#[cfg(unix)]
+#[test]
+fn a_symlink_loop_is_walked_once() {
+    let d = tmp("loop");
+    std::fs::copy(shared().join("photos/home.jpg"), d.join("home.jpg")).unwrap();
+    std::os::unix::fs::symlink(".", d.join("again")).unwrap();
+    let out = milsd().arg("detect").arg(&d).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(String::from_utf8_lossy(&out.stdout).lines().count(), 1);
+}
+
+#[test]
+fn sizes_out_of_range_are_refused_before_any_work() {
+    for cmd in [&["detect", "x.jpg"][..], &["memory"]] {
+        for top_k in ["0", "16385", "1000000000000000000"] {
+            let mut c = milsd();
+            c.args(cmd).args(["--top-k", top_k]);
+            let out = c.output().unwrap();
+            assert!(!out.status.success(), "{cmd:?} --top-k {top_k}");
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert!(err.contains("--top-k") && !err.contains("panicked"), "{err}");
+        }
+    }
+    let mut c = milsd();
+    c.args(["detect", "--dedup", "NaN"]).arg(shared().join("photos/home.jpg"));
+    assert_one_line_error(c, "--dedup");
+}
+
+#[cfg(unix)]
+#[test]
+fn a_closed_pipe_ends_quietly() {
+    // `milsd memory | head -1`: the reader is gone before milsd writes; the run ends
+    // with status 0 and nothing on stderr.
+    let mut child = std::process::Command::new(assert_cmd::cargo::cargo_bin("milsd"))
+        .args(["memory"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(out.stderr.is_empty(), "{}", String::from_utf8_lossy(&out.stderr));
+}

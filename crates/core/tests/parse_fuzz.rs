@@ -9,7 +9,7 @@ use milsd_core::pipeline::detect;
 use milsd_core::stream::{StreamConfig, StreamEngine, StreamPlan};
 use milsd_core::{DecodeOptions, Engine, Model, Plan, Representation, Segment};
 use milsd_export::network::Arch;
-use milsd_export::{FloatNetwork, quantize, quantize_verifier, write_model};
+use milsd_export::{FloatNetwork, Pooling, quantize, quantize_verifier, write_model};
 use support::dense;
 
 mod support;
@@ -27,7 +27,13 @@ fn valid() -> &'static [u8] {
         // A verifier: (8 + 4 maps) · 4 bins + 4 geometry inputs → 6 → 1.
         let mut seed = 3;
         let mlp = [dense(52, 6, true, &mut seed), dense(6, 1, false, &mut seed)];
-        let v = quantize_verifier(&mlp, &[0.02; 52], &[(0.0, 4.0), (-3.0, 3.0)], (20, 8, 4, 5)).unwrap();
+        let v = quantize_verifier(
+            &mlp,
+            &[0.02; 52],
+            &[(0.0, 4.0), (-3.0, 3.0)],
+            Pooling { candidates: 20, samples: 8, bins: 4, source_layer: 5 },
+        )
+        .unwrap();
         q.verifier = Some(v);
         write_model(&q).unwrap()
     })

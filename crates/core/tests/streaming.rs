@@ -92,11 +92,11 @@ fn streamed_equals_plain_w4() {
 fn streamed_equals_plain_dilated() {
     // Dilated rings hold 2d + 1 rows; bands smaller and larger than the dilation.
     let wide = DecodeOptions { threshold: 0.0, ..Default::default() };
-    for arch in [Arch::D123, Arch::D235] {
+    for arch in [Arch::D321, Arch::D521] {
         assert!(check(&random_model_of(1, Representation::FClip, arch, 5), BANDS, false, &wide) > 50);
         assert!(check(&random_model_of(1, Representation::FClip, arch, 6), &[1, 4], true, &wide) > 50);
     }
-    assert!(check(&random_model_of(4, Representation::FClip, Arch::D235, 8), &[1, 7], false, &wide) > 50);
+    assert!(check(&random_model_of(4, Representation::FClip, Arch::D321, 8), &[1, 7], false, &wide) > 50);
 }
 
 #[test]
@@ -116,11 +116,11 @@ fn streamed_equals_plain_one_layer_dilated() {
 #[test]
 fn streamed_arena_equals_hand_count_dilated() {
     // As the W=1 hand count below, but the three stride-1 3x3 layers read 2d + 1 rows of
-    // their input rings: d123 holds 3, 5, 7 rows of 1024, 2048, 2048 bytes; d235 5, 7, 11.
+    // their input rings (of 1024, 2048, 2048 bytes): d321 holds 7, 5, 3 rows; d521 11, 5, 3.
     let common = 768 + 3072 + 256 + 1024 + 1536 + 1200 + 576;
     for (arch, rows, inner) in [
-        (Arch::D123, [3, 3, 3, 5, 7, 0, 2, 3], 3 * 1024 + (5 + 7) * 2048),
-        (Arch::D235, [3, 3, 5, 7, 11, 0, 2, 3], 5 * 1024 + (7 + 11) * 2048),
+        (Arch::D321, [3, 3, 7, 5, 3, 0, 2, 3], 7 * 1024 + (5 + 3) * 2048),
+        (Arch::D521, [3, 3, 11, 5, 3, 0, 2, 3], 11 * 1024 + (5 + 3) * 2048),
     ] {
         let bytes = random_model_of(1, Representation::FClip, arch, 7);
         let model = Model::parse(&bytes).unwrap();

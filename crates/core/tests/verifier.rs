@@ -7,7 +7,7 @@ use milsd_core::pipeline::detect;
 use milsd_core::stream::{StreamConfig, StreamEngine, StreamPlan};
 use milsd_core::verify::{GEOMETRY, Sampling, features_f32, quantize};
 use milsd_core::{DecodeOptions, Engine, Model, Plan, Representation, Segment};
-use milsd_export::{FloatLayer, QuantizedModel, quantize_verifier, write_model};
+use milsd_export::{FloatLayer, Pooling, QuantizedModel, quantize_verifier, write_model};
 use support::{dense, frame, random_model};
 
 mod support;
@@ -64,7 +64,15 @@ fn model_with_verifier() -> (Vec<u8>, Vec<FloatLayer>) {
             }
         }
     }
-    q.verifier = Some(quantize_verifier(&mlp, &scales, &ranges, (CANDIDATES, 32, 4, 5)).unwrap());
+    q.verifier = Some(
+        quantize_verifier(
+            &mlp,
+            &scales,
+            &ranges,
+            Pooling { candidates: CANDIDATES, samples: 32, bins: 4, source_layer: 5 },
+        )
+        .unwrap(),
+    );
     (write_model(&q).unwrap(), mlp)
 }
 

@@ -32,6 +32,10 @@ pub enum DataError {
     /// An image could not be decoded.
     #[error("{path}: cannot decode image: {source}")]
     Image { path: String, source: image::ImageError },
+    /// A JPEG ends before its last scan does (a partial download or copy): decoders fill
+    /// the rest with grey, which would be detected as if it were the picture.
+    #[error("{path}: truncated JPEG (no end-of-image marker after the last scan)")]
+    TruncatedJpeg { path: String },
     /// A label file is not valid JSON of the expected layout.
     #[error("{path}: invalid label JSON: {source}")]
     Json { path: String, source: serde_json::Error },

@@ -13,15 +13,51 @@ pub const INPUT_SIZE: u32 = 256;
 /// Side of the output grid.
 pub const GRID: f32 = 128.0;
 
-/// Decode an image file (jpg, png, bmp, pgm …) of any colour type.
+/// Decode an image file (jpg, png, bmp, pgm …) of any colour type. A truncated JPEG is
+/// an error ([`DataError::TruncatedJpeg`]).
 pub fn load_image(path: &Path) -> Result<DynamicImage, DataError> {
-    let bytes =
-        std::fs::read(path).map_err(|source| DataError::Io { path: path.display().to_string(), source })?;
+    decode_image(path, false).map(|d| d.image)
+}
+
+/// A decoded image and whether it is the partial decode of a truncated file.
+#[derive(Debug, Clone)]
+pub struct Decoded {
+    /// The pixels (a truncated JPEG's missing part as the decoder fills it).
+    pub image: DynamicImage,
+    /// The file was truncated and `allow_partial` kept its partial decode.
+    pub partial: bool,
+}
+
+/// Decode an image file; a truncated JPEG is an error unless `allow_partial`.
+pub fn decode_image(path: &Path, allow_partial: bool) -> Result<Decoded, DataError> {
+    let name = || path.display().to_string();
+    let bytes = std::fs::read(path).map_err(|source| DataError::Io { path: name(), source })?;
     if bytes.is_empty() {
-        return Err(DataError::Empty { path: path.display().to_string(), what: "empty file" });
+        return Err(DataError::Empty { path: name(), what: "empty file" });
     }
-    image::load_from_memory(&bytes)
-        .map_err(|source| DataError::Image { path: path.display().to_string(), source })
+    // Decode first: a file that is no image at all says so, not that it is truncated.
+    let image =
+        image::load_from_memory(&bytes).map_err(|source| DataError::Image { path: name(), source })?;
+    let partial = is_truncated_jpeg(&bytes);
+    if partial && !allow_partial {
+        return Err(DataError::TruncatedJpeg { path: name() });
+    }
+    Ok(Decoded { image, partial })
+}
+
+/// Whether `bytes` are a JPEG without an end-of-image marker (FF D9) after its last
+/// start-of-scan (FF DA). Entropy-coded data cannot hold FF DA (an FF there is stuffed
+/// as FF 00), so the last FF DA is the last scan's, also when an EXIF thumbnail with
+/// its own markers comes first.
+fn is_truncated_jpeg(bytes: &[u8]) -> bool {
+    if !bytes.starts_with(&[0xFF, 0xD8]) {
+        return false;
+    }
+    let marker = |m: u8| move |w: &[u8]| w == [0xFF, m];
+    match bytes.windows(2).rposition(marker(0xDA)) {
+        Some(sos) => !bytes[sos..].windows(2).any(marker(0xD9)),
+        None => true,
+    }
 }
 
 /// Grayscale of any image.
@@ -42,4 +78,45 @@ pub fn load_frame(path: &Path) -> Result<(Vec<u8>, u32, u32), DataError> {
     let img = load_image(path)?;
     let (w, h) = (img.width(), img.height());
     Ok((to_frame(&to_gray(&img)), w, h))
+}
+
+#[cfg(test)]
+mod truncation_tests {
+    use super::*;
+
+    /// A 64x48 JPEG of a gradient, as bytes.
+    fn jpeg() -> Vec<u8> {
+        let img = GrayImage::from_fn(64, 48, |x, y| image::Luma([(x * 3 + y * 2) as u8]));
+        let mut out = std::io::Cursor::new(Vec::new());
+        DynamicImage::ImageLuma8(img).write_to(&mut out, image::ImageFormat::Jpeg).unwrap();
+        out.into_inner()
+    }
+
+    #[test]
+    fn a_truncated_jpeg_is_an_error_naming_the_file_unless_partial_is_allowed() {
+        let dir = std::env::temp_dir().join(format!("milsd-trunc-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let bytes = jpeg();
+        let (whole, cut) = (dir.join("whole.jpg"), dir.join("cut.jpg"));
+        std::fs::write(&whole, &bytes).unwrap();
+        std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
+        assert!(!decode_image(&whole, false).unwrap().partial);
+        let err = load_image(&cut).unwrap_err().to_string();
+        assert!(err.contains("cut.jpg") && err.contains("truncated JPEG"), "{err}");
+        let partial = decode_image(&cut, true).unwrap();
+        assert!(partial.partial);
+        assert_eq!((partial.image.width(), partial.image.height()), (64, 48));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn the_end_marker_must_follow_the_last_scan() {
+        // SOI, an APP1 holding a thumbnail's SOS…EOI, the main SOS, data, no EOI.
+        let thumb = [0xFF, 0xD8, 0xFF, 0xE1, 0xFF, 0xDA, 1, 2, 0xFF, 0xD9, 0xFF, 0xDA, 3, 4, 0xFF, 0x00];
+        assert!(is_truncated_jpeg(&thumb));
+        let mut closed = thumb.to_vec();
+        closed.extend([0xFF, 0xD9]);
+        assert!(!is_truncated_jpeg(&closed));
+        assert!(!is_truncated_jpeg(b"\\x89PNG not a jpeg"));
+    }
 }

@@ -15,8 +15,8 @@ mod writer;
 
 pub use network::{FloatLayer, FloatNetwork};
 pub use quantize::{
-    QuantLayer, QuantVerifier, QuantizedModel, Ranges, asymmetric, asymmetric_bits, calibrate, quantize,
-    quantize_verifier, quantize_with_ranges,
+    Pooling, QuantLayer, QuantVerifier, QuantizedModel, Ranges, asymmetric, asymmetric_bits, calibrate,
+    quantize, quantize_verifier, quantize_with_ranges,
 };
 pub use writer::{c_header, write_model};
 

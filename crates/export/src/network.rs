@@ -29,31 +29,35 @@ pub struct FloatNetwork {
 }
 
 /// The backbone variant: the paper's network, or one whose stride-1 3x3 layers are
-/// dilated to widen the receptive field (the paper's sees 35 input pixels).
+/// dilated to widen the receptive field (the paper's sees 35 input pixels). A dilated
+/// layer's streamed input ring holds `2d + 1` rows, so the larger dilations go first,
+/// where rows are half as wide (16W channels against 32W).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub enum Arch {
     /// The paper's network: every 3x3 at dilation 1.
     #[default]
     #[serde(rename = "paper")]
     Paper,
-    /// Layers 3–5 at dilations 1, 2, 3 (receptive field 59 px).
-    #[serde(rename = "d123")]
-    D123,
-    /// Layers 3–5 at dilations 2, 3, 5 (receptive field 91 px).
-    #[serde(rename = "d235")]
-    D235,
+    /// Layers 3–5 at dilations 3, 2, 1 (receptive field 59 px): within the streamed
+    /// budgets at W=1 (128 KB with the verifier) and at W=4 (the F746's 320 KB with TTA
+    /// and the verifier).
+    #[serde(rename = "d321")]
+    D321,
+    /// Layers 3–5 at dilations 5, 2, 1 (receptive field 75 px): within the W=1 budget only.
+    #[serde(rename = "d521")]
+    D521,
 }
 
 impl Arch {
     /// Every variant, for listings.
-    pub const ALL: [Arch; 3] = [Arch::Paper, Arch::D123, Arch::D235];
+    pub const ALL: [Arch; 3] = [Arch::Paper, Arch::D321, Arch::D521];
 
     /// The name used on the command line and in run configs.
     pub fn name(self) -> &'static str {
         match self {
             Arch::Paper => "paper",
-            Arch::D123 => "d123",
-            Arch::D235 => "d235",
+            Arch::D321 => "d321",
+            Arch::D521 => "d521",
         }
     }
     /// The variant of a name.
@@ -64,8 +68,8 @@ impl Arch {
     pub fn dilations(self) -> [usize; 3] {
         match self {
             Arch::Paper => [1, 1, 1],
-            Arch::D123 => [1, 2, 3],
-            Arch::D235 => [2, 3, 5],
+            Arch::D321 => [3, 2, 1],
+            Arch::D521 => [5, 2, 1],
         }
     }
 }

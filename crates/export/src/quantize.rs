@@ -229,6 +229,19 @@ fn quantize_layer(
     QuantLayer { spec: l.spec, in_hw, out_hw, weights, bias, multiplier, shift, weight_scale, out_q }
 }
 
+/// How a verifier pools its candidates (see `milsd_core::format::Verifier`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Pooling {
+    /// Candidates re-scored.
+    pub candidates: usize,
+    /// Points sampled per candidate.
+    pub samples: usize,
+    /// Max-pooling bins.
+    pub bins: usize,
+    /// The sampled backbone layer (the one before the head).
+    pub source_layer: usize,
+}
+
 /// Quantize a float verifier MLP (1x1 layers over real-valued features): fold each
 /// input's scale into the first layer, quantize every layer per output channel, and
 /// give each layer's output the int8 range `ranges[j]` (min, max over calibration).
@@ -236,8 +249,9 @@ pub fn quantize_verifier(
     mlp: &[FloatLayer],
     feature_scales: &[f32],
     ranges: &[(f32, f32)],
-    (candidates, samples, bins, source_layer): (usize, usize, usize, usize),
+    pooling: Pooling,
 ) -> Result<QuantVerifier, ExportError> {
+    let Pooling { candidates, samples, bins, source_layer } = pooling;
     if mlp.is_empty() || ranges.len() != mlp.len() || mlp[0].spec.in_c != feature_scales.len() {
         return Err(ExportError::Shape { layer: 0, what: "verifier layers, ranges and features disagree" });
     }

@@ -35,7 +35,8 @@ typedef enum {
    */
   MILSD_STATUS_FRAME_SIZE = -5,
   /**
-   * A configuration value is out of range (threshold NaN or outside [0, 1]).
+   * A configuration value is out of range (threshold NaN or outside [0, 1], `top_k`
+   * 0 or above 16,384).
    */
   MILSD_STATUS_INVALID_CONFIG = -6,
 } MilsdStatus;
@@ -57,7 +58,7 @@ typedef struct {
    */
   float threshold;
   /**
-   * Most segments returned (default 300).
+   * Most segments returned (default 300; 1 to 16,384, else `MILSD_STATUS_INVALID_CONFIG`).
    */
   uint32_t top_k;
   /**

@@ -9,6 +9,7 @@
 #![cfg_attr(target_os = "none", no_std)]
 
 use core::ffi::c_char;
+use milsd_core::decode::MAX_TOP_K;
 use milsd_core::stream::{StreamConfig, StreamEngine, StreamPlan};
 use milsd_core::{DecodeOptions, EngineError, Model, Segment};
 
@@ -39,7 +40,7 @@ pub struct MilsdConfig {
     pub tta: u32,
     /// Minimum center probability (default 0.06).
     pub threshold: f32,
-    /// Most segments returned (default 300).
+    /// Most segments returned (default 300; 1 to 16,384, else `MILSD_STATUS_INVALID_CONFIG`).
     pub top_k: u32,
     /// Non-zero: re-score the best candidates with the model's LoI verifier when the
     /// model has one (a second streamed pass; at most its candidate count returned).
@@ -62,7 +63,8 @@ pub enum MilsdStatus {
     ArenaMisaligned = -4,
     /// The frame is not `input_h × input_w` bytes (65,536 for MiLSD).
     FrameSize = -5,
-    /// A configuration value is out of range (threshold NaN or outside [0, 1]).
+    /// A configuration value is out of range (threshold NaN or outside [0, 1], `top_k`
+    /// 0 or above 16,384).
     InvalidConfig = -6,
 }
 
@@ -87,16 +89,12 @@ fn parse<'m>(
     config: &MilsdConfig,
 ) -> Result<(Model<'m>, StreamConfig, DecodeOptions), MilsdStatus> {
     let model = Model::parse(model).map_err(|_| MilsdStatus::InvalidModel)?;
-    if !(0.0..=1.0).contains(&config.threshold) {
+    let top_k = config.top_k as usize;
+    if !(0.0..=1.0).contains(&config.threshold) || !(1..=MAX_TOP_K).contains(&top_k) {
         return Err(MilsdStatus::InvalidConfig);
     }
     let verify = config.verify != 0;
-    let opts = DecodeOptions {
-        threshold: config.threshold,
-        top_k: config.top_k as usize,
-        verify,
-        ..Default::default()
-    };
+    let opts = DecodeOptions { threshold: config.threshold, top_k, verify, ..Default::default() };
     let stream = StreamConfig {
         band_rows: config.band_rows.max(1) as usize,
         tta: config.tta != 0,

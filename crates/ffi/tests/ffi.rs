@@ -112,6 +112,16 @@ fn bad_inputs_are_status_codes() {
     assert_eq!(run(&model, &config, arena_bytes, &pixels[1..], &mut out), MilsdStatus::FrameSize as i32);
     let nan = MilsdConfig { threshold: f32::NAN, ..config };
     assert_eq!(init(&model, &nan).0, MilsdStatus::InvalidConfig);
+    // Counts: none, and more than the head has cells (UINT32_MAX would wrap a 32-bit arena size).
+    for top_k in [0, 16_385, u32::MAX] {
+        let c = MilsdConfig { top_k, ..config };
+        assert_eq!(init(&model, &c).0, MilsdStatus::InvalidConfig, "top_k {top_k}");
+        assert_eq!(run(&model, &c, arena_bytes, &pixels, &mut out), MilsdStatus::InvalidConfig as i32);
+    }
+    // A band taller than the head plans as the head's height.
+    let tall = MilsdConfig { band_rows: u32::MAX, ..config };
+    let whole = MilsdConfig { band_rows: 128, ..config };
+    assert_eq!(init(&model, &tall), init(&model, &whole));
     // SAFETY: null pointers are what is tested; the function checks them first.
     unsafe {
         let mut b = 0;

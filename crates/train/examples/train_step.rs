@@ -24,6 +24,7 @@ fn arg(name: &str, default: usize) -> usize {
 fn main() {
     let (width, batch, steps, warmup) =
         (arg("--width", 1), arg("--batch", 16), arg("--steps", 20), arg("--warmup", 3));
+    milsd_train::keep_freed_memory();
     let device = milsd_train::cpu_device();
     device.seed(42);
     let net = NetConfig::paper(width, ReprName::V6);

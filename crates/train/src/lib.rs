@@ -29,21 +29,20 @@ pub mod verifier;
 pub use burn::tensor::Device;
 
 /// The default training device: burn's pure-Rust `flex` CPU backend with autodiff.
-///
-/// Where the C library is glibc, it also makes `malloc` keep freed memory for reuse. A
-/// W=1 training step frees and allocates about 100 MB of activations and gradients, and
-/// with glibc's defaults most of it goes back to the kernel and is page-faulted in again
-/// on the next step (measured: 25,000 page faults per step, and 80 → 97 images/s once
-/// memory is kept).
 pub fn cpu_device() -> Device {
-    keep_freed_memory();
     Device::flex().autodiff()
 }
 
-/// glibc `malloc`: `mmap` only blocks above 32 MiB (its maximum; the largest W=1 tensor is
-/// 8 MiB) and trim the heap only when 1 GiB is free at its top.
+/// Make glibc's `malloc` keep freed memory for reuse: `mmap` only blocks above 32 MiB (its
+/// maximum; the largest W=1 tensor is 8 MiB) and trim the heap only when 1 GiB is free at
+/// its top. A W=1 training step frees and allocates about 100 MB of activations and
+/// gradients; with glibc's defaults most of it goes back to the kernel and is
+/// page-faulted in again on the next step (see the model card for the measured effect).
+///
+/// It changes the allocator of the whole process, so the library never calls it: a
+/// program that trains (the `milsd` binary, the examples) does, once, at its start.
 #[cfg(all(target_os = "linux", target_env = "gnu"))]
-fn keep_freed_memory() {
+pub fn keep_freed_memory() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
         // SAFETY: `mallopt` only sets two of glibc's allocation thresholds (it takes the
@@ -57,7 +56,7 @@ fn keep_freed_memory() {
 
 /// Other C libraries keep their own policy.
 #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
-fn keep_freed_memory() {}
+pub fn keep_freed_memory() {}
 
 #[cfg(any(not(feature = "wgpu"), not(feature = "cuda")))]
 fn not_built(name: &str) -> TrainError {

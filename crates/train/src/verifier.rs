@@ -19,7 +19,7 @@ use milsd_core::pipeline::detect;
 use milsd_core::verify::{GEOMETRY, Sampling, features_f32, quantize};
 use milsd_core::{DecodeOptions, Engine, LayerSpec, Model, Plan, Segment};
 use milsd_eval::{ImageEval, true_positives};
-use milsd_export::{FloatLayer, QuantizedModel, quantize_verifier, write_model};
+use milsd_export::{FloatLayer, Pooling, QuantizedModel, quantize_verifier, write_model};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use rand::seq::SliceRandom;
@@ -269,7 +269,12 @@ pub fn export_with_verifier(
     let layers = mlp.valid().float_layers();
     let ranges = activation_ranges(&layers, x, scales.len());
     let source = model.layer_count() - 2;
-    let v = quantize_verifier(&layers, scales, &ranges, (cfg.candidates, cfg.samples, cfg.bins, source))?;
+    let v = quantize_verifier(
+        &layers,
+        scales,
+        &ranges,
+        Pooling { candidates: cfg.candidates, samples: cfg.samples, bins: cfg.bins, source_layer: source },
+    )?;
     let mut q = QuantizedModel::from_model(model);
     q.verifier = Some(v);
     Ok(write_model(&q)?)

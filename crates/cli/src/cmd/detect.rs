@@ -8,7 +8,7 @@ use milsd_core::decode::TtaAccumulator;
 use milsd_core::pipeline::{decode_maps, infer};
 use milsd_core::{DecodeOptions, Engine, Model, Plan, Segment};
 use milsd_data::draw::{Pen, line};
-use milsd_data::preprocess::{load_image, to_frame, to_gray};
+use milsd_data::preprocess::{Decoded, decode_image, to_frame, to_gray};
 use serde::Serialize;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -46,8 +46,8 @@ pub struct Args {
     /// (evaluation wants the whole ranking).
     #[arg(long)]
     threshold: Option<f32>,
-    /// Most segments per image (best first).
-    #[arg(long, default_value_t = 300)]
+    /// Most segments per image (best first), 1 to 16384 (the cells of the 128² grid).
+    #[arg(long, default_value_t = 300, value_parser = super::parse_top_k)]
     top_k: usize,
     /// Output: json (JSON Lines, one object per image), lcnn (prediction file for
     /// `milsd eval`), svg or png (segments drawn over the image, score as opacity).
@@ -66,6 +66,10 @@ pub struct Args {
     /// Remove near-duplicate segments (squared endpoint distance below this, in the 128 grid).
     #[arg(long)]
     dedup: Option<f32>,
+    /// Detect on the partial decode of a truncated JPEG (with a warning, and
+    /// `"partial": true` in its JSON record) instead of reporting it as an error.
+    #[arg(long)]
+    allow_partial: bool,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -110,8 +114,21 @@ struct Record {
     width: u32,
     height: u32,
     model: String,
+    /// Only with `--allow-partial`, for a truncated file.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    partial: bool,
     segments: Vec<Seg>,
     ms: Ms,
+}
+
+/// What [`Detector::run`] found in one frame.
+pub struct Detection {
+    /// Segments in grid coordinates, best first.
+    pub segments: Vec<Segment>,
+    /// Inference time (all TTA views), ms.
+    pub inference_ms: f64,
+    /// Decoding (and the verifier) time, ms.
+    pub decode_ms: f64,
 }
 
 /// The int8 detector with its buffers, reused across images.
@@ -148,8 +165,8 @@ impl<'m> Detector<'m> {
         self
     }
 
-    /// Segments (grid coordinates) of a 256² frame, with inference and decode times in ms.
-    pub fn run(&mut self, frame: &[u8]) -> Result<(Vec<Segment>, f64, f64)> {
+    /// Segments (grid coordinates) of a 256² frame, with the stages' times.
+    pub fn run(&mut self, frame: &[u8]) -> Result<Detection> {
         let mut engine = Engine::new(self.model, bytemuck::cast_slice_mut(&mut self.arena))
             .map_err(|e| anyhow::anyhow!("{e}"))?;
         let t0 = Instant::now();
@@ -164,7 +181,8 @@ impl<'m> Detector<'m> {
         out.retain(|s| s.score >= self.keep.0);
         out.truncate(self.keep.1);
         let t2 = Instant::now();
-        Ok((out, (t1 - t0).as_secs_f64() * 1e3, (t2 - t1).as_secs_f64() * 1e3))
+        let ms = |d: std::time::Duration| d.as_secs_f64() * 1e3;
+        Ok(Detection { segments: out, inference_ms: ms(t1 - t0), decode_ms: ms(t2 - t1) })
     }
 }
 
@@ -225,72 +243,25 @@ fn write_svg(img_path: &Path, w: u32, h: u32, segs: &[Seg], path: &Path) -> Resu
     std::fs::write(path, s).with_context(|| format!("{}: cannot write SVG", path.display()))
 }
 
-/// Run `milsd detect`.
+/// Run `milsd detect`: every image is processed; one that cannot be read is reported
+/// on stderr, the others go on, and the run fails at the end naming how many failed.
 pub fn run(a: Args) -> Result<()> {
-    if a.top_k == 0 {
-        bail!("--top-k must be at least 1");
-    }
-    let images = collect_images(&a.inputs)?;
     let threshold = a.threshold.unwrap_or(if a.format == Format::Lcnn { 0.01 } else { 0.25 });
     if !(0.0..=1.0).contains(&threshold) {
         bail!("--threshold must be a probability in [0, 1]");
     }
-    // Decide every output path before writing anything.
-    let several = images.len() > 1;
-    let outputs: Vec<Option<PathBuf>> =
-        match (a.format, &a.out) {
-            (Format::Lcnn, None) => bail!("--format lcnn needs --out FILE"),
-            (Format::Svg | Format::Png, None) => {
-                bail!("--format svg/png needs --out (a file, or a directory for several images)")
-            }
-            (Format::Svg | Format::Png, Some(out)) if several || out.is_dir() => {
-                let ext = if a.format == Format::Svg { "svg" } else { "png" };
-                std::fs::create_dir_all(out)
-                    .with_context(|| format!("{}: cannot create directory", out.display()))?;
-                images
-                    .iter()
-                    .map(|p| {
-                        Some(out.join(format!(
-                            "{}.{ext}",
-                            p.file_stem().and_then(|s| s.to_str()).unwrap_or("image")
-                        )))
-                    })
-                    .collect()
-            }
-            (_, out) => vec![out.clone(); images.len()],
-        };
-    let mut seen = std::collections::HashSet::new();
-    for p in outputs.iter().flatten() {
-        if matches!(a.format, Format::Svg | Format::Png) && !seen.insert(p.clone()) {
-            bail!("{}: two inputs would write the same output (same file name)", p.display());
-        }
-        check_writable(p, a.force)?;
+    if a.dedup.is_some_and(|d| !(d.is_finite() && d >= 0.0)) {
+        bail!("--dedup must be a squared distance, finite and at least 0");
     }
+    let images = collect_images(&a.inputs)?;
+    let outputs = output_paths(&a, &images)?;
     let bytes = model_bytes(a.model.as_deref())?;
     let model = parse_model(&bytes, a.model.as_deref())?;
     let model_name = match a.method {
         Method::Lsd => "lsd".to_string(),
         Method::Milsd => model.name().to_string(),
     };
-    let subpixel = !a.no_subpixel;
-    let opts = match (a.verify, model.verifier()) {
-        (false, _) => {
-            DecodeOptions { threshold, top_k: a.top_k, segment_nms: a.dedup, subpixel, ..Default::default() }
-        }
-        (true, None) => bail!(
-            "--verify: model {} has no LoI verifier section (add one with `milsd train-verifier`)",
-            a.model.as_deref().map_or_else(|| model.name().to_string(), |p| p.display().to_string())
-        ),
-        // The threshold applies to the final score: decode the verifier's candidates
-        // at the decoder's own threshold, keep those that pass after re-scoring.
-        (true, Some(v)) => DecodeOptions {
-            threshold: DecodeOptions::default().threshold.min(threshold),
-            top_k: v.candidates,
-            segment_nms: a.dedup,
-            verify: true,
-            subpixel,
-        },
-    };
+    let opts = decode_options(&a, &model, threshold)?;
     let mut detector = Detector::new(&model, a.tta, opts).keep(threshold, a.top_k);
     let bar = if images.len() > 8 {
         indicatif::ProgressBar::new(images.len() as u64)
@@ -304,39 +275,25 @@ pub fn run(a: Args) -> Result<()> {
         }
         _ => Box::new(std::io::stdout().lock()),
     };
+    let mut failed = 0usize;
     for (path, out) in images.iter().zip(&outputs) {
-        let t0 = Instant::now();
-        let img = load_image(path)?;
-        let (w, h) = (img.width(), img.height());
-        let gray = to_gray(&img);
-        let (segments, ms) = match a.method {
-            Method::Milsd => {
-                let frame = to_frame(&gray);
-                let pre = t0.elapsed().as_secs_f64() * 1e3;
-                let (segs, inf, dec) = detector.run(&frame)?;
-                let (sx, sy) = (w as f32 / 128.0, h as f32 / 128.0);
-                let segs = segs
-                    .iter()
-                    .map(|s| Seg {
-                        x1: s.x1 * sx,
-                        y1: s.y1 * sy,
-                        x2: s.x2 * sx,
-                        y2: s.y2 * sy,
-                        score: s.score,
-                    })
-                    .collect();
-                (segs, Ms { preprocess: pre, inference: inf, decode: dec })
-            }
-            Method::Lsd => {
-                let pre = t0.elapsed().as_secs_f64() * 1e3;
-                let t1 = Instant::now();
-                let mut segs = lsd_segments(&gray)?;
-                segs.retain(|s| s.score >= threshold);
-                segs.sort_by(|a, b| b.score.total_cmp(&a.score));
-                segs.truncate(a.top_k);
-                (segs, Ms { preprocess: pre, inference: t1.elapsed().as_secs_f64() * 1e3, decode: 0.0 })
+        let found = match detect_image(&a, &mut detector, path, threshold) {
+            Ok(found) => found,
+            // One image: its error is the run's.
+            Err(e) if images.len() == 1 => return Err(e),
+            Err(e) => {
+                bar.suspend(|| eprintln!("error: {}", format!("{e:#}").replace('\n', " ")));
+                failed += 1;
+                bar.inc(1);
+                continue;
             }
         };
+        if found.partial {
+            bar.suspend(|| {
+                eprintln!("warning: {}: truncated JPEG, detected on its partial decode", path.display())
+            });
+        }
+        let (w, h) = (found.image.width(), found.image.height());
         match a.format {
             Format::Json => {
                 let rec = Record {
@@ -344,15 +301,18 @@ pub fn run(a: Args) -> Result<()> {
                     width: w,
                     height: h,
                     model: model_name.clone(),
-                    segments,
-                    ms,
+                    partial: found.partial,
+                    segments: found.segments,
+                    ms: found.ms,
                 };
-                writeln!(json_out, "{}", serde_json::to_string(&rec)?).context("cannot write output")?;
+                if let Err(e) = writeln!(json_out, "{}", serde_json::to_string(&rec)?) {
+                    return super::quiet_on_closed_pipe(e);
+                }
             }
             Format::Lcnn => lcnn.push(milsd_eval::PredEntry {
                 filename: path.file_name().and_then(|n| n.to_str()).unwrap_or_default().to_string(),
-                lines: segments.iter().map(|s| [s.x1, s.y1, s.x2, s.y2].map(|v| v as f64)).collect(),
-                scores: segments.iter().map(|s| s.score as f64).collect(),
+                lines: found.segments.iter().map(|s| [s.x1, s.y1, s.x2, s.y2].map(|v| v as f64)).collect(),
+                scores: found.segments.iter().map(|s| s.score as f64).collect(),
                 width: w,
                 height: h,
             }),
@@ -360,18 +320,114 @@ pub fn run(a: Args) -> Result<()> {
                 // Every svg/png input was given an output path above.
                 let out = out.as_deref().context("no output path for a drawn image")?;
                 if a.format == Format::Png {
-                    draw_png(&img, &segments, out)?
+                    draw_png(&found.image, &found.segments, out)?
                 } else {
-                    write_svg(path, w, h, &segments, out)?
+                    write_svg(path, w, h, &found.segments, out)?
                 }
             }
         }
         bar.inc(1);
     }
     bar.finish_and_clear();
+    if let Err(e) = json_out.flush() {
+        return super::quiet_on_closed_pipe(e);
+    }
     if let (Format::Lcnn, Some(p)) = (a.format, &a.out) {
         std::fs::write(p, serde_json::to_vec(&lcnn)?)
             .with_context(|| format!("{}: cannot write", p.display()))?;
     }
+    if failed > 0 {
+        bail!("{failed} of {} images could not be read (each named above)", images.len());
+    }
     Ok(())
+}
+
+/// The output file of every input (`None`: stdout), decided before anything is written.
+fn output_paths(a: &Args, images: &[PathBuf]) -> Result<Vec<Option<PathBuf>>> {
+    let several = images.len() > 1;
+    let outputs: Vec<Option<PathBuf>> = match (a.format, &a.out) {
+        (Format::Lcnn, None) => bail!("--format lcnn needs --out FILE"),
+        (Format::Svg | Format::Png, None) => {
+            bail!("--format svg/png needs --out (a file, or a directory for several images)")
+        }
+        (Format::Svg | Format::Png, Some(out)) if several || out.is_dir() => {
+            let ext = if a.format == Format::Svg { "svg" } else { "png" };
+            std::fs::create_dir_all(out)
+                .with_context(|| format!("{}: cannot create directory", out.display()))?;
+            let stem = |p: &Path| p.file_stem().and_then(|s| s.to_str()).unwrap_or("image").to_string();
+            images.iter().map(|p| Some(out.join(format!("{}.{ext}", stem(p))))).collect()
+        }
+        (_, out) => vec![out.clone(); images.len()],
+    };
+    let mut seen = std::collections::HashSet::new();
+    for p in outputs.iter().flatten() {
+        if matches!(a.format, Format::Svg | Format::Png) && !seen.insert(p.clone()) {
+            bail!("{}: two inputs would write the same output (same file name)", p.display());
+        }
+        check_writable(p, a.force)?;
+    }
+    Ok(outputs)
+}
+
+/// The decoder's options: with `--verify`, the verifier's candidates at the decoder's
+/// own threshold (the final threshold applies to the re-scored segments).
+fn decode_options(a: &Args, model: &Model<'_>, threshold: f32) -> Result<DecodeOptions> {
+    let subpixel = !a.no_subpixel;
+    Ok(match (a.verify, model.verifier()) {
+        (false, _) => {
+            DecodeOptions { threshold, top_k: a.top_k, segment_nms: a.dedup, subpixel, ..Default::default() }
+        }
+        (true, None) => bail!(
+            "--verify: model {} has no LoI verifier section (add one with `milsd train-verifier`)",
+            a.model.as_deref().map_or_else(|| model.name().to_string(), |p| p.display().to_string())
+        ),
+        (true, Some(v)) => DecodeOptions {
+            threshold: DecodeOptions::default().threshold.min(threshold),
+            top_k: v.candidates,
+            segment_nms: a.dedup,
+            verify: true,
+            subpixel,
+        },
+    })
+}
+
+/// One image's detections in image pixels.
+struct Found {
+    image: DynamicImage,
+    partial: bool,
+    segments: Vec<Seg>,
+    ms: Ms,
+}
+
+/// Decode `path` and detect its segments with the chosen method.
+fn detect_image(a: &Args, detector: &mut Detector<'_>, path: &Path, threshold: f32) -> Result<Found> {
+    let t0 = Instant::now();
+    let Decoded { image, partial } = decode_image(path, a.allow_partial)?;
+    let (w, h) = (image.width(), image.height());
+    let gray = to_gray(&image);
+    let (segments, ms) = match a.method {
+        Method::Milsd => {
+            let frame = to_frame(&gray);
+            let pre = t0.elapsed().as_secs_f64() * 1e3;
+            let found = detector.run(&frame)?;
+            let (sx, sy) = (w as f32 / 128.0, h as f32 / 128.0);
+            let (inf, dec) = (found.inference_ms, found.decode_ms);
+            let segs = found
+                .segments
+                .iter()
+                .map(|s| Seg { x1: s.x1 * sx, y1: s.y1 * sy, x2: s.x2 * sx, y2: s.y2 * sy, score: s.score })
+                .collect();
+            (segs, Ms { preprocess: pre, inference: inf, decode: dec })
+        }
+        Method::Lsd => {
+            let pre = t0.elapsed().as_secs_f64() * 1e3;
+            let t1 = Instant::now();
+            let mut segs = lsd_segments(&gray)?;
+            segs.retain(|s| s.score >= threshold);
+            segs.sort_by(|a, b| b.score.total_cmp(&a.score));
+            segs.truncate(a.top_k);
+            (segs, Ms { preprocess: pre, inference: t1.elapsed().as_secs_f64() * 1e3, decode: 0.0 })
+        }
+    };
+    Ok(Found { image, partial, segments, ms })
 }

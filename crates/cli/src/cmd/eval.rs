@@ -1,5 +1,6 @@
 //! `milsd eval`.
 
+use super::{emit, outln};
 use anyhow::{Context, Result, bail};
 use milsd_data::labels::read_subset;
 use milsd_eval::by_length::{Bucket, DEFAULT_EDGES, by_length};
@@ -90,30 +91,37 @@ pub fn run(a: Args) -> Result<()> {
         bail!("--length-edges must be positive and ascending, e.g. 8,17,32");
     }
     let buckets = a.by_length.then(|| by_length(&images, edges));
+    let mut text = String::new();
     if a.json {
         let mut v = serde_json::to_value(o.unwrap_or(s))?;
         if let Some(b) = &buckets {
             v["by_length"] = serde_json::to_value(b)?;
         }
-        println!("{v}");
+        outln!(text, "{v}");
     } else {
-        println!("images {}  gt {}  pred {}", s.images, s.gt, s.pred);
-        println!("sAP5 {:.1}  sAP10 {:.1}  sAP15 {:.1}", s.sap5, s.sap10, s.sap15);
+        outln!(text, "images {}  gt {}  pred {}", s.images, s.gt, s.pred);
+        outln!(text, "sAP5 {:.1}  sAP10 {:.1}  sAP15 {:.1}", s.sap5, s.sap10, s.sap15);
         if let Some(o) = o {
-            println!("oracle sAP5 {:.1}  sAP10 {:.1}  sAP15 {:.1}", o.sap5, o.sap10, o.sap15);
+            outln!(text, "oracle sAP5 {:.1}  sAP10 {:.1}  sAP15 {:.1}", o.sap5, o.sap10, o.sap15);
         }
         if let Some(b) = &buckets {
-            print_buckets(b);
+            bucket_table(&mut text, b);
         }
     }
-    Ok(())
+    emit(&text)
 }
 
 /// The per-length table: recall in %, sAP as usual.
-fn print_buckets(buckets: &[Bucket]) {
-    println!(
+fn bucket_table(text: &mut String, buckets: &[Bucket]) {
+    outln!(
+        text,
         "{:<11} {:>6} {:>6}  {:>20}  {:>20}  {:>17}",
-        "length", "gt", "share", "recall 5/10/15", "recall@0.25 5/10/15", "sAP5/10/15"
+        "length",
+        "gt",
+        "share",
+        "recall 5/10/15",
+        "recall@0.25 5/10/15",
+        "sAP5/10/15"
     );
     let pct = |r: [f64; 3]| format!("{:.0}/{:.0}/{:.0} %", 100.0 * r[0], 100.0 * r[1], 100.0 * r[2]);
     for b in buckets {
@@ -121,7 +129,8 @@ fn print_buckets(buckets: &[Bucket]) {
             Some(to) => format!("[{}, {})", b.from, to),
             None => format!("[{}, inf)", b.from),
         };
-        println!(
+        outln!(
+            text,
             "{range:<11} {:>6} {:>5.0}%  {:>20}  {:>20}  {:>17}",
             b.gt,
             100.0 * b.share,

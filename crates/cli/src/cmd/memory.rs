@@ -1,10 +1,10 @@
 //! `milsd memory`.
 
-use super::{model_bytes, parse_model};
+use super::{emit, model_bytes, outln, parse_model};
 use anyhow::Result;
 use milsd_core::decode::TtaAccumulator;
 use milsd_core::stream::{StreamConfig, StreamPlan};
-use milsd_core::{Plan, Representation, Segment};
+use milsd_core::{Model, Plan, Representation, Segment};
 use serde::Serialize;
 use std::path::PathBuf;
 
@@ -29,12 +29,12 @@ pub struct Args {
     /// One JSON object instead of the table.
     #[arg(long)]
     json: bool,
-    /// Segments the decoder keeps (decode state = top-K × segment size).
-    #[arg(long, default_value_t = 300)]
+    /// Segments the decoder keeps (decode state = top-K × segment size), 1 to 16384.
+    #[arg(long, default_value_t = 300, value_parser = super::parse_top_k)]
     top_k: usize,
-    /// Head rows per band of the streamed plan.
-    #[arg(long, default_value_t = 1)]
-    band: usize,
+    /// Head rows per band of the streamed plan (1 to the head's height; more is the same).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..))]
+    band: u16,
 }
 
 #[derive(Serialize)]
@@ -80,15 +80,24 @@ struct Report {
 pub fn run(a: Args) -> Result<()> {
     let bytes = model_bytes(a.model.as_deref())?;
     let model = parse_model(&bytes, a.model.as_deref())?;
-    let plan = Plan::plain(&model);
-    let band = a.band.max(1);
+    let r = report(&model, &a);
+    if a.json {
+        return emit(&format!("{}\n", serde_json::to_string(&r)?));
+    }
+    emit(&table(&r, a.top_k))
+}
+
+/// Every figure of `model`'s plans.
+fn report(model: &Model<'_>, a: &Args) -> Report {
+    let plan = Plan::plain(model);
+    let band = a.band as usize;
     let config = StreamConfig { band_rows: band, tta: false, top_k: a.top_k, verify: false };
-    let streamed = StreamPlan::new(&model, config);
-    let streamed_tta = StreamPlan::new(&model, StreamConfig { tta: true, ..config });
+    let streamed = StreamPlan::new(model, config);
+    let streamed_tta = StreamPlan::new(model, StreamConfig { tta: true, ..config });
     let verified = |tta: bool| {
         model
             .verifier()
-            .map(|_| StreamPlan::new(&model, StreamConfig { tta, verify: true, ..config }).arena_bytes())
+            .map(|_| StreamPlan::new(model, StreamConfig { tta, verify: true, ..config }).arena_bytes())
     };
     let layers: Vec<LayerRow> = model
         .layers()
@@ -129,7 +138,7 @@ pub fn run(a: Args) -> Result<()> {
     // view. The streamed plan reads the caller's frame and holds its own accumulator.
     let plain_peak = arena + decode_state;
     let streamed_peak = streamed.arena_bytes() + frame + decode_state;
-    let r = Report {
+    Report {
         model: model.name().to_string(),
         parameters: model.parameters(),
         macs: model.macs(),
@@ -149,20 +158,31 @@ pub fn run(a: Args) -> Result<()> {
         fits_f746: plain_peak <= F746,
         fits_h7: plain_peak <= H7,
         streamed_fits_f746: streamed_peak <= F746,
-    };
-    if a.json {
-        println!("{}", serde_json::to_string(&r)?);
-        return Ok(());
     }
+}
+
+/// The report as the human-readable table.
+fn table(r: &Report, top_k: usize) -> String {
+    let mut s = String::new();
     let kb = |b: usize| b as f64 / 1024.0;
-    println!("{}: {} parameters, {} MACs per frame", r.model, r.parameters, r.macs);
-    println!(
+    outln!(s, "{}: {} parameters, {} MACs per frame", r.model, r.parameters, r.macs);
+    outln!(
+        s,
         "{:>3}  {:<28} {:>14} {:>14} {:>9} {:>9} {:>9} {:>11} {:>12}",
-        "#", "op", "input", "output", "in KB", "out KB", "live KB", "ring rows", "MACs"
+        "#",
+        "op",
+        "input",
+        "output",
+        "in KB",
+        "out KB",
+        "live KB",
+        "ring rows",
+        "MACs"
     );
     for l in &r.layers {
         let shape = |s: [usize; 3]| format!("{}x{}x{}", s[0], s[1], s[2]);
-        println!(
+        outln!(
+            s,
             "{:>3}  {:<28} {:>14} {:>14} {:>9.1} {:>9.1} {:>9.1} {:>11} {:>12}",
             l.layer,
             l.op,
@@ -180,35 +200,40 @@ pub fn run(a: Args) -> Result<()> {
         (false, true) => "fits H7 (1 MB), not F746 (320 KB)",
         _ => "exceeds H7 (1 MB)",
     };
-    println!("arena (plain ping-pong plan): {} bytes ({:.1} KB)", arena, kb(arena));
-    println!("decode state (top-{}): {} bytes", a.top_k, decode_state);
-    println!(
+    outln!(s, "arena (plain ping-pong plan): {} bytes ({:.1} KB)", r.arena_bytes, kb(r.arena_bytes));
+    outln!(s, "decode state (top-{}): {} bytes", top_k, r.decode_state_bytes);
+    outln!(
+        s,
         "peak, plain: {} bytes ({:.1} KB): {}",
         r.plain_peak_bytes,
         kb(r.plain_peak_bytes),
         fits(r.plain_peak_bytes)
     );
-    println!(
+    outln!(
+        s,
         "peak with TTA accumulator ({} bytes) and a frame copy: {} bytes ({:.1} KB): {}",
-        tta,
+        r.tta_accumulator_bytes,
         r.plain_peak_tta_bytes,
         kb(r.plain_peak_tta_bytes),
         fits(r.plain_peak_tta_bytes)
     );
-    println!(
+    outln!(
+        s,
         "streamed arena ({} head rows per band; rings, ranking keys, scratch): {} bytes ({:.1} KB)",
-        band,
+        r.band_rows,
         r.streamed_arena_bytes,
         kb(r.streamed_arena_bytes)
     );
-    println!(
+    outln!(
+        s,
         "peak, streamed (arena + {} B frame + decode state): {} bytes ({:.1} KB): {}",
-        frame,
+        r.frame_bytes,
         r.streamed_peak_bytes,
         kb(r.streamed_peak_bytes),
         fits(r.streamed_peak_bytes)
     );
-    println!(
+    outln!(
+        s,
         "peak, streamed with TTA: {} bytes ({:.1} KB): {}",
         r.streamed_peak_tta_bytes,
         kb(r.streamed_peak_tta_bytes),
@@ -218,8 +243,8 @@ pub fn run(a: Args) -> Result<()> {
         [("LoI", r.streamed_peak_verify_bytes), ("TTA and LoI", r.streamed_peak_tta_verify_bytes)]
     {
         if let Some(b) = b {
-            println!("peak, streamed with {what}: {b} bytes ({:.1} KB): {}", kb(b), fits(b));
+            outln!(s, "peak, streamed with {what}: {b} bytes ({:.1} KB): {}", kb(b), fits(b));
         }
     }
-    Ok(())
+    s
 }

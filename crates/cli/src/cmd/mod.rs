@@ -44,28 +44,26 @@ pub fn parse_model<'a>(bytes: &'a [u8], path: Option<&Path>) -> Result<milsd_cor
     milsd_core::Model::parse(bytes).map_err(|e| anyhow::anyhow!("{name}: {e}"))
 }
 
-/// Expand files and directories (walked recursively, sorted) into image paths.
+/// Expand files and directories into image paths. Directories are walked recursively
+/// in sorted order, following symbolic links with loop detection (a link back to an
+/// ancestor is skipped, not walked again).
 pub fn collect_images(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
-    fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
-        let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)
-            .with_context(|| format!("{}: cannot read directory", dir.display()))?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .collect();
-        entries.sort();
-        for p in entries {
-            if p.is_dir() {
-                walk(&p, out)?;
-            } else if milsd_data::labels::is_image(&p) {
-                out.push(p);
-            }
-        }
-        Ok(())
-    }
     let mut out = Vec::new();
     for input in inputs {
         if input.is_dir() {
             let before = out.len();
-            walk(input, &mut out)?;
+            let walk = walkdir::WalkDir::new(input).follow_links(true).sort_by_file_name();
+            for entry in walk {
+                let entry = match entry {
+                    Ok(e) => e,
+                    // A symbolic-link loop: its target is already being walked.
+                    Err(e) if e.loop_ancestor().is_some() => continue,
+                    Err(e) => bail!("{}: cannot read directory: {e}", input.display()),
+                };
+                if entry.file_type().is_file() && milsd_data::labels::is_image(entry.path()) {
+                    out.push(entry.into_path());
+                }
+            }
             if out.len() == before {
                 bail!("{}: no images (jpg, png, bmp, pgm) in directory", input.display());
             }
@@ -76,6 +74,42 @@ pub fn collect_images(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
         }
     }
     Ok(out)
+}
+
+use milsd_core::decode::MAX_TOP_K;
+
+/// `--top-k`: a count from 1 to [`MAX_TOP_K`].
+pub fn parse_top_k(s: &str) -> std::result::Result<usize, String> {
+    let n: usize = s.parse().map_err(|_| format!("{s:?} is not a count"))?;
+    if !(1..=MAX_TOP_K).contains(&n) {
+        return Err(format!("must be from 1 to {MAX_TOP_K} (the cells of the 128x128 grid), not {n}"));
+    }
+    Ok(n)
+}
+
+/// Append a formatted line to a `String` of output (writing to a `String` cannot fail).
+macro_rules! outln {
+    ($out:expr, $($arg:tt)*) => {{
+        use std::fmt::Write as _;
+        let _ = writeln!($out, $($arg)*);
+    }};
+}
+pub(crate) use outln;
+
+/// Write `text` to stdout, quietly stopping at a closed pipe.
+pub fn emit(text: &str) -> Result<()> {
+    use std::io::Write as _;
+    let mut out = std::io::stdout().lock();
+    out.write_all(text.as_bytes()).and_then(|()| out.flush()).or_else(quiet_on_closed_pipe)
+}
+
+/// A write to stdout failed: a closed pipe (`milsd … | head`) ends the run quietly and
+/// successfully, anything else is an error.
+pub fn quiet_on_closed_pipe(e: std::io::Error) -> Result<()> {
+    if e.kind() == std::io::ErrorKind::BrokenPipe {
+        return Ok(());
+    }
+    Err(anyhow::Error::new(e).context("cannot write output"))
 }
 
 /// Refuse to overwrite an existing file unless `force`.

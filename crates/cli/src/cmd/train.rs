@@ -51,9 +51,9 @@ pub struct Args {
     /// Output representation: v6 (F-Clip), v2 (center + displacement), v1 (heatmap).
     #[arg(long, default_value = "v6")]
     repr: String,
-    /// Backbone: paper (the paper's network), d123 or d235 (its three stride-1 3x3
-    /// layers dilated 1, 2, 3 or 2, 3, 5: receptive field 59 or 91 px instead of 35).
-    #[arg(long, default_value = "paper", value_parser = ["paper", "d123", "d235"])]
+    /// Backbone: paper (the paper's network), d321 or d521 (its three stride-1 3x3
+    /// layers dilated 3, 2, 1 or 5, 2, 1: receptive field 59 or 75 px instead of 35).
+    #[arg(long, default_value = "paper", value_parser = ["paper", "d321", "d521"])]
     arch: String,
     /// Batch size.
     #[arg(long, default_value_t = 16)]

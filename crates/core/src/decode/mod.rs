@@ -41,6 +41,11 @@ pub struct Segment {
     pub score: f32,
 }
 
+/// The most segments a decoder is asked for: one per cell of the 128² head grid. Callers
+/// (the CLI, the C interface) refuse larger counts; the planners clamp to the head's
+/// cells, which bound the number of peaks.
+pub const MAX_TOP_K: usize = 128 * 128;
+
 /// Decoder settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DecodeOptions {

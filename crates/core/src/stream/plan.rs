@@ -11,8 +11,8 @@ use crate::verify::GEOMETRY;
 /// How a streamed run is executed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct StreamConfig {
-    /// Head rows computed per step (at least 1). Larger bands hold more rows in every
-    /// ring and change nothing in the result.
+    /// Head rows computed per step (at least 1, at most the head's height). Larger bands
+    /// hold more rows in every ring and change nothing in the result.
     pub band_rows: usize,
     /// Four-view test-time augmentation (needs a whole-grid accumulator).
     pub tta: bool,
@@ -59,9 +59,15 @@ pub struct StreamPlan {
 impl StreamPlan {
     /// Plan a streamed run of `model`.
     pub fn new(model: &Model<'_>, config: StreamConfig) -> StreamPlan {
-        let config = StreamConfig { band_rows: config.band_rows.max(1), ..config };
         let n = model.layer_count();
         let head = model.head();
+        // Bands taller than the head and more segments than it has cells change nothing;
+        // clamping keeps every size below small whatever a caller passes.
+        let config = StreamConfig {
+            band_rows: config.band_rows.clamp(1, head.out_h.max(1)),
+            top_k: config.top_k.min(head.out_h * head.out_w),
+            ..config
+        };
         let sink = match (config.tta, model.representation()) {
             (true, _) => Sink::Tta,
             (false, Representation::Heatmap) => Sink::Whole,
