@@ -74,7 +74,7 @@ fn main() {
     let mut engine = Engine::new(&model, bytemuck::cast_slice_mut(&mut arena)).unwrap();
     let maps = infer(&mut engine, &frame, &mut tta_buf).unwrap_or_else(|e| panic!("frame: {e}"));
     let mut segs = vec![Segment::default(); TOP_K];
-    let n = decode_maps(&maps, &DecodeOptions::default(), &mut [], &mut segs);
+    let n = decode_maps(&maps, &DecodeOptions::for_model(&model), &mut [], &mut segs);
     // The hash covers what was decoded: the int8 maps, or the TTA sums.
     let single = match &maps {
         Maps::Single(m) => Some(fnv1a(bytemuck::cast_slice(m.data))),

@@ -259,7 +259,7 @@ fn plain(
         }
     };
     let t3 = instructions();
-    let mut n = decode_maps(&maps, &DecodeOptions::default(), &mut [], segments);
+    let mut n = decode_maps(&maps, &DecodeOptions::for_model(model), &mut [], segments);
     let single = match &maps {
         Maps::Single(m) => Some(fnv1a(m.data)),
         Maps::Tta(_) => None,
@@ -305,7 +305,7 @@ fn streamed(
     let t1 = instructions();
     let mut decode = 0;
     let mut last = t1;
-    let opts = DecodeOptions { verify: config::VERIFY, ..Default::default() };
+    let opts = DecodeOptions { verify: config::VERIFY, ..DecodeOptions::for_model(&model) };
     let n = engine.detect_observed(frame, &opts, &mut [], segments, |stage| {
         let now = instructions();
         match stage {

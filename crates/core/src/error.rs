@@ -20,6 +20,8 @@ pub enum ModelError {
     ChecksumMismatch { stored: u32, computed: u32 },
     /// The header length or the layer-table offset is not the format's fixed 64.
     BadHeader { header_len: usize, table: usize },
+    /// The header flags hold a bit this version does not define.
+    BadFlags { flags: u8 },
     /// The output representation code is not 1, 2 or 6.
     UnknownRepresentation { code: u8 },
     /// The layer count is zero or above [`crate::format::MAX_LAYERS`].
@@ -70,6 +72,7 @@ impl fmt::Display for ModelError {
                 f,
                 "malformed header: header length {header_len} and layer table at {table}, the format needs 64 and 64"
             ),
+            BadFlags { flags } => write!(f, "unknown header flags {flags:#04x}"),
             UnknownRepresentation { code } => {
                 write!(f, "unknown output representation code {code}")
             }
@@ -113,6 +116,8 @@ pub enum EngineError {
     ArenaMisaligned,
     /// An input frame of the wrong size was given.
     InputSize { expected: usize, found: usize },
+    /// A TTA accumulator buffer was given but is smaller than the four views need.
+    TtaBufferTooSmall { need: usize, have: usize },
 }
 
 impl fmt::Display for EngineError {
@@ -128,6 +133,9 @@ impl fmt::Display for EngineError {
             }
             EngineError::InputSize { expected, found } => {
                 write!(f, "input frame has {found} pixels, the model needs {expected}")
+            }
+            EngineError::TtaBufferTooSmall { need, have } => {
+                write!(f, "TTA accumulator of {have} elements, the four views need {need}")
             }
         }
     }

@@ -13,22 +13,22 @@ pub enum Maps<'a> {
     Tta(TtaAccumulator<'a>),
 }
 
-/// Run the network on a frame. With a `tta` buffer of at least
-/// [`TtaAccumulator::len_for`] elements, the four flipped views are run through the same
-/// arena and averaged; otherwise one view.
+/// Run the network on a frame. With an empty `tta` buffer, one view; with one of at
+/// least [`TtaAccumulator::len_for`] elements, the four flipped views are run through the
+/// same arena and averaged. A buffer in between is an error, not a silent single view.
 pub fn infer<'a>(
     engine: &'a mut Engine<'_, '_>,
     pixels: &[u8],
     tta: &'a mut [i16],
 ) -> Result<Maps<'a>, EngineError> {
     let like = engine.head_maps();
-    let acc = (tta.len() >= TtaAccumulator::len_for(like.height, like.width, like.maps))
-        .then(|| TtaAccumulator::new(tta, &like))
-        .flatten();
-    let Some(mut acc) = acc else {
+    if tta.is_empty() {
         engine.load_frame(pixels)?;
         return Ok(Maps::Single(engine.run()));
-    };
+    }
+    let need = TtaAccumulator::len_for(like.height, like.width, like.maps);
+    let have = tta.len();
+    let mut acc = TtaAccumulator::new(tta, &like).ok_or(EngineError::TtaBufferTooSmall { need, have })?;
     // The original view runs last, so that its feature map and head maps are what the
     // LoI verifier samples; the sums do not depend on the order.
     for view in [View::FlipH, View::FlipV, View::FlipHV, View::Original] {

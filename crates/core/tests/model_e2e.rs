@@ -99,3 +99,20 @@ fn reference_and_optimized_engines_agree_on_whole_network() {
     let pixels = frame(9);
     assert_eq!(run(&bytes, &pixels, KernelSet::Reference), run(&bytes, &pixels, KernelSet::Optimized));
 }
+
+#[test]
+fn a_tta_buffer_too_small_is_an_error_not_one_view() {
+    use milsd_core::EngineError;
+    use milsd_core::decode::TtaAccumulator;
+    use milsd_core::pipeline::infer;
+    let bytes = w1_model();
+    let model = Model::parse(&bytes).unwrap();
+    let mut arena = vec![0u32; Plan::plain(&model).arena_bytes().div_ceil(4)];
+    let mut engine = Engine::new(&model, bytemuck::cast_slice_mut(&mut arena)).unwrap();
+    let need = TtaAccumulator::len_for(128, 128, 4);
+    let mut short = vec![0i16; need - 1];
+    let err = infer(&mut engine, &frame(1), &mut short).err();
+    assert_eq!(err, Some(EngineError::TtaBufferTooSmall { need, have: need - 1 }));
+    // Empty: one view, deliberately.
+    assert!(infer(&mut engine, &frame(1), &mut []).is_ok());
+}

@@ -63,6 +63,10 @@ fn streamed_equals_plain_v6_w1() {
     assert_eq!(check(&bytes, BANDS, false, &short), 17);
     let nms = DecodeOptions { threshold: 0.0, segment_nms: Some(4.0), ..Default::default() };
     check(&bytes, &[1, 4], false, &nms);
+    // Piece linking runs after both decoders alike.
+    let link = DecodeOptions { threshold: 0.0, link: true, ..Default::default() };
+    check(&bytes, &[1, 4], false, &link);
+    check(&bytes, &[1], true, &link);
 }
 
 #[test]

@@ -40,6 +40,30 @@ pub fn canonical(l: Line) -> Line {
     if (l[2], l[3]) < (l[0], l[1]) { [l[2], l[3], l[0], l[1]] } else { l }
 }
 
+/// Lines longer than `piece` cut into pieces of length `piece` that overlap by at least
+/// half (`k = ⌈(L − piece) / (piece / 2)⌉ + 1` pieces, evenly spaced from one end to the
+/// other), so that each piece's midpoint cell can see both its ends; shorter lines are
+/// kept. The targets of a piece-trained model (`milsd_core::decode::link`).
+pub fn pieces(lines: &[Line], piece: f32) -> Vec<Line> {
+    let mut out = Vec::with_capacity(lines.len());
+    for &l in lines {
+        let [x1, y1, x2, y2] = l;
+        let len = (x2 - x1).hypot(y2 - y1);
+        if !(len > piece && piece > 0.0) {
+            out.push(l);
+            continue;
+        }
+        let k = ((len - piece) / (piece / 2.0)).ceil() as usize + 1;
+        let (ux, uy) = ((x2 - x1) / len, (y2 - y1) / len);
+        let step = (len - piece) / (k - 1) as f32;
+        out.extend((0..k).map(|i| {
+            let s = i as f32 * step;
+            [x1 + s * ux, y1 + s * uy, x1 + (s + piece) * ux, y1 + (s + piece) * uy]
+        }));
+    }
+    out
+}
+
 /// Encode segments (grid coordinates) for `repr` on a `size × size` grid.
 pub fn encode(repr: Representation, lines: &[Line], size: usize) -> Targets {
     let n = size * size;
@@ -138,6 +162,22 @@ impl MapSource for FloatMaps<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn long_lines_become_overlapping_pieces() {
+        // 40 cells: ⌈24 / 8⌉ + 1 = 4 pieces of 16, 8 apart; the last ends at the end.
+        let p = pieces(&[[10.0, 20.0, 50.0, 20.0], [0.0, 0.0, 16.0, 0.0]], 16.0);
+        assert_eq!(p.len(), 5);
+        assert_eq!(p[0], [10.0, 20.0, 26.0, 20.0]);
+        assert_eq!(p[1], [18.0, 20.0, 34.0, 20.0]);
+        assert_eq!(p[3], [34.0, 20.0, 50.0, 20.0]);
+        assert_eq!(p[4], [0.0, 0.0, 16.0, 0.0], "a line of the piece length stays whole");
+        // A diagonal: every piece has the piece length and lies on the line.
+        for q in pieces(&[[0.0, 0.0, 30.0, 40.0]], 16.0) {
+            assert!(((q[2] - q[0]).hypot(q[3] - q[1]) - 16.0).abs() < 1e-4);
+            assert!((q[0] * 40.0 - q[1] * 30.0).abs() < 1e-3);
+        }
+    }
 
     #[test]
     fn fclip_targets_match_hand_computed_values() {

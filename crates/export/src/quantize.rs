@@ -48,6 +48,8 @@ pub struct QuantizedModel {
     pub layers: Vec<QuantLayer>,
     /// The optional LoI verifier.
     pub verifier: Option<QuantVerifier>,
+    /// Trained on piece targets: decoding links pieces (the header's pieces flag).
+    pub pieces: bool,
 }
 
 impl QuantizedModel {
@@ -84,6 +86,7 @@ impl QuantizedModel {
             input: model.input_size(),
             layers: model.layers().map(layer).collect(),
             verifier,
+            pieces: model.links_pieces(),
         }
     }
 }
@@ -201,6 +204,7 @@ pub fn quantize_with_ranges(
         input: net.input,
         layers,
         verifier: None,
+        pieces: false,
     })
 }
 

@@ -3,8 +3,8 @@
 use crate::QuantLayer;
 use crate::{ExportError, QuantizedModel};
 use milsd_core::format::layout::{
-    self, Array, CRC_LEN, FLAG_RELU, FLAG_UPSAMPLE, FLAG_VERIFIER, HEADER_LEN, LAYER_LEN, MAGIC, VERSION,
-    header, record,
+    self, Array, CRC_LEN, FLAG_PIECES, FLAG_RELU, FLAG_UPSAMPLE, FLAG_VERIFIER, HEADER_LEN, LAYER_LEN, MAGIC,
+    VERSION, header, record,
 };
 use milsd_core::format::{INPUT_SCALE, INPUT_ZERO_POINT, crc32};
 use milsd_core::kernels::scratch_len_of;
@@ -44,7 +44,8 @@ pub fn write_model(q: &QuantizedModel) -> Result<Vec<u8>, ExportError> {
     out[header::REPRESENTATION] = q.representation.code();
     out[header::WIDTH] = q.width;
     out[header::LAYERS] = n as u8;
-    out[header::FLAGS] = if q.verifier.is_some() { FLAG_VERIFIER } else { 0 };
+    out[header::FLAGS] =
+        if q.verifier.is_some() { FLAG_VERIFIER } else { 0 } | if q.pieces { FLAG_PIECES } else { 0 };
     put_u16(&mut out, header::INPUT_H, q.input.0);
     put_u16(&mut out, header::INPUT_W, q.input.1);
     put_u32(&mut out, header::INPUT_SCALE, INPUT_SCALE.to_bits());

@@ -94,7 +94,8 @@ fn parse<'m>(
         return Err(MilsdStatus::InvalidConfig);
     }
     let verify = config.verify != 0;
-    let opts = DecodeOptions { threshold: config.threshold, top_k, verify, ..Default::default() };
+    let opts =
+        DecodeOptions { threshold: config.threshold, top_k, verify, ..DecodeOptions::for_model(&model) };
     let stream = StreamConfig {
         band_rows: config.band_rows.max(1) as usize,
         tta: config.tta != 0,

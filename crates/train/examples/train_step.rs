@@ -33,8 +33,7 @@ fn main() {
     let frames = render_synth(7, batch * 2);
     // Two batches' input and target tensors, made before the timing (as in the PyTorch
     // script, whose tensors are ready before its steps).
-    let batches: Vec<_> =
-        frames.chunks(batch).map(|chunk| tensors(chunk, net.repr.repr(), &device)).collect();
+    let batches: Vec<_> = frames.chunks(batch).map(|chunk| tensors(chunk, &net, &device)).collect();
     let mut timed = 0.0;
     for step in 0..warmup + steps {
         let (x, t) = batches[step % 2].clone();

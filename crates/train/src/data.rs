@@ -3,13 +3,14 @@
 //! vertically. Every batch is drawn from a generator seeded by `(seed, step)`, so a run
 //! resumed at any step sees exactly the batches of an uninterrupted one.
 
+use crate::model::NetConfig;
 use burn::tensor::{Device, Tensor, TensorData};
 use image::GrayImage;
-use milsd_core::Representation;
+use milsd_core::decode::link::PIECE_LEN;
 use milsd_data::augment::{flip_frame_h, flip_frame_v, flip_lines_h, flip_lines_v, random_crop};
 use milsd_data::labels::{Sample, Skipped, to_grid};
 use milsd_data::preprocess::{GRID, INPUT_SIZE, load_image, to_frame, to_gray};
-use milsd_data::targets::encode;
+use milsd_data::targets::{encode, pieces};
 use milsd_data::{Line, synth};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -130,13 +131,16 @@ impl TrainSet {
     }
 }
 
-/// Input `[B, 1, 256, 256]` (pixel / 255) and targets `[B, maps, 128, 128]`.
-pub fn tensors(frames: &[Frame], repr: Representation, device: &Device) -> (Tensor<4>, Tensor<4>) {
+/// Input `[B, 1, 256, 256]` (pixel / 255) and targets `[B, maps, 128, 128]` of `net`'s
+/// head (long lines cut into pieces when it is trained on them).
+pub fn tensors(frames: &[Frame], net: &NetConfig, device: &Device) -> (Tensor<4>, Tensor<4>) {
     let b = frames.len();
     let side = INPUT_SIZE as usize;
     let grid = GRID as usize;
+    let repr = net.repr.repr();
     let x: Vec<f32> = frames.iter().flat_map(|f| f.pixels.iter().map(|&p| p as f32 / 255.0)).collect();
-    let t: Vec<f32> = frames.iter().flat_map(|f| encode(repr, &f.lines, grid).maps).collect();
+    let lines = |f: &Frame| if net.pieces { pieces(&f.lines, PIECE_LEN) } else { f.lines.clone() };
+    let t: Vec<f32> = frames.iter().flat_map(|f| encode(repr, &lines(f), grid).maps).collect();
     let x = Tensor::from_data(TensorData::new(x, [b, 1, side, side]), device);
     let t = Tensor::from_data(TensorData::new(t, [b, repr.maps(), grid, grid]), device);
     (x, t)

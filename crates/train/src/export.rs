@@ -6,7 +6,7 @@ use crate::TrainError;
 use crate::model::{MilsdNet, NetConfig, fold_bn};
 use crate::quant::FakeQuant;
 use burn::tensor::Tensor;
-use milsd_export::{FloatLayer, FloatNetwork, calibrate, quantize_with_ranges, write_model};
+use milsd_export::{FloatLayer, FloatNetwork, QuantizedModel, calibrate, quantize_with_ranges, write_model};
 
 fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap_or_default()
@@ -66,5 +66,5 @@ pub fn export_model(
     name: &str,
 ) -> Result<Vec<u8>, TrainError> {
     let q = quantize_with_ranges(&to_float_network(model, cfg), &fq.ranges, name)?;
-    Ok(write_model(&q)?)
+    Ok(write_model(&QuantizedModel { pieces: cfg.pieces, ..q })?)
 }

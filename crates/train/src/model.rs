@@ -43,6 +43,10 @@ pub struct NetConfig {
     /// Backbone variant ("paper" in configs written before it existed).
     #[serde(default)]
     pub arch: Arch,
+    /// Trained on piece targets: GT lines longer than `milsd_core::decode::link::PIECE_LEN`
+    /// cells are cut into overlapping pieces, which decoding links back.
+    #[serde(default)]
+    pub pieces: bool,
 }
 
 /// Representation as stored in configs.
@@ -82,7 +86,7 @@ impl ReprName {
 impl NetConfig {
     /// The paper's network of width `width` with `repr`'s head.
     pub fn paper(width: usize, repr: ReprName) -> Self {
-        NetConfig { width, repr, arch: Arch::Paper }
+        NetConfig { width, repr, arch: Arch::Paper, pieces: false }
     }
 
     /// The layers, head included, in order.

@@ -74,12 +74,14 @@ fn init_from(from: &Path, net: &NetConfig, model: MilsdNet) -> Result<MilsdNet, 
     let theirs: TrainConfig = serde_json::from_str(&text).map_err(|e| ck_err(&cfg_path, e))?;
     if theirs.net != *net {
         return Err(TrainError::Config(format!(
-            "{}: its network (width {}, {:?}) differs from this run's (width {}, {:?})",
+            "{}: its network (width {}, {:?}, {}) differs from this run's (width {}, {:?}, {})",
             from.display(),
             theirs.net.width,
             theirs.net.repr,
+            theirs.net.arch.name(),
             net.width,
-            net.repr
+            net.repr,
+            net.arch.name()
         )));
     }
     let file = from.join("checkpoint").join("model.bpk");
@@ -169,7 +171,6 @@ impl Run {
         let spe = self.steps_per_epoch();
         let total = spe * cfg.epochs as u64;
         let qat_start = spe * cfg.epochs.saturating_sub(cfg.qat_epochs) as u64;
-        let repr = cfg.net.repr.repr();
         // Seeded initialisation: a run is a function of its config.
         device.seed(cfg.seed);
         let mut model = cfg.net.init(device);
@@ -212,7 +213,7 @@ impl Run {
             }
             let t0 = Instant::now();
             let frames = self.train.batch(cfg.seed, state.step, cfg.batch);
-            let (x, t) = tensors(&frames, repr, device);
+            let (x, t) = tensors(&frames, &cfg.net, device);
             let pred = match &state.quant {
                 Some(fq) => model.forward_quant(x, cfg.scheme, fq),
                 None => model.forward(x),
@@ -258,12 +259,11 @@ impl Run {
 
     /// Mean loss over the held-out frames (inference mode, never trained on).
     pub fn heldout_loss(&self, model: &MilsdNet, device: &Device, quant: Option<&FakeQuant>) -> f64 {
-        let repr = self.config.net.repr.repr();
         let valid = model.valid();
         let dev = device.clone().inner();
         let (mut sum, mut n) = (0.0, 0);
         for chunk in self.heldout.chunks(8) {
-            let (x, t) = tensors(chunk, repr, &dev);
+            let (x, t) = tensors(chunk, &self.config.net, &dev);
             let pred = match quant {
                 Some(fq) => valid.forward_quant(x, self.config.scheme, fq),
                 None => valid.forward(x),

@@ -103,7 +103,7 @@ pub fn collect(
     let mut arena = vec![0u32; Plan::plain(model).arena_bytes().div_ceil(4)];
     let mut engine = Engine::new(model, bytemuck::cast_slice_mut(&mut arena))
         .map_err(|e| TrainError::Config(e.to_string()))?;
-    let opts = DecodeOptions { top_k: cfg.candidates, ..Default::default() };
+    let opts = DecodeOptions { top_k: cfg.candidates, ..DecodeOptions::for_model(model) };
     let mut set = CandidateSet { features, ..Default::default() };
     let mut segs = vec![Segment::default(); cfg.candidates];
     let mut row = vec![0f32; features];

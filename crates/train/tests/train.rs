@@ -17,7 +17,7 @@ use milsd_train::training::{Run, TrainConfig};
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
-const W1: NetConfig = NetConfig { width: 1, repr: ReprName::V6, arch: Arch::Paper };
+const W1: NetConfig = NetConfig { width: 1, repr: ReprName::V6, arch: Arch::Paper, pieces: false };
 
 /// The tests of this file run one at a time: burn's initialisation draws from one global
 /// generator and parallel float reductions split by load, so concurrent tests would make
@@ -46,7 +46,7 @@ fn steps(model: MilsdNet, frames: &[Frame], n: usize, lr: f64) -> (MilsdNet, Vec
     let mut optim = AdamConfig::new().init();
     let mut losses = Vec::new();
     for _ in 0..n {
-        let (x, t) = tensors(frames, W1.repr.repr(), &device);
+        let (x, t) = tensors(frames, &W1, &device);
         let parts = loss(model.forward(x), t);
         losses.push(parts.total.clone().into_scalar::<f32>());
         let grads = GradientsParams::from_grads(parts.total.backward(), &model);

@@ -43,7 +43,7 @@ pub fn run(a: Args) -> Result<()> {
     let images = collect_images(&a.inputs)?;
     let bytes = model_bytes(a.model.as_deref())?;
     let model = parse_model(&bytes, a.model.as_deref())?;
-    let opts = DecodeOptions { threshold: 0.25, ..Default::default() };
+    let opts = DecodeOptions { threshold: 0.25, ..DecodeOptions::for_model(&model) };
     let mut det = Detector::new(&model, a.tta, opts);
     let iters = a.iters.max(1);
     let config = StreamConfig { band_rows: a.band as usize, tta: a.tta, top_k: opts.top_k, verify: false };

@@ -66,6 +66,10 @@ pub struct Args {
     /// Remove near-duplicate segments (squared endpoint distance below this, in the 128 grid).
     #[arg(long)]
     dedup: Option<f32>,
+    /// Do not link collinear pieces into whole lines (a model trained on piece targets
+    /// links them by default; the raw pieces are what it predicts).
+    #[arg(long)]
+    no_link: bool,
     /// Detect on the partial decode of a truncated JPEG (with a warning, and
     /// `"partial": true` in its JSON record) instead of reporting it as an error.
     #[arg(long)]
@@ -372,11 +376,14 @@ fn output_paths(a: &Args, images: &[PathBuf]) -> Result<Vec<Option<PathBuf>>> {
 /// The decoder's options: with `--verify`, the verifier's candidates at the decoder's
 /// own threshold (the final threshold applies to the re-scored segments).
 fn decode_options(a: &Args, model: &Model<'_>, threshold: f32) -> Result<DecodeOptions> {
-    let subpixel = !a.no_subpixel;
+    let base = DecodeOptions {
+        segment_nms: a.dedup,
+        subpixel: !a.no_subpixel,
+        link: model.links_pieces() && !a.no_link,
+        ..Default::default()
+    };
     Ok(match (a.verify, model.verifier()) {
-        (false, _) => {
-            DecodeOptions { threshold, top_k: a.top_k, segment_nms: a.dedup, subpixel, ..Default::default() }
-        }
+        (false, _) => DecodeOptions { threshold, top_k: a.top_k, ..base },
         (true, None) => bail!(
             "--verify: model {} has no LoI verifier section (add one with `milsd train-verifier`)",
             a.model.as_deref().map_or_else(|| model.name().to_string(), |p| p.display().to_string())
@@ -384,9 +391,8 @@ fn decode_options(a: &Args, model: &Model<'_>, threshold: f32) -> Result<DecodeO
         (true, Some(v)) => DecodeOptions {
             threshold: DecodeOptions::default().threshold.min(threshold),
             top_k: v.candidates,
-            segment_nms: a.dedup,
             verify: true,
-            subpixel,
+            ..base
         },
     })
 }

@@ -48,7 +48,8 @@ pub fn run(a: Args) -> Result<()> {
     for s in &skipped {
         eprintln!("skipped {}: {}", s.path, s.reason);
     }
-    let opts = DecodeOptions { threshold: 0.01, top_k: a.top_k, ..Default::default() };
+    let opts =
+        DecodeOptions { threshold: 0.01, top_k: a.top_k, link: config.net.pieces, ..Default::default() };
     let device = milsd_train::Device::flex();
     let repr = config.net.repr.repr();
     let f = evaluate(&model, &frames, repr, &device, None, &opts);

@@ -55,6 +55,11 @@ pub struct Args {
     /// layers dilated 3, 2, 1 or 5, 2, 1: receptive field 59 or 75 px instead of 35).
     #[arg(long, default_value = "paper", value_parser = ["paper", "d321", "d521"])]
     arch: String,
+    /// Train on pieces: GT lines longer than 16 cells become overlapping 16-cell pieces
+    /// (each piece's midpoint then sees both its ends); the exported model is flagged so
+    /// that decoding links its pieces back into whole lines.
+    #[arg(long)]
+    pieces: bool,
     /// Batch size.
     #[arg(long, default_value_t = 16)]
     batch: usize,
@@ -195,7 +200,12 @@ pub fn run(a: Args) -> Result<()> {
             bail!("--batch, --epochs and --width must be positive (width at most 16)");
         }
         TrainConfig {
-            net: NetConfig { width: a.width, repr, arch: Arch::parse(&a.arch).unwrap_or_default() },
+            net: NetConfig {
+                width: a.width,
+                repr,
+                arch: Arch::parse(&a.arch).unwrap_or_default(),
+                pieces: a.pieces,
+            },
             batch: a.batch,
             epochs: a.epochs,
             epoch_samples: a.epoch_samples,

@@ -10,6 +10,7 @@
 mod displacement;
 mod fclip;
 mod heatmap;
+pub mod link;
 mod nms;
 mod peaks;
 mod rows;
@@ -60,11 +61,28 @@ pub struct DecodeOptions {
     pub segment_nms: Option<f32>,
     /// Re-score the best candidates with the model's LoI verifier (when it has one).
     pub verify: bool,
+    /// Link collinear pieces into whole lines (v6, v2; for models trained on piece
+    /// targets, see [`link`]), before the segment NMS.
+    pub link: bool,
+}
+
+impl DecodeOptions {
+    /// The defaults for `model`: its pieces linked when it was trained on piece targets.
+    pub fn for_model(model: &crate::format::Model<'_>) -> Self {
+        DecodeOptions { link: model.links_pieces(), ..Default::default() }
+    }
 }
 
 impl Default for DecodeOptions {
     fn default() -> Self {
-        DecodeOptions { threshold: 0.06, top_k: 300, subpixel: true, segment_nms: None, verify: false }
+        DecodeOptions {
+            threshold: 0.06,
+            top_k: 300,
+            subpixel: true,
+            segment_nms: None,
+            verify: false,
+            link: false,
+        }
     }
 }
 
@@ -145,11 +163,14 @@ fn peak_segment<M: MapSource>(maps: &M, peak: peaks::Peak, opts: &DecodeOptions)
     }
 }
 
-/// The optional segment NMS over the `n` best segments; returns the count kept.
+/// The optional piece linking and segment NMS over the `n` best segments; returns the
+/// count kept.
 fn finish(out: &mut [Segment], n: usize, opts: &DecodeOptions) -> usize {
-    match opts.segment_nms {
-        Some(d2) => suppress_duplicates(&mut out[..n], d2),
-        None => n,
+    let Some(out) = out.get_mut(..n) else { return 0 };
+    let n = if opts.link { link::link_pieces(out) } else { n };
+    match (opts.segment_nms, out.get_mut(..n)) {
+        (Some(d2), Some(kept)) => suppress_duplicates(kept, d2),
+        _ => n,
     }
 }
 

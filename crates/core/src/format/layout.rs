@@ -53,6 +53,9 @@ pub mod header {
 
 /// Header flag: an LoI verifier section follows the layer table.
 pub const FLAG_VERIFIER: u8 = 1;
+/// Header flag (version 2): the model was trained on piece targets; decoding links the
+/// pieces (`milsd_core::decode::link`).
+pub const FLAG_PIECES: u8 = 2;
 
 /// Layer record field offsets.
 pub mod record {

@@ -9,7 +9,7 @@ pub mod layout;
 mod le;
 
 pub use crate::layer::{LayerKind, LayerSpec, MAX_DILATION};
-pub use layout::{CRC_LEN, FLAG_VERIFIER, HEADER_LEN, LAYER_LEN, MAGIC, VERSION};
+pub use layout::{CRC_LEN, FLAG_PIECES, FLAG_VERIFIER, HEADER_LEN, LAYER_LEN, MAGIC, VERSION};
 pub use le::{LeF32s, LeI32s};
 
 use crate::error::ModelError;
@@ -173,6 +173,7 @@ pub struct Model<'a> {
     layers: [Option<Layer>; MAX_LAYERS],
     n_layers: usize,
     verifier: Option<Verifier>,
+    pieces: bool,
 }
 
 /// The optional Line-of-Interest verifier: how candidates are pooled from the maps and
@@ -287,11 +288,16 @@ impl<'a> Model<'a> {
         if c != representation.maps() {
             return Err(ModelError::HeadMismatch { expected: representation.maps(), found: c });
         }
-        let verifier = match le::u8_at(bytes, h::FLAGS) {
+        let flags = le::u8_at(bytes, h::FLAGS);
+        let known = if version >= 2 { FLAG_VERIFIER | FLAG_PIECES } else { FLAG_VERIFIER };
+        if flags & !known != 0 {
+            return Err(ModelError::BadFlags { flags });
+        }
+        let verifier = match flags & FLAG_VERIFIER {
             0 => None,
-            FLAG_VERIFIER => Some(parse_verifier(&file, layers.get(..n_layers).unwrap_or(&[]))?),
-            _ => return Err(ModelError::BadVerifier),
+            _ => Some(parse_verifier(&file, layers.get(..n_layers).unwrap_or(&[]))?),
         };
+        let pieces = flags & FLAG_PIECES != 0;
         let model = Model {
             bytes,
             representation,
@@ -305,6 +311,7 @@ impl<'a> Model<'a> {
             layers,
             n_layers,
             verifier,
+            pieces,
         };
         let planned = Plan::plain(&model).arena_bytes();
         if planned != recorded_arena {
@@ -358,6 +365,11 @@ impl<'a> Model<'a> {
     pub fn head(&self) -> &Layer {
         // n_layers ≥ 1 is validated, so the last slot is filled.
         self.layers().last().unwrap_or_else(|| unreachable_layer())
+    }
+    /// Whether the model was trained on piece targets: its long lines come out as
+    /// overlapping pieces that decoding links (`DecodeOptions::link`).
+    pub fn links_pieces(&self) -> bool {
+        self.pieces
     }
     /// The LoI verifier section, if the file has one.
     pub fn verifier(&self) -> Option<&Verifier> {
