@@ -6,13 +6,14 @@
 # with the per-length recall. Resumable: a finished run is scored again, an unfinished
 # one continues.
 #
-# Usage: bench/long_lines.sh [EPOCHS] [ARCH…]   (default: 80 epochs of 1,024 samples;
-#        paper d321 d521). Runs go to runs/long-lines/ARCH, tables to runs/long-lines/.
+# Usage: bench/long_lines.sh [EPOCHS] [VARIANT…]   (default: 80 epochs of 1,024 samples;
+#        paper d321 d521 d321-pieces). A variant is an --arch, with "-pieces" for piece
+#        targets (--pieces). Runs go to runs/long-lines/VARIANT.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 epochs=${1:-80}
 shift || true
-archs=("${@:-paper d321 d521}")
+archs=("${@:-paper d321 d521 d321-pieces}")
 read -r -a archs <<<"${archs[*]}"
 york=../shared/data/york-urban
 bin=${MILSD_BIN:-target/release/milsd}
@@ -26,8 +27,9 @@ for arch in "${archs[@]}"; do
     if [ ! -f "$run/model.milsd" ]; then
         resume=()
         if [ -f "$run/config.json" ]; then resume=(--resume); fi
-        "$bin" train --york "$york" --heldout 10 --arch "$arch" --epochs "$epochs" --qat-epochs 8 \
-            --synth 3000 --real-fraction 0.7 --seed 42 --out "$run" "${resume[@]}"
+        pieces=(); if [ "${arch%-pieces}" != "$arch" ]; then pieces=(--pieces); fi
+        "$bin" train --york "$york" --heldout 10 --arch "${arch%-pieces}" "${pieces[@]}" --epochs "$epochs" \
+            --qat-epochs 8 --synth 3000 --real-fraction 0.7 --seed 42 --out "$run" "${resume[@]}"
     fi
     "$bin" detect "$york/images" --model "$run/model.milsd" --format lcnn --out "$run/pred.json" --force >/dev/null
     for subset in heldout test; do

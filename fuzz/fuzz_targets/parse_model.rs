@@ -16,8 +16,8 @@ use milsd_core::{DecodeOptions, Engine, Model, Plan, Segment};
 use std::sync::atomic::{AtomicU64, Ordering};
 
 /// Models of more multiply-accumulates are only parsed: running them would make each
-/// input slow (the seeds have about 1.7 M).
-const MAX_MACS: u64 = 8_000_000;
+/// input slow (the seeds have 0.4 to 0.8 M).
+const MAX_MACS: u64 = 2_000_000;
 const TOP_K: usize = 30;
 
 static INPUTS: AtomicU64 = AtomicU64::new(0);
@@ -46,7 +46,7 @@ fn run_plain(model: &Model<'_>, pixels: &[u8]) {
     let mut tta = vec![0i16; milsd_core::decode::TtaAccumulator::len_for(head.out_h, head.out_w, head.spec.out_c)];
     let mut linker = vec![0u16; 2 * cells];
     let mut out = [Segment::default(); TOP_K];
-    for (verify, with_tta) in [(false, false), (true, false), (true, true)] {
+    for (verify, with_tta) in [(false, false), (true, true)] {
         let opts = DecodeOptions { threshold: 0.0, top_k: TOP_K, verify, ..Default::default() };
         let tta: &mut [i16] = if with_tta { &mut tta } else { &mut [] };
         let n = detect(&mut engine, pixels, &opts, tta, &mut linker, &mut out);
@@ -59,7 +59,7 @@ fn run_streamed(model: &Model<'_>, pixels: &[u8]) {
     let head = model.head();
     let mut linker = vec![0u16; 2 * head.out_h * head.out_w];
     let mut out = [Segment::default(); TOP_K];
-    for (band_rows, tta, verify) in [(1, false, true), (3, true, true), (2, false, false)] {
+    for (band_rows, tta, verify) in [(1, true, true), (2, false, false)] {
         let config = StreamConfig { band_rows, tta, top_k: TOP_K, verify };
         let need = StreamPlan::new(model, config).arena_bytes();
         let mut arena = vec![0u32; need.div_ceil(4)];

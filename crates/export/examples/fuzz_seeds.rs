@@ -1,4 +1,4 @@
-//! Seed models for the `parse_model` fuzz target: small networks (32x32 to 48x40 input,
+//! Seed models for the `parse_model` fuzz target: small networks (16x16 and 24x20 input,
 //! W=1, every head, the paper's and the dilated backbones, with and without an LoI
 //! verifier) whose files the fuzzer mutates behind their CRC. Small inputs keep every
 //! accepted mutation fast enough to run through all the engines.
@@ -28,7 +28,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut written = 0;
     for (i, (&repr, arch)) in reprs.iter().flat_map(|r| Arch::ALL.iter().map(move |a| (r, *a))).enumerate() {
         let mut net = FloatNetwork::milsd_random(1, repr, arch, 100 + i as u64);
-        net.input = if i % 2 == 0 { (32, 32) } else { (48, 40) };
+        net.input = if i % 2 == 0 { (16, 16) } else { (24, 20) };
         let (h, w) = net.input;
         let frame: Vec<u8> = (0..h * w).map(|k| (k * 7 % 256) as u8).collect();
         let mut q = quantize(&net, &[frame], "seed")?;

@@ -128,9 +128,10 @@ fn each_pixel<T: Copy + Default>(
             for kx in 0..3 {
                 let ix = (ox * spec.stride + kx * d).wrapping_sub(d);
                 let Some(dst) = patch.get_mut((ky * 3 + kx) * c..(ky * 3 + kx + 1) * c) else { return };
-                // wrapping_sub turns −1 into usize::MAX, so one compare covers both edges.
-                let at = (ix >> shift) * c;
-                match row.filter(|_| ix < vw).and_then(|r| r.get(at..at + c)) {
+                // wrapping_sub turns −d into a huge value, so one compare covers both edges
+                // (and keeps the multiplication below from overflowing).
+                let at = (ix < vw).then(|| (ix >> shift) * c);
+                match at.zip(*row).and_then(|(at, r)| r.get(at..at + c)) {
                     Some(src) => widen(dst, src),
                     None => dst.fill(T::default()),
                 }
