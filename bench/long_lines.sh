@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # The long-lines ablation at W=1 (docs/long-lines.md): the paper's network against the
-# dilated backbones, each trained on the same number of samples from York Urban train
-# (the last 10 images of its split held out) and synthetic scenes, then scored on the
-# held-out images (model selection) and, once, on York Urban test; both label sets,
-# with the per-length recall. Resumable: a finished run is scored again, an unfinished
-# one continues.
+# dilated backbones and piece targets, each trained on the same number of samples from
+# York Urban train (the last 10 images of its split held out) and synthetic scenes, then
+# scored on the held-out images, both label sets, with the per-length recall. York
+# Urban test is not used here: it is reported once, for the shipped model
+# (bench/stages.sh). Resumable: a finished run is scored again, an unfinished one
+# continues.
 #
 # Usage: bench/long_lines.sh [EPOCHS] [VARIANT…]   (default: 80 epochs of 1,024 samples;
 #        paper d321 d521 d321-pieces). A variant is an --arch, with "-pieces" for piece
@@ -32,20 +33,16 @@ for arch in "${archs[@]}"; do
             --qat-epochs 8 --synth 3000 --real-fraction 0.7 --seed 42 --out "$run" "${resume[@]}"
     fi
     "$bin" detect "$york/images" --model "$run/model.milsd" --format lcnn --out "$run/pred.json" --force >/dev/null
-    for subset in heldout test; do
-        sel=$out/heldout.json
-        if [ "$subset" = test ]; then sel=$york/split.json:test; fi
-        for gt in manhattan line-segment; do
-            "$bin" eval --gt "$york/$gt.json" --pred "$run/pred.json" --subset "$sel" --by-length --json \
-                >"$run/eval-$subset-$gt.json"
-        done
+    for gt in manhattan line-segment; do
+        "$bin" eval --gt "$york/$gt.json" --pred "$run/pred.json" --subset "$out/heldout.json" --by-length \
+            --json >"$run/eval-heldout-$gt.json"
     done
     "$bin" memory "$run/model.milsd" --json >"$run/memory.json"
 done
 python3 - "$out" "${archs[@]}" <<'PY'
 import json, sys
 out, archs = sys.argv[1], sys.argv[2:]
-for subset in ["heldout", "test"]:
+for subset in ["heldout"]:
     print(f"\n{subset}: sAP5/10/15 Manhattan | dense; recall at 10 (top 300) per GT length, Manhattan")
     print("| arch | Manhattan sAP5/10/15 | dense sAP5/10/15 | [0,8) | [8,17) | [17,32) | [32,inf) |")
     print("|---|---|---|---|---|---|---|")

@@ -8,8 +8,9 @@ MEMORY
 
 /* Reserve the stack inside RAM, after .bss/.uninit: a program whose static data and
    stack do not fit fails to link with "region RAM overflowed by N bytes". */
-/* The measured high-water mark is under 8 KB; 16 KB leaves twice that. */
-_stack_reserve = 16K;
+/* The stack's measured high-water mark (firmware/run.sh prints it) is under 9 KB for the
+   streamed pipeline with the verifier; 12 KB leaves a third more. */
+_stack_reserve = 12K;
 SECTIONS
 {
   .stack_reserve (NOLOAD) : ALIGN(8)

@@ -14,8 +14,9 @@
 //! ```
 //!
 //! # Optional features
-//! - `std`: run-time selection of the x86 ISA level (SSE4.1/AVX2) for the optimised
-//!   kernels (the same arithmetic, bit-identical results); never enabled for firmware.
+//! - `std`: run-time selection of the x86-64 ISA level (SSE4.1, AVX2, AVX-512) for the
+//!   optimised kernels and of the AVX-512 VNNI kernels (the same arithmetic,
+//!   bit-identical results); never enabled for firmware.
 //! - `dsp`: the Cortex-M7 SXTB16/SMLAD inner loop (`kernels/optimized/dsp.rs`) on ARM
 //!   targets; bit-identical to the portable and reference kernels.
 #![no_std]

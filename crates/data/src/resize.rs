@@ -1,8 +1,9 @@
 //! The triangle-filter (bilinear) resize of a grayscale image, bit-identical to
 //! `image::imageops::resize(…, FilterType::Triangle)` for `Luma<u8>`, but for the one
 //! channel only. `image` samples four f32 channels per pixel through generic pixel
-//! accessors (640x480 → 256x256: 2.8 ms of the 12.3 ms of `milsd detect` per frame);
-//! here the vertical pass runs over whole rows, which the compiler vectorises. The
+//! accessors, which made the resize a large part of `milsd detect`'s time (README,
+//! Memory and speed); here the vertical pass runs over whole rows, which the compiler
+//! vectorises. The
 //! arithmetic is `image`'s, operation for operation (same taps and weights, the same
 //! order of f32 multiply-adds from 0.0, the same clamp and rounding), so the frames —
 //! and with them what the shipped models were trained on — do not change; the tests

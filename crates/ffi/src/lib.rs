@@ -5,7 +5,9 @@
 //! nothing, and never unwinds into C: every failure is a negative status.
 //!
 //! This crate owns the `unsafe` of the C boundary (raw pointers in, a panic handler on
-//! bare-metal targets); `milsd-core` itself stays `#![deny(unsafe_code)]`.
+//! bare-metal targets). `milsd-core` denies `unsafe_code` except in its SIMD kernels: the
+//! Cortex-M7 inline assembly (`dsp` feature) and, with `std` on x86-64, the calls into the
+//! AVX-512 VNNI kernels after the CPU was checked for them.
 #![cfg_attr(target_os = "none", no_std)]
 
 use core::ffi::c_char;

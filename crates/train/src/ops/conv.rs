@@ -147,9 +147,8 @@ fn matmul(
 
 /// Whether `s` goes through [`shifted`]'s views, else through a patch matrix: views when
 /// each tap's GEMM sums at least 4 input channels. With one (the grayscale input layer),
-/// the patch matrix's single `K = k²` GEMM is faster (measured, W=1 batch 16: 1→8 stride 2
-/// forward 2.4 ms against 3.2, weight gradient 2.1 against 2.5; 8→16 stride 2 the other
-/// way: 5.1 against 3.4 and 5.8 against 2.8).
+/// the patch matrix's single `K = k²` GEMM is faster; from the 8-channel layer on, the
+/// views are (both measured per layer with the `train_ops` example).
 fn uses_views(s: &ConvShape) -> bool {
     !s.pointwise() && s.cin >= 4
 }

@@ -1,9 +1,9 @@
 //! The network's two heavy operations on the CPU, with their gradients. burn's flex
 //! backend computes a convolution's gradients with generic fallbacks (a transposed
 //! convolution for the input, a convolution with the output gradient as its kernel for the
-//! weights) and batch norm out of a dozen whole-tensor elementwise passes each way. Measured
-//! on this 2-core machine for the W=1 network at batch 16, the convolution gradients took
-//! 310 ms and batch norm + ReLU 265 ms of a 640 ms training step. [`conv`] computes
+//! weights) and batch norm out of a dozen whole-tensor elementwise passes each way; the two
+//! took most of a training step (the figures are in the model card and
+//! `cargo run --release -p milsd-train --example train_ops`). [`conv`] computes
 //! convolutions as GEMMs (`gemm`), [`bn_relu`] batch norm fused with the ReLU after it, in
 //! two passes each way, [`upsample`] the x2 upsampling and [`loss`] the loss with its
 //! gradient in one pass.
