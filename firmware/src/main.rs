@@ -305,7 +305,7 @@ fn streamed(
     let t1 = instructions();
     let mut decode = 0;
     let mut last = t1;
-    let opts = DecodeOptions { verify: config::VERIFY, ..DecodeOptions::for_model(&model) };
+    let opts = DecodeOptions { verify: config::VERIFY, ..DecodeOptions::for_model(model) };
     let n = engine.detect_observed(frame, &opts, &mut [], segments, |stage| {
         let now = instructions();
         match stage {
