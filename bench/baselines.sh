@@ -28,10 +28,16 @@ for name in lsd-adv lsd-std edlines fld pytlsd; do
     echo "| $name | $rank | $(sap "$york/manhattan.json" "$tmp/y.json" "$york/split.json:test") | $(sap "$york/line-segment.json" "$tmp/y.json" "$york/split.json:test") | $(sap "$wf/train.json" "$tmp/w.json") | $(echo "$t" | sed 's/detect_ms=\([0-9.]*\).*/\1/') | $(echo "$t" | sed 's/.*end_to_end_ms=//') |"
 done
 b=$("$bin" bench $frames --iters 10)
+# "NAME … 12.34 ms…" lines of `milsd bench`: the first number after the label.
+ms() { echo "$b" | python3 -c 'import re,sys; t=sys.stdin.read(); print(re.search(re.escape(sys.argv[1]) + r"\D*([0-9.]+) ms", t).group(1))' "$1"; }
 for method in lsd milsd; do
-    args=(); rank="-log NFA"
-    if [ $method = lsd ]; then args=(--method lsd); label="lsdetect (\`--method lsd\`)"; gray=$(echo "$b" | awk '/lsdetect \(LSD\) on the gray image/ {print $(NF-3)}'); e2e=$(echo "$b" | awk '/lsdetect end to end/ {print $(NF)}' | sed 's|ms/frame||');
-    else label="MiLSD W=1 (default model)"; rank="center score"; gray=$(echo "$b" | awk '/milsd from the gray image/ {print $(NF-3)}' | sed 's|ms/frame||'); e2e=$(echo "$b" | awk '/milsd end to end/ {print $(NF)}' | sed 's|ms/frame||'); fi
+    if [ $method = lsd ]; then
+        args=(--method lsd); label="lsdetect (\`--method lsd\`)"; rank="-log NFA"
+        gray=$(ms "lsdetect (LSD) on the gray image"); e2e=$(ms "lsdetect end to end, from the file")
+    else
+        args=(); label="MiLSD W=1 (default model, one view)"; rank="center score"
+        gray=$(ms "milsd from the gray image"); e2e=$(ms "milsd end to end, from the file")
+    fi
     "$bin" detect "$york/images" "${args[@]}" --format lcnn --out "$tmp/y.json" --force >/dev/null
     "$bin" detect "$wf/images" "${args[@]}" --format lcnn --out "$tmp/w.json" --force >/dev/null
     echo "| $label | $rank | $(sap "$york/manhattan.json" "$tmp/y.json" "$york/split.json:test") | $(sap "$york/line-segment.json" "$tmp/y.json" "$york/split.json:test") | $(sap "$wf/train.json" "$tmp/w.json") | $gray | $e2e |"
