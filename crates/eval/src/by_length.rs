@@ -13,7 +13,7 @@
 //!   within `t`) is left out of this bucket's ranking rather than counted as false, and
 //!   one near no GT is a false positive in every bucket.
 
-use crate::{ImageEval, Seg, average_precision, seg_distance};
+use crate::{ImageEval, Seg, average_precision, nearest_gt, seg_distance};
 
 /// The distance thresholds of sAP5/10/15.
 pub const THRESHOLDS: [f64; 3] = [5.0, 10.0, 15.0];
@@ -67,13 +67,7 @@ fn matched_buckets(img: &ImageEval, edges: &[f64], t: f64) -> Vec<(f64, Option<(
     order
         .into_iter()
         .map(|i| {
-            let nearest = img
-                .gt
-                .iter()
-                .enumerate()
-                .map(|(j, g)| (j, seg_distance(&img.pred[i], g)))
-                .min_by(|a, b| a.1.total_cmp(&b.1));
-            let m = match nearest {
+            let m = match nearest_gt(img, i) {
                 Some((j, d)) if d < t => {
                     let tp = !taken[j];
                     taken[j] = true;

@@ -42,6 +42,15 @@ pub struct ImageEval {
     pub scores: Vec<f64>,
 }
 
+/// The GT segment nearest to prediction `i` and its distance (`None` without GT).
+pub(crate) fn nearest_gt(img: &ImageEval, i: usize) -> Option<(usize, f64)> {
+    img.gt
+        .iter()
+        .enumerate()
+        .map(|(j, g)| (j, seg_distance(&img.pred[i], g)))
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+}
+
 /// Per-image matching result at one threshold: `(score, is_tp)` in the image's sorted
 /// order.
 pub fn match_image(img: &ImageEval, threshold: f64) -> Vec<(f64, bool)> {
@@ -52,13 +61,7 @@ pub fn match_image(img: &ImageEval, threshold: f64) -> Vec<(f64, bool)> {
     order
         .into_iter()
         .map(|i| {
-            let nearest = img
-                .gt
-                .iter()
-                .enumerate()
-                .map(|(j, g)| (j, seg_distance(&img.pred[i], g)))
-                .min_by(|a, b| a.1.total_cmp(&b.1));
-            let tp = match nearest {
+            let tp = match nearest_gt(img, i) {
                 Some((j, d)) if d < threshold && !matched[j] => {
                     matched[j] = true;
                     true

@@ -5,21 +5,9 @@
 //!
 //! `cargo run --release -p milsd-export --example fuzz_seeds -- DIR`
 
-use milsd_core::{LayerSpec, Representation};
+use milsd_core::Representation;
 use milsd_export::network::Arch;
 use milsd_export::{FloatLayer, FloatNetwork, Pooling, quantize, quantize_verifier, write_model};
-
-/// A fully connected layer with small deterministic weights.
-fn dense(in_c: usize, out_c: usize, relu: bool, seed: &mut u64) -> FloatLayer {
-    let mut next = || {
-        *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        ((*seed >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
-    };
-    let k = 1.5 / (in_c as f32).sqrt();
-    let weights = (0..in_c * out_c).map(|_| k * next()).collect();
-    let bias = (0..out_c).map(|_| 0.1 * next()).collect();
-    FloatLayer { spec: LayerSpec::conv1x1(in_c, out_c, relu), weights, bias }
-}
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let dir = std::path::PathBuf::from(std::env::args().nth(1).ok_or("usage: fuzz_seeds DIR")?);
@@ -36,7 +24,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         // The same backbone with a verifier: (8 features + maps) · 4 bins + 4 inputs → 6 → 1.
         let features = (8 + repr.maps()) * 4 + 4;
         let mut seed = i as u64 + 7;
-        let mlp = [dense(features, 6, true, &mut seed), dense(6, 1, false, &mut seed)];
+        let mlp = [
+            FloatLayer::dense_from_seed(features, 6, true, &mut seed),
+            FloatLayer::dense_from_seed(6, 1, false, &mut seed),
+        ];
         let pooling = Pooling { candidates: 20, samples: 8, bins: 4, source_layer: 5 };
         q.verifier =
             Some(quantize_verifier(&mlp, &vec![0.02; features], &[(0.0, 4.0), (-3.0, 3.0)], pooling)?);

@@ -15,6 +15,22 @@ pub struct FloatLayer {
     pub bias: Vec<f32>,
 }
 
+impl FloatLayer {
+    /// A fully connected layer (a 1x1 layer on a 1x1 input) with deterministic weights
+    /// of about `±1.5 / √in_c` and biases within ±0.1 from a small LCG on `seed`: the
+    /// verifier MLPs of tests and fuzz seeds.
+    pub fn dense_from_seed(in_c: usize, out_c: usize, relu: bool, seed: &mut u64) -> FloatLayer {
+        let mut next = || {
+            *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((*seed >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+        };
+        let k = 1.5 / (in_c as f32).sqrt();
+        let weights = (0..in_c * out_c).map(|_| k * next()).collect();
+        let bias = (0..out_c).map(|_| 0.1 * next()).collect();
+        FloatLayer { spec: LayerSpec::conv1x1(in_c, out_c, relu), weights, bias }
+    }
+}
+
 /// A chain of layers on a grayscale input frame.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FloatNetwork {

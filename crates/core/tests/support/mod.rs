@@ -1,7 +1,7 @@
 //! Inputs shared by the whole-network tests.
 #![allow(dead_code)] // each test file uses its own part
 
-use milsd_core::{LayerSpec, Representation};
+use milsd_core::Representation;
 use milsd_export::network::Arch;
 use milsd_export::{FloatLayer, FloatNetwork, quantize, write_model};
 
@@ -28,15 +28,7 @@ pub fn random_model_of(width: u8, repr: Representation, arch: Arch, seed: u64) -
     write_model(&quantize(&net, &[frame(0), frame(5)], "random").expect("quantize")).expect("write")
 }
 
-/// A fully connected layer as a 1x1 layer with deterministic weights of about
-/// `±1.5 / √in_c` (a small LCG on `seed`).
+/// A fully connected layer as a 1x1 layer with deterministic weights.
 pub fn dense(in_c: usize, out_c: usize, relu: bool, seed: &mut u64) -> FloatLayer {
-    let mut next = || {
-        *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        ((*seed >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
-    };
-    let k = 1.5 / (in_c as f32).sqrt();
-    let weights = (0..in_c * out_c).map(|_| k * next()).collect();
-    let bias = (0..out_c).map(|_| 0.1 * next()).collect();
-    FloatLayer { spec: LayerSpec::conv1x1(in_c, out_c, relu), weights, bias }
+    FloatLayer::dense_from_seed(in_c, out_c, relu, seed)
 }
