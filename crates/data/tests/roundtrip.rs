@@ -2,11 +2,12 @@
 //! ceiling of the representation itself on the 128 grid (no network involved).
 //! The maps pass through int8 (one scale per map, as the engine's head) before decoding.
 
+use milsd_core::decode::link::PIECE_LEN;
 use milsd_core::decode::{DecodeOptions, decode_any};
 use milsd_core::{HeadMaps, Representation, Segment};
 use milsd_data::Line;
 use milsd_data::synth::scene;
-use milsd_data::targets::encode;
+use milsd_data::targets::{encode, pieces};
 use milsd_eval::{ImageEval, sap};
 
 /// Int8 head maps `[y][x][m]` from target maps `[m][y][x]`; the center (map 0) goes to
@@ -33,12 +34,19 @@ fn to_int8(t: &[f32], maps: usize) -> (Vec<i8>, [(f32, i32); 8]) {
 }
 
 fn round_trip(repr: Representation, scenes: &[Vec<Line>]) -> f64 {
+    round_trip_with(repr, scenes, false)
+}
+
+/// The round trip; with `pieces`, the targets cut long lines into pieces and decoding
+/// links them (the whole GT lines are what is scored).
+fn round_trip_with(repr: Representation, scenes: &[Vec<Line>], with_pieces: bool) -> f64 {
     // Top-1000: the dense York labels have ~700 segments per image.
-    let opts = DecodeOptions { threshold: 0.5, top_k: 1000, ..Default::default() };
+    let opts = DecodeOptions { threshold: 0.5, top_k: 1000, link: with_pieces, ..Default::default() };
     let images: Vec<ImageEval> = scenes
         .iter()
         .map(|gt| {
-            let t = encode(repr, gt, 128);
+            let targets = if with_pieces { pieces(gt, PIECE_LEN) } else { gt.clone() };
+            let t = encode(repr, &targets, 128);
             let (data, quant) = to_int8(&t.maps, repr.maps());
             let maps = HeadMaps {
                 data: &data,
@@ -116,14 +124,35 @@ fn fclip_ceiling_on_york_urban_test_labels() {
     // The real-data ceiling: centres of different segments collide in one cell, and
     // short dense segments crowd each other's 3x3 peak neighbourhoods. Measured: 83.9 on
     // the Manhattan labels, 64.3 on the dense ones (~700 segments per image).
-    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/york-urban");
-    let mut out = Vec::new();
-    for gt in ["manhattan", "line-segment"] {
-        let (samples, _) = milsd_data::labels::load_york(&root, gt, "test").unwrap();
-        let scenes: Vec<Vec<Line>> =
-            samples.iter().map(|s| milsd_data::labels::to_grid(&s.lines, s.width, s.height)).collect();
-        out.push(round_trip(Representation::FClip, &scenes));
-    }
+    let out = york_test_ceilings(false);
     eprintln!("York Urban test, v6 sAP10 ceiling: Manhattan GT {:.1}, dense GT {:.1}", out[0], out[1]);
     assert!(out[0] >= 80.0 && out[1] >= 60.0, "{out:?}");
+}
+
+/// The v6 sAP10 ceiling on York Urban test's Manhattan and dense labels.
+fn york_test_ceilings(with_pieces: bool) -> Vec<f64> {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/york-urban");
+    ["manhattan", "line-segment"]
+        .iter()
+        .map(|gt| {
+            let (samples, _) = milsd_data::labels::load_york(&root, gt, "test").unwrap();
+            let scenes: Vec<Vec<Line>> =
+                samples.iter().map(|s| milsd_data::labels::to_grid(&s.lines, s.width, s.height)).collect();
+            round_trip_with(Representation::FClip, &scenes, with_pieces)
+        })
+        .collect()
+}
+
+#[test]
+fn piece_targets_with_linking_ceiling_on_york_urban_test_labels() {
+    // Long lines encoded as overlapping 16-cell pieces, decoded and linked back: what
+    // the long-lines model could reach at best, scored against the whole lines. Measured
+    // 75.9 (Manhattan) and 58.0 (dense), against 83.9 and 64.3 for whole-line targets:
+    // linking joins some neighbouring collinear lines and leaves some chains in two.
+    let out = york_test_ceilings(true);
+    eprintln!(
+        "York Urban test, v6 pieces + linking sAP10 ceiling: Manhattan GT {:.1}, dense GT {:.1}",
+        out[0], out[1]
+    );
+    assert!(out[0] >= 73.0 && out[1] >= 55.0, "{out:?}");
 }
