@@ -47,10 +47,11 @@ impl Axis {
     }
 }
 
-/// `kept` extended over `piece` when the two are collinear pieces that touch.
-fn merged(kept: &Segment, piece: &Segment) -> Option<Segment> {
-    let (a, b) = (Axis::of(kept)?, Axis::of(piece)?);
-    if a.len < MIN_PIECE || b.len < MIN_PIECE || libm::fabsf(a.ux * b.ux + a.uy * b.uy) < COS_MAX_ANGLE {
+/// `kept` extended over `piece` (whose axis is `b`) when the two are collinear pieces
+/// that touch.
+fn merged(kept: &Segment, piece: &Segment, b: &Axis) -> Option<Segment> {
+    let a = Axis::of(kept)?;
+    if a.len < MIN_PIECE || libm::fabsf(a.ux * b.ux + a.uy * b.uy) < COS_MAX_ANGLE {
         return None;
     }
     let (t1, d1) = a.project(piece.x1, piece.y1);
@@ -78,7 +79,12 @@ pub fn link_pieces(segs: &mut [Segment]) -> usize {
         let mut kept = 0;
         for i in 0..n {
             let Some(&s) = segs.get(i) else { break };
-            let joined = (0..kept).find_map(|k| segs.get(k).and_then(|t| merged(t, &s)).map(|m| (k, m)));
+            // A candidate's own axis once, and none of the pairwise tests for one that is
+            // no piece (most of a list are short lines).
+            let piece = Axis::of(&s).filter(|b| b.len >= MIN_PIECE);
+            let joined = piece.and_then(|b| {
+                (0..kept).find_map(|k| segs.get(k).and_then(|t| merged(t, &s, &b)).map(|m| (k, m)))
+            });
             match joined {
                 Some((k, m)) => {
                     if let Some(t) = segs.get_mut(k) {
