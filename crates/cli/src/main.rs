@@ -58,7 +58,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     // Training frees and re-allocates ~100 MB per step: keep it in the process.
     #[cfg(feature = "train")]
-    if matches!(cli.command, Command::Train(_) | Command::TrainVerifier(_) | Command::ScoreRun(_)) {
+    if matches!(cli.command, Command::Train(_) | Command::TrainVerifier(_)) {
         milsd_train::keep_freed_memory();
     }
     let result = match cli.command {

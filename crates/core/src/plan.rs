@@ -10,8 +10,8 @@
 //! With an LoI verifier, the last two buffers (the sampled feature map and the head
 //! maps) outlive the run, and the verifier's working vectors go between them.
 
-use crate::format::{MAX_LAYERS, Model};
-use crate::kernels::scratch_len;
+use crate::format::{LayerSpec, MAX_LAYERS, Model};
+use crate::kernels::{scratch_len, scratch_len_of};
 
 /// A byte range inside the arena.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -49,14 +49,23 @@ pub struct VerifierNeeds {
     pub scratch: usize,
 }
 
+impl VerifierNeeds {
+    /// The needs of an MLP of `features` inputs and the layers `mlp`: its input vector and
+    /// every layer's outputs, and the largest scratch among them. The parsed model and the
+    /// writer (before a model exists) both plan with it.
+    pub fn of<'s>(features: usize, mlp: impl Iterator<Item = &'s LayerSpec> + Clone) -> VerifierNeeds {
+        VerifierNeeds {
+            work_bytes: features + mlp.clone().map(|l| l.out_c).sum::<usize>(),
+            scratch: mlp.map(scratch_len_of).max().unwrap_or(0),
+        }
+    }
+}
+
 impl Plan {
     /// The plain ping-pong plan of a model (the figure recorded in the file).
     pub fn plain(model: &Model<'_>) -> Plan {
         let (h, w) = model.input_size();
-        let verifier = model.verifier().map(|v| VerifierNeeds {
-            work_bytes: v.work_bytes(),
-            scratch: v.layers().map(scratch_len).max().unwrap_or(0),
-        });
+        let verifier = model.verifier().map(|v| VerifierNeeds::of(v.features, v.layers().map(|l| &l.spec)));
         Plan::from_sizes(h * w, model.layers().map(|l| (l.output_bytes(), scratch_len(l))), verifier)
     }
 

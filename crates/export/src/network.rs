@@ -107,21 +107,6 @@ pub fn milsd_topology(w: usize, repr: Representation, arch: Arch) -> Vec<LayerSp
     ]
 }
 
-/// Input pixels one output cell of `layers` sees along an axis.
-pub fn receptive_field(layers: &[LayerSpec]) -> usize {
-    // Walk from the input: each layer adds (k − 1)·d input steps of its input's pixel
-    // spacing; strides multiply the spacing, an upsampling halves it.
-    let (mut field, mut spacing) = (1.0f64, 1.0f64);
-    for l in layers {
-        if l.upsample {
-            spacing /= 2.0;
-        }
-        field += ((l.kernel() - 1) * l.dilation) as f64 * spacing;
-        spacing *= l.stride as f64;
-    }
-    field.round() as usize
-}
-
 impl FloatNetwork {
     /// The MiLSD network (DESIGN.md) with He-initialised weights from `seed`.
     pub fn milsd_random(width: u8, representation: Representation, arch: Arch, seed: u64) -> Self {
@@ -243,4 +228,31 @@ fn conv_f32(l: &FloatLayer, x: &[f32], h: usize, w: usize) -> (Vec<f32>, usize, 
         }
     }
     (y, oh, ow)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Input pixels one output cell of `layers` sees along an axis.
+    fn receptive_field(layers: &[LayerSpec]) -> usize {
+        // Walk from the input: each layer adds (k − 1)·d input steps of its input's pixel
+        // spacing; strides multiply the spacing, an upsampling halves it.
+        let (mut field, mut spacing) = (1.0f64, 1.0f64);
+        for l in layers {
+            if l.upsample {
+                spacing /= 2.0;
+            }
+            field += ((l.kernel() - 1) * l.dilation) as f64 * spacing;
+            spacing *= l.stride as f64;
+        }
+        field.round() as usize
+    }
+
+    #[test]
+    fn receptive_fields_are_what_the_docs_say() {
+        // Input pixels one head cell sees: the paper's 35, the dilated 59 and 75.
+        let field = |arch| receptive_field(&milsd_topology(1, Representation::FClip, arch));
+        assert_eq!([Arch::Paper, Arch::D321, Arch::D521].map(field), [35, 59, 75]);
+    }
 }

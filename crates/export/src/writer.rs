@@ -50,10 +50,10 @@ pub fn write_model(q: &QuantizedModel) -> Result<Vec<u8>, ExportError> {
     put_u16(&mut out, header::INPUT_W, q.input.1);
     put_u32(&mut out, header::INPUT_SCALE, INPUT_SCALE.to_bits());
     put_u32(&mut out, header::INPUT_ZP, INPUT_ZERO_POINT as u32);
-    let verifier = q.verifier.as_ref().map(|v| VerifierNeeds {
-        work_bytes: v.feature_scales.len() + v.layers.iter().map(|l| l.spec.out_c).sum::<usize>(),
-        scratch: v.layers.iter().map(|l| scratch_len_of(&l.spec)).max().unwrap_or(0),
-    });
+    let verifier = q
+        .verifier
+        .as_ref()
+        .map(|v| VerifierNeeds::of(v.feature_scales.len(), v.layers.iter().map(|l| &l.spec)));
     let plan = Plan::from_sizes(
         q.input.0 * q.input.1,
         q.layers.iter().map(|l| (l.out_hw.0 * l.out_hw.1 * l.spec.out_c, scratch_len_of(&l.spec))),

@@ -201,12 +201,12 @@ impl Verifier {
         LeF32s::new(model.bytes.get(self.scales..self.scales + 4 * self.features).unwrap_or(&[]))
     }
     /// The MLP's layers in order; the last has one output, the verification logit.
-    pub fn layers(&self) -> impl Iterator<Item = &Layer> + '_ {
+    pub fn layers(&self) -> impl Iterator<Item = &Layer> + Clone + '_ {
         self.layers.iter().take(self.n).flatten()
     }
     /// Bytes the MLP needs for its input vector and every hidden activation.
     pub fn work_bytes(&self) -> usize {
-        self.features + self.layers().map(|l| l.spec.out_c).sum::<usize>()
+        crate::plan::VerifierNeeds::of(self.features, self.layers().map(|l| &l.spec)).work_bytes
     }
 }
 
@@ -346,7 +346,7 @@ impl<'a> Model<'a> {
         self.recorded_arena
     }
     /// The validated layers, in execution order.
-    pub fn layers(&self) -> impl Iterator<Item = &Layer> + '_ {
+    pub fn layers(&self) -> impl Iterator<Item = &Layer> + Clone + '_ {
         self.layers.iter().take(self.n_layers).flatten()
     }
     /// Number of layers.
@@ -508,11 +508,9 @@ fn parse_layer(
     if (in_h, in_w, spec.in_c) != (h, w, c) {
         return Err(ModelError::ShapeChain { layer: i });
     }
-    let n_w = spec.weights_per_channel() * spec.out_c;
-    let array = |a: layout::Array| {
-        check_range(i, f.body, f.u32(at + a.field()), a.bytes(spec.out_c, spec.weights_per_channel()))
-    };
     use layout::Array as A;
+    let bytes = |a: A| a.bytes(spec.out_c, spec.weights_per_channel());
+    let array = |a: A| check_range(i, f.body, f.u32(at + a.field()), bytes(a));
     Ok(Layer {
         spec,
         in_h,
@@ -521,7 +519,7 @@ fn parse_layer(
         out_w,
         in_zp,
         in_scale,
-        weights: (array(A::Weights)?, n_w),
+        weights: (array(A::Weights)?, bytes(A::Weights)),
         bias: array(A::Bias)?,
         mult: array(A::Multiplier)?,
         shift: array(A::Shift)?,
