@@ -37,6 +37,7 @@ enum Command {
     #[cfg(not(feature = "train"))]
     #[command(external_subcommand)]
     Other(Vec<String>),
+    PseudoLabel(cmd::pseudo_label::Args),
     Synth(cmd::synth::Args),
     Export(cmd::export::Args),
     Frame(cmd::frame::Args),
@@ -72,6 +73,7 @@ fn main() -> ExitCode {
         Command::ScoreRun(a) => cmd::score::run(a),
         #[cfg(not(feature = "train"))]
         Command::Other(args) => unknown_command(&args),
+        Command::PseudoLabel(a) => cmd::pseudo_label::run(a),
         Command::Synth(a) => cmd::synth::run(a),
         Command::Export(a) => cmd::export::run(a),
         Command::Frame(a) => cmd::frame::run(a),

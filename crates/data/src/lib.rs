@@ -10,12 +10,15 @@
 //! - [`synth`]: seeded procedural scenes with exact segment labels;
 //! - [`targets`]: segments → training maps for v1, v2 and v6;
 //! - [`augment`]: flips and crops that transform image and labels together;
+//! - [`pseudo`]: pseudo-labels for unlabelled photos by homographic adaptation of a
+//!   teacher detector;
 //! - [`draw`]: segments and plot curves drawn into RGB images.
 
 pub mod augment;
 pub mod draw;
 pub mod labels;
 pub mod preprocess;
+pub mod pseudo;
 pub mod resize;
 pub mod synth;
 pub mod targets;

@@ -10,6 +10,7 @@ use milsd_core::decode::link::PIECE_LEN;
 use milsd_data::augment::{flip_frame_h, flip_frame_v, flip_lines_h, flip_lines_v, random_crop};
 use milsd_data::labels::{Sample, Skipped, to_grid};
 use milsd_data::preprocess::{GRID, INPUT_SIZE, load_image, to_frame, to_gray};
+use milsd_data::synth::textures::Textures;
 use milsd_data::targets::{encode, pieces};
 use milsd_data::{Line, synth};
 use rand::rngs::StdRng;
@@ -34,12 +35,16 @@ pub struct Frame {
 
 /// Everything a run samples from.
 pub struct TrainSet {
-    /// Real images.
+    /// Real images with human labels.
     pub real: Vec<RealImage>,
+    /// Photos with pseudo-labels (`milsd pseudo-label`), drawn apart from `real`.
+    pub pseudo: Vec<RealImage>,
     /// Synthetic scenes (rendered once).
     pub synth: Vec<Frame>,
     /// Probability that a sample is real (when real images exist).
     pub real_fraction: f64,
+    /// Probability that a real sample is a pseudo-labelled photo (when both kinds exist).
+    pub pseudo_fraction: f64,
 }
 
 /// Decode samples; unreadable images are reported (path and reason) and skipped.
@@ -75,6 +80,20 @@ pub fn render_synth(seed: u64, count: usize) -> Vec<Frame> {
         .collect()
 }
 
+/// Render `count` textured scenes of `seed` (in parallel, deterministic for the seed
+/// and the textures).
+pub fn render_textured(seed: u64, count: usize, textures: &Textures) -> Vec<Frame> {
+    use rayon::prelude::*;
+    (0..count as u64)
+        .into_par_iter()
+        .map(|i| {
+            let sc = synth::textured_scene(seed, i, INPUT_SIZE as usize, textures);
+            let s = GRID / INPUT_SIZE as f32;
+            Frame { pixels: sc.pixels, lines: sc.lines.iter().map(|l| l.map(|v| v * s)).collect() }
+        })
+        .collect()
+}
+
 /// A real image as a full frame (no crop): for evaluation and calibration.
 pub fn real_frame(r: &RealImage) -> Frame {
     Frame { pixels: to_frame(&r.gray), lines: to_grid(&r.lines, r.gray.width(), r.gray.height()) }
@@ -103,10 +122,19 @@ pub fn flips(f: &Frame) -> [Frame; 4] {
 impl TrainSet {
     /// One augmented sample.
     pub fn sample(&self, rng: &mut StdRng) -> Frame {
-        let use_real =
-            !self.real.is_empty() && (self.synth.is_empty() || rng.random_bool(self.real_fraction));
+        let any_real = !self.real.is_empty() || !self.pseudo.is_empty();
+        let use_real = any_real && (self.synth.is_empty() || rng.random_bool(self.real_fraction));
         let mut f = if use_real {
-            let r = &self.real[rng.random_range(0..self.real.len())];
+            // Without pseudo-labelled photos no draw is made: older runs resume on the
+            // same batches.
+            let pool = if !self.pseudo.is_empty()
+                && (self.real.is_empty() || rng.random_bool(self.pseudo_fraction))
+            {
+                &self.pseudo
+            } else {
+                &self.real
+            };
+            let r = &pool[rng.random_range(0..pool.len())];
             let (crop, lines) = random_crop(&r.gray, &r.lines, 0.5, rng);
             Frame { pixels: to_frame(&crop), lines: to_grid(&lines, crop.width(), crop.height()) }
         } else {
@@ -144,4 +172,37 @@ pub fn tensors(frames: &[Frame], net: &NetConfig, device: &Device) -> (Tensor<4>
     let x = Tensor::from_data(TensorData::new(x, [b, 1, side, side]), device);
     let t = Tensor::from_data(TensorData::new(t, [b, repr.maps(), grid, grid]), device);
     (x, t)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A flat image whose grey level names it (crops and flips keep it).
+    fn flat(level: u8) -> RealImage {
+        RealImage { gray: GrayImage::from_pixel(64, 64, image::Luma([level])), lines: vec![] }
+    }
+
+    fn share_of_pseudo(set: &TrainSet) -> f64 {
+        let frames = set.batch(1, 0, 2000);
+        frames.iter().filter(|f| f.pixels[0] == 200).count() as f64 / frames.len() as f64
+    }
+
+    #[test]
+    fn pseudo_labelled_photos_are_drawn_at_their_share() {
+        let set = |pseudo_fraction| TrainSet {
+            real: vec![flat(10)],
+            pseudo: vec![flat(200)],
+            synth: vec![],
+            real_fraction: 1.0,
+            pseudo_fraction,
+        };
+        assert_eq!(share_of_pseudo(&set(0.0)), 0.0);
+        assert_eq!(share_of_pseudo(&set(1.0)), 1.0);
+        let half = share_of_pseudo(&set(0.3));
+        assert!((half - 0.3).abs() < 0.04, "{half}");
+        // Pseudo-labelled photos alone are drawn whatever the share.
+        let alone = TrainSet { real: vec![], ..set(0.0) };
+        assert_eq!(share_of_pseudo(&alone), 1.0);
+    }
 }

@@ -37,8 +37,17 @@ pub struct TrainConfig {
     pub seed: u64,
     /// Probability that a sample is a real image.
     pub real_fraction: f64,
+    /// Probability that a real sample is a pseudo-labelled photo (when there are any).
+    #[serde(default)]
+    pub pseudo_fraction: f64,
     /// Synthetic scenes rendered for the run.
     pub synth_count: usize,
+    /// Textured synthetic scenes rendered for the run (besides `synth_count` plain ones).
+    #[serde(default)]
+    pub textured_count: usize,
+    /// Photos (files or directories) whose screened patches texture those scenes.
+    #[serde(default)]
+    pub synth_textures: Vec<PathBuf>,
     /// Final epochs trained with fake quantization (0: float only, export by PTQ).
     pub qat_epochs: usize,
     /// Fake-quant scheme of QAT.
@@ -59,7 +68,10 @@ impl Default for TrainConfig {
             lr: 1e-3,
             seed: 42,
             real_fraction: 0.5,
+            pseudo_fraction: 0.0,
             synth_count: 2000,
+            textured_count: 0,
+            synth_textures: Vec::new(),
             qat_epochs: 10,
             scheme: QuantScheme::DEPLOYED,
             init: None,

@@ -107,7 +107,13 @@ fn tiny_run(dir: &std::path::Path) -> Run {
     };
     Run {
         dir: dir.to_path_buf(),
-        train: TrainSet { real: vec![], synth: render_synth(5, 6), real_fraction: 0.0 },
+        train: TrainSet {
+            real: vec![],
+            pseudo: vec![],
+            synth: render_synth(5, 6),
+            real_fraction: 0.0,
+            pseudo_fraction: 0.0,
+        },
         heldout: render_synth(6, 2),
         config,
     }

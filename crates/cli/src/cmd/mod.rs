@@ -6,6 +6,7 @@ pub mod eval;
 pub mod export;
 pub mod frame;
 pub mod memory;
+pub mod pseudo_label;
 #[cfg(feature = "train")]
 pub mod score;
 pub mod synth;

@@ -3,7 +3,7 @@
 use anyhow::{Context, Result, bail};
 use milsd_data::labels::{Sample, Skipped, load_folder, load_lcnn, load_york};
 use milsd_export::network::Arch;
-use milsd_train::data::{TrainSet, load_real, render_synth};
+use milsd_train::data::{TrainSet, load_real, render_synth, render_textured};
 use milsd_train::model::{NetConfig, ReprName};
 use milsd_train::quant::QuantScheme;
 use milsd_train::training::{Run, TrainConfig, heldout_frames};
@@ -42,9 +42,19 @@ pub struct Args {
     /// Synthetic scenes rendered for training (0: none).
     #[arg(long, default_value_t = 2000)]
     synth: usize,
+    /// Textured synthetic scenes (`milsd synth --textures`) rendered besides --synth.
+    #[arg(long, default_value_t = 0, requires = "synth_textures")]
+    textured: usize,
+    /// Photos (files or directories) whose patches texture the --textured scenes.
+    #[arg(long, num_args = 1..)]
+    synth_textures: Vec<PathBuf>,
     /// Probability that a training sample is a real image.
     #[arg(long, default_value_t = 0.7)]
     real_fraction: f64,
+    /// Probability that a real sample is one of the --pseudo photos rather than a
+    /// human-labelled image.
+    #[arg(long, default_value_t = 0.5)]
+    pseudo_fraction: f64,
     /// Width multiplier W (1: ~25k parameters, 4: ~0.39M).
     #[arg(long, default_value_t = 1)]
     width: usize,
@@ -112,12 +122,25 @@ pub struct DataArgs {
     /// A folder of images each with a same-named .json holding {"lines": [...]}.
     #[arg(long)]
     folder: Option<PathBuf>,
+    /// A dataset of `milsd pseudo-label` (DIR/train.json, DIR/images): photos with
+    /// pseudo-labels, drawn apart from the labelled images (--pseudo-fraction).
+    #[arg(long)]
+    #[serde(default)]
+    pseudo: Option<PathBuf>,
 }
 
 impl DataArgs {
     /// Whether no image source is given.
     fn is_empty(&self) -> bool {
-        self.york.is_none() && self.lcnn.is_none() && self.folder.is_none()
+        self.york.is_none() && self.lcnn.is_none() && self.folder.is_none() && self.pseudo.is_none()
+    }
+
+    /// The pseudo-labelled photos given, and those left out (with the reason).
+    pub fn pseudo_samples(&self) -> Result<(Vec<Sample>, Vec<Skipped>)> {
+        match &self.pseudo {
+            Some(d) => Ok(load_lcnn(&d.join("train.json"), &d.join("images"), None)?),
+            None => Ok((Vec::new(), Vec::new())),
+        }
     }
 
     /// Every labelled sample given, and those left out (with the reason).
@@ -212,7 +235,10 @@ pub fn run(a: Args) -> Result<()> {
             lr: a.lr,
             seed: a.seed,
             real_fraction: a.real_fraction,
+            pseudo_fraction: a.pseudo_fraction,
             synth_count: a.synth,
+            textured_count: a.textured,
+            synth_textures: a.synth_textures.clone(),
             qat_epochs: a.qat_epochs.min(a.epochs),
             scheme: QuantScheme { bits: a.bits, deployed: !a.per_tensor },
             init: a.init.clone(),
@@ -221,25 +247,40 @@ pub fn run(a: Args) -> Result<()> {
     let device = milsd_train::device(&a.device)?;
     let data = run_data(&a)?;
     let (mut samples, mut skipped) = data.samples()?;
-    if samples.is_empty() && config.synth_count == 0 {
-        bail!("no training data: give --york, --lcnn/--images, --folder or --synth N");
+    let (pseudo_samples, pseudo_skipped) = data.pseudo_samples()?;
+    skipped.extend(pseudo_skipped);
+    if samples.is_empty() && pseudo_samples.is_empty() && config.synth_count == 0 {
+        bail!("no training data: give --york, --lcnn/--images, --folder, --pseudo or --synth N");
     }
     let held = a.heldout.min(samples.len() / 5);
     let held_samples = samples.split_off(samples.len() - held);
     let real = load_real(&samples, &mut skipped);
     let held_real = load_real(&held_samples, &mut skipped);
+    let pseudo = load_real(&pseudo_samples, &mut skipped);
     report_skipped(&skipped);
     eprintln!(
-        "training on {} real images ({} held out) and {} synthetic scenes",
+        "training on {} labelled images ({} held out), {} pseudo-labelled photos and {} synthetic scenes ({} textured)",
         real.len(),
         held_real.len(),
-        config.synth_count
+        pseudo.len(),
+        config.synth_count + config.textured_count,
+        config.textured_count
     );
-    let synth = render_synth(config.seed, config.synth_count);
+    let mut synth = render_synth(config.seed, config.synth_count);
+    if config.textured_count > 0 {
+        let textures = super::synth::load_textures(&config.synth_textures, 4, config.seed)?;
+        synth.extend(render_textured(config.seed ^ 0x7E47, config.textured_count, &textures));
+    }
     let heldout = heldout_frames(&held_real, config.seed ^ 0x5EED, 32);
     let run = Run {
         dir: a.out.clone(),
-        train: TrainSet { real, synth, real_fraction: config.real_fraction },
+        train: TrainSet {
+            real,
+            pseudo,
+            synth,
+            real_fraction: config.real_fraction,
+            pseudo_fraction: config.pseudo_fraction,
+        },
         heldout,
         config,
     };

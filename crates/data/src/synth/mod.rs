@@ -7,14 +7,24 @@
 //! noise. The labels are the polygon edges that are visible: not covered by a face
 //! drawn later and with enough contrast across them in the rendered image.
 //!
-//! What it does not resemble: real materials and lighting (no shadows, specularities,
-//! reflections), people, plants, text, curved objects other than discs, lens
-//! distortion, or camera roll beyond a small tilt. Real photographs remain necessary
-//! (the default model mixes in York Urban's training split).
+//! [`textured_scene`] renders the same geometry with real materials: faces carry
+//! patches of photographs ([`textures`], screened so that no patch holds a straight
+//! edge), and [`effects`] adds soft shadows, curved blobs of photo texture (foliage,
+//! stones), text-like marks, gamma and JPEG artefacts. The labels stay exact: blobs
+//! occlude edges like faces do, shadows and marks have no straight edge to label.
+//!
+//! What neither resembles: specularities, reflections, people, lens distortion, or
+//! camera roll beyond a small tilt. Real photographs remain necessary (the models mix
+//! in York Urban's training split and pseudo-labelled photos).
+
+pub mod effects;
+pub mod textures;
 
 use crate::Line;
+use effects::{Extras, jpeg};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
+use textures::Textures;
 
 type P = (f32, f32);
 
@@ -62,6 +72,19 @@ pub struct Scene {
 
 /// Render scene number `index` of the sequence of `seed` (deterministic).
 pub fn scene(seed: u64, index: u64, size: usize) -> Scene {
+    render(seed, index, size, None)
+}
+
+/// Scene number `index` of `seed` with photo textures and the effects of [`effects`]
+/// (deterministic for the seed and the texture set).
+pub fn textured_scene(seed: u64, index: u64, size: usize, textures: &Textures) -> Scene {
+    render(seed, index, size, Some(textures))
+}
+
+/// The plain scene's random draws come first and in the same order with or without
+/// textures; the textured extras draw from a generator of their own, so that plain
+/// scenes stay as they were.
+fn render(seed: u64, index: u64, size: usize, textures: Option<&Textures>) -> Scene {
     let mut rng = StdRng::seed_from_u64(seed ^ index.wrapping_mul(0x9E37_79B9_7F4A_7C15));
     let s = size as f32;
     let mut faces = Vec::new();
@@ -92,6 +115,7 @@ pub fn scene(seed: u64, index: u64, size: usize) -> Scene {
     // shipped model trained on them) stay reproducible.
     #[allow(clippy::approx_constant)]
     let phase = rng.random_range(0.0..6.28);
+    let extras = textures.filter(|t| !t.is_empty()).map(|t| Extras::new(seed, index, s, faces.len(), t));
     // Render with 2x2 supersampling; later faces cover earlier ones.
     let mut img = vec![0f32; size * size];
     for y in 0..size {
@@ -99,26 +123,40 @@ pub fn scene(seed: u64, index: u64, size: usize) -> Scene {
             let mut acc = 0.0;
             for (oy, ox) in [(0.25, 0.25), (0.25, 0.75), (0.75, 0.25), (0.75, 0.75)] {
                 let p = (x as f32 + ox, y as f32 + oy);
-                let mut v =
-                    faces.iter().rev().find(|f| f.contains(p)).map(|f| f.shade(p, phase)).unwrap_or(128.0);
+                let face = faces.iter().enumerate().rev().find(|(_, f)| f.contains(p));
+                let mut v = face.map(|(_, f)| f.shade(p, phase)).unwrap_or(128.0);
                 for &(c, r, dv) in &discs {
                     if (p.0 - c.0).hypot(p.1 - c.1) < r {
                         v = dv;
                     }
+                }
+                if let Some(e) = &extras {
+                    v = e.shade(p, face.map(|(k, _)| k), v);
                 }
                 acc += v;
             }
             img[y * size + x] = acc / 4.0;
         }
     }
-    let lines = visible_edges(&faces, &discs, &img, size);
+    let covered = |p: P| {
+        discs.iter().any(|&(c, r, _)| (p.0 - c.0).hypot(p.1 - c.1) < r + 1.0)
+            || extras.as_ref().is_some_and(|e| e.covers(p, 1.0))
+    };
+    let lines = visible_edges(&faces, covered, &img, size);
     let blur_passes = rng.random_range(0..3);
     for _ in 0..blur_passes {
         img = box_blur(&img, size);
     }
+    if let Some(e) = &extras {
+        e.gamma(&mut img);
+    }
     let noise = rng.random_range(1.0..8.0);
-    let pixels =
+    let pixels: Vec<u8> =
         img.iter().map(|&v| (v + noise * gaussian(&mut rng)).round().clamp(0.0, 255.0) as u8).collect();
+    let pixels = match &extras {
+        Some(e) => jpeg(pixels, size, e.jpeg_quality),
+        None => pixels,
+    };
     Scene { size, pixels, lines }
 }
 
@@ -197,9 +235,10 @@ fn cuboid(rng: &mut StdRng, s: f32, faces: &mut Vec<Face>) {
     push(faces, rng, vec![p1, add(p1, v), add(p2, v), p2]); // side
 }
 
-/// Edges of all faces that are visible (not covered by a later face or a disc) and
-/// have contrast across them in the rendered image; runs shorter than 6 px dropped.
-fn visible_edges(faces: &[Face], discs: &[(P, f32, f32)], img: &[f32], size: usize) -> Vec<Line> {
+/// Edges of all faces that are visible (not covered by a later face or by what
+/// `covered` says lies over the faces) and have contrast across them in the rendered
+/// image; runs shorter than 6 px dropped.
+fn visible_edges(faces: &[Face], covered: impl Fn(P) -> bool, img: &[f32], size: usize) -> Vec<Line> {
     let s = size as f32;
     let sample = |x: f32, y: f32| {
         let (xi, yi) = (x.floor(), y.floor());
@@ -224,8 +263,7 @@ fn visible_edges(faces: &[Face], discs: &[(P, f32, f32)], img: &[f32], size: usi
             for st in 0..=steps {
                 let t = st as f32 / steps as f32;
                 let p = (a.0 + t * (b.0 - a.0), a.1 + t * (b.1 - a.1));
-                let covered = faces[k + 1..].iter().any(|g| g.contains(p))
-                    || discs.iter().any(|&(c, r, _)| (p.0 - c.0).hypot(p.1 - c.1) < r + 1.0);
+                let covered = faces[k + 1..].iter().any(|g| g.contains(p)) || covered(p);
                 let contrast =
                     match (sample(p.0 + 1.5 * nx, p.1 + 1.5 * ny), sample(p.0 - 1.5 * nx, p.1 - 1.5 * ny)) {
                         (Some(l), Some(r)) => (l - r).abs() >= 12.0,
@@ -324,5 +362,97 @@ mod tests {
             }
         }
         assert!(strong * 10 >= sc.lines.len() * 8, "{strong} of {}", sc.lines.len());
+    }
+}
+
+#[cfg(test)]
+mod textured_tests {
+    use super::textures::{PATCH, Textures, lsd_free};
+    use super::*;
+    use image::GrayImage;
+
+    /// Digest of scenes 0..4 of seed 1 from the plain renderer before textures existed.
+    const PLAIN_DIGEST: u64 = 0xb6e5_d45d_3bf7_e5ce;
+
+    /// Photos with texture and no straight edge: grain (hashed noise) over a smooth
+    /// radial shading.
+    fn photos() -> Vec<GrayImage> {
+        (0..3u32)
+            .map(|k| {
+                GrayImage::from_fn(200, 160, |x, y| {
+                    let h = (x.wrapping_mul(73_856_093)
+                        ^ y.wrapping_mul(19_349_663)
+                        ^ k.wrapping_mul(83_492_791))
+                    .wrapping_mul(2_654_435_761)
+                        >> 24;
+                    let shade = 0.2 * (x as f32 - 100.0).hypot(y as f32 - 80.0);
+                    image::Luma([(100.0 + shade + 0.25 * h as f32) as u8])
+                })
+            })
+            .collect()
+    }
+
+    /// FNV-1a over a scene's pixels and label bits.
+    fn digest(sc: &Scene) -> u64 {
+        let bytes = sc
+            .pixels
+            .iter()
+            .copied()
+            .chain(sc.lines.iter().flatten().flat_map(|v| v.to_bits().to_le_bytes()));
+        bytes.fold(0xcbf2_9ce4_8422_2325, |h, b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
+    }
+
+    #[test]
+    fn plain_scenes_are_unchanged_by_the_textured_path() {
+        // Digest of scenes 0..4 of seed 1 as rendered before textures existed (the
+        // shipped models were trained on them).
+        let d = (0..4).fold(0u64, |acc, i| acc.rotate_left(7) ^ digest(&scene(1, i, 256)));
+        assert_eq!(d, PLAIN_DIGEST, "plain scenes changed: {d:#x}");
+        // No textures: the textured path is the plain one.
+        assert_eq!(textured_scene(1, 2, 256, &Textures::default()).pixels, scene(1, 2, 256).pixels);
+    }
+
+    #[test]
+    fn screened_patches_hold_no_lsd_segment() {
+        let t = Textures::from_photos(&photos(), 3, 9);
+        assert!(!t.is_empty(), "no patch kept of {}", t.tried);
+        for p in &t.patches {
+            assert_eq!((p.width(), p.height()), (PATCH, PATCH));
+            assert!(lsd_free(p));
+        }
+        // A patch with a straight step is refused.
+        let step = GrayImage::from_fn(PATCH, PATCH, |x, _| image::Luma([if x < 40 { 40 } else { 200 }]));
+        assert!(!lsd_free(&step));
+        assert!(Textures::from_photos(&[step], 3, 9).is_empty());
+    }
+
+    #[test]
+    fn textured_scenes_are_deterministic_and_their_labels_lie_on_edges() {
+        let t = Textures::from_photos(&photos(), 3, 9);
+        let a = textured_scene(4, 1, 256, &t);
+        assert_eq!(a.pixels, textured_scene(4, 1, 256, &t).pixels);
+        assert_eq!(a.lines, textured_scene(4, 1, 256, &t).lines);
+        assert!(a.pixels != scene(4, 1, 256).pixels);
+        // Along each label, the image gradient across it is strong at most points.
+        let (mut on, mut all) = (0usize, 0usize);
+        for i in 0..8 {
+            let sc = textured_scene(5, i, 256, &t);
+            let px = |x: f32, y: f32| {
+                sc.pixels[(y.clamp(0.0, 255.0) as usize) * 256 + x.clamp(0.0, 255.0) as usize] as f32
+            };
+            for l in &sc.lines {
+                let len = (l[2] - l[0]).hypot(l[3] - l[1]);
+                let (nx, ny) = (-(l[3] - l[1]) / len, (l[2] - l[0]) / len);
+                for k in 1..8 {
+                    let f = k as f32 / 8.0;
+                    let (x, y) = (l[0] + f * (l[2] - l[0]), l[1] + f * (l[3] - l[1]));
+                    all += 1;
+                    if (px(x + 2.5 * nx, y + 2.5 * ny) - px(x - 2.5 * nx, y - 2.5 * ny)).abs() > 6.0 {
+                        on += 1;
+                    }
+                }
+            }
+        }
+        assert!(all > 200 && on * 10 >= all * 7, "{on} of {all} label points on an edge");
     }
 }
