@@ -236,7 +236,10 @@ fn memory_json_reports_plain_and_streamed_peaks() {
 fn every_subcommand_has_help_with_examples() {
     let training: &[&str] =
         if cfg!(feature = "train") { &["train", "train-verifier", "score-run"] } else { &[] };
-    for &sub in ["detect", "eval", "synth", "export", "frame", "memory", "bench"].iter().chain(training) {
+    for &sub in ["detect", "eval", "pseudo-label", "synth", "export", "frame", "memory", "bench"]
+        .iter()
+        .chain(training)
+    {
         let out = milsd().args([sub, "--help"]).output().unwrap();
         assert!(out.status.success(), "{sub}");
         let text = String::from_utf8_lossy(&out.stdout);
@@ -310,7 +313,7 @@ fn resume_trains_on_the_images_the_run_started_with() {
         milsd().args(["train", "--resume", "--max-steps", "1", "--out"]).arg(&run).output().unwrap();
     assert!(resumed.status.success(), "{}", String::from_utf8_lossy(&resumed.stderr));
     let err = String::from_utf8_lossy(&resumed.stderr);
-    assert!(err.contains("training on 3 real images"), "{err}");
+    assert!(err.contains("training on 3 labelled images"), "{err}");
 }
 
 #[test]
@@ -380,4 +383,116 @@ fn a_closed_pipe_ends_quietly() {
     let out = child.wait_with_output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(out.stderr.is_empty(), "{}", String::from_utf8_lossy(&out.stderr));
+}
+
+fn pseudo_label(photos: &Path, out: &Path, extra: &[&str]) -> std::process::Output {
+    milsd()
+        .arg("pseudo-label")
+        .arg(photos)
+        .args(["--views", "4", "--threads", "2", "--heldout", "home", "--out"])
+        .arg(out)
+        .args(extra)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn pseudo_labels_are_a_dataset_deterministic_and_resumable() {
+    let d = tmp("pseudo");
+    let photos = shared().join("photos");
+    let first = pseudo_label(&photos, &d.join("a"), &[]);
+    assert!(first.status.success(), "{}", String::from_utf8_lossy(&first.stderr));
+    let read = |p: PathBuf| -> Vec<serde_json::Value> {
+        serde_json::from_slice(&std::fs::read(p).unwrap()).unwrap()
+    };
+    let (train, held) = (read(d.join("a/train.json")), read(d.join("a/heldout.json")));
+    assert_eq!((train.len(), held.len()), (3, 1));
+    assert!(held[0]["filename"].as_str().unwrap().contains("home"));
+    let mut lines = 0;
+    for e in train.iter().chain(&held) {
+        let name = e["filename"].as_str().unwrap();
+        assert!(d.join("a/images").join(name).is_file(), "{name} not copied");
+        let (w, h) = (e["width"].as_f64().unwrap(), e["height"].as_f64().unwrap());
+        let (ls, ss) = (e["lines"].as_array().unwrap(), e["scores"].as_array().unwrap());
+        assert_eq!(ls.len(), ss.len());
+        for (l, s) in ls.iter().zip(ss) {
+            let l: Vec<f64> = l.as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+            assert!(l[0] >= 0.0 && l[2] >= 0.0 && l[0] <= w && l[2] <= w && l[1] <= h && l[3] <= h, "{l:?}");
+            let s = s.as_f64().unwrap();
+            assert!(s > 0.0 && s <= 1.0, "{s}");
+        }
+        lines += ls.len();
+    }
+    assert!(lines > 100, "{lines} lines on four photos");
+    // The same settings give the same labels; an interrupted run resumes to them.
+    let b = d.join("b");
+    assert!(pseudo_label(&photos, &b, &[]).status.success());
+    let same = |p: &Path, q: &Path| std::fs::read(p).unwrap() == std::fs::read(q).unwrap();
+    assert!(same(&d.join("a/train.json"), &b.join("train.json")), "labels differ between two runs");
+    let log = std::fs::read_to_string(b.join("progress.jsonl")).unwrap();
+    let kept: Vec<&str> = log.lines().take(2).collect();
+    std::fs::write(b.join("progress.jsonl"), format!("{}\n{{\"filename\": \"cut", kept.join("\n"))).unwrap();
+    assert!(pseudo_label(&photos, &b, &[]).status.success());
+    assert!(same(&d.join("a/train.json"), &b.join("train.json")), "a resumed run labels differently");
+    // Other settings, or a directory that is not a dataset, are refused.
+    let mut other = milsd();
+    other.arg("pseudo-label").arg(&photos).args(["--views", "5", "--out"]).arg(d.join("a"));
+    assert_one_line_error(other, "other settings");
+    std::fs::create_dir_all(d.join("mine")).unwrap();
+    std::fs::write(d.join("mine/notes.txt"), "mine").unwrap();
+    let mut foreign = milsd();
+    foreign.arg("pseudo-label").arg(&photos).arg("--out").arg(d.join("mine"));
+    assert_one_line_error(foreign, "not a pseudo-label dataset");
+    assert_eq!(std::fs::read_to_string(d.join("mine/notes.txt")).unwrap(), "mine");
+    // The labels are also a prediction file: scored against themselves, sAP is 100.
+    let eval = milsd()
+        .args(["eval", "--json", "--gt"])
+        .arg(d.join("a/train.json"))
+        .arg("--pred")
+        .arg(d.join("a/train.json"))
+        .output()
+        .unwrap();
+    let v: serde_json::Value = serde_json::from_slice(&eval.stdout).unwrap();
+    assert!(v["sAP10"].as_f64().unwrap() > 99.0, "{v}");
+    #[cfg(feature = "train")]
+    {
+        let run = milsd()
+            .args(["train", "--synth", "0", "--epochs", "1", "--epoch-samples", "1", "--batch", "1"])
+            .args(["--qat-epochs", "0", "--max-steps", "1", "--heldout", "0", "--pseudo"])
+            .arg(d.join("a"))
+            .arg("--out")
+            .arg(d.join("run"))
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&run.stderr);
+        assert!(run.status.success() && err.contains("3 pseudo-labelled photos"), "{err}");
+    }
+}
+
+#[test]
+fn textured_scenes_come_from_photos_and_carry_labels() {
+    let d = tmp("textured");
+    let out = milsd()
+        .args(["synth", "--count", "3", "--textures"])
+        .arg(shared().join("photos"))
+        .arg("--out")
+        .arg(d.join("s"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success() && err.contains("texture patches"), "{err}");
+    let entries: Vec<serde_json::Value> =
+        serde_json::from_slice(&std::fs::read(d.join("s/train.json")).unwrap()).unwrap();
+    assert_eq!(entries.len(), 3);
+    assert!(entries.iter().map(|e| e["lines"].as_array().unwrap().len()).sum::<usize>() > 0);
+    // A photo folder without any edge-free patch is named.
+    let flat = d.join("flat");
+    std::fs::create_dir_all(&flat).unwrap();
+    // Stripes: every patch holds straight edges.
+    image::GrayImage::from_fn(200, 200, |x, _| image::Luma([if (x / 16) % 2 == 0 { 30 } else { 220 }]))
+        .save(flat.join("stripes.png"))
+        .unwrap();
+    let mut none = milsd();
+    none.args(["synth", "--count", "1", "--textures"]).arg(&flat).arg("--out").arg(d.join("t"));
+    assert_one_line_error(none, "no texture patch");
 }

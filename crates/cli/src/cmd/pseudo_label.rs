@@ -325,22 +325,44 @@ fn teacher_model<'m>(model: &'m Model<'m>, a: &Args) -> Detector<'m> {
     Detector::new(model, a.tta, opts).keep(a.threshold, 300)
 }
 
-/// train.json and heldout.json from the entries, sorted by name; a summary on stderr.
+/// An entry of train.json / heldout.json: the L-CNN layout plus scores.
+#[derive(Serialize)]
+struct Labelled<'e> {
+    filename: &'e str,
+    lines: &'e [[f64; 4]],
+    scores: &'e [f64],
+    width: u32,
+    height: u32,
+}
+
+/// train.json and heldout.json from the entries, sorted by name (the same labels give
+/// the same bytes, however the run was split); a summary on stderr.
 fn write_dataset(out: &Path, mut entries: Vec<Entry>) -> Result<()> {
     entries.sort_by(|p, q| p.filename.cmp(&q.filename));
     entries.dedup_by(|p, q| p.filename == q.filename);
-    let (held, train): (Vec<&Entry>, Vec<&Entry>) = entries.iter().partition(|e| e.heldout);
-    for (name, part) in [("train.json", &train), ("heldout.json", &held)] {
+    for (name, held) in [("train.json", false), ("heldout.json", true)] {
+        let part: Vec<Labelled> = entries
+            .iter()
+            .filter(|e| e.heldout == held)
+            .map(|e| Labelled {
+                filename: &e.filename,
+                lines: &e.lines,
+                scores: &e.scores,
+                width: e.width,
+                height: e.height,
+            })
+            .collect();
         let p = out.join(name);
-        std::fs::write(&p, serde_json::to_vec(part)?)
+        std::fs::write(&p, serde_json::to_vec(&part)?)
             .with_context(|| format!("{}: cannot write", p.display()))?;
     }
+    let held = entries.iter().filter(|e| e.heldout).count();
     let lines: usize = entries.iter().map(|e| e.lines.len()).sum();
     let seconds: f64 = entries.iter().map(|e| e.seconds).sum();
     eprintln!(
         "{} photos ({} held out), {lines} lines, {seconds:.0} s of teacher time; wrote {}",
         entries.len(),
-        held.len(),
+        held,
         out.display()
     );
     Ok(())
