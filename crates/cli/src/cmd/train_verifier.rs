@@ -20,6 +20,7 @@ use std::time::Instant;
 /// Examples:
 ///   milsd train-verifier --york ../shared/data/york-urban --out models/with-verifier.milsd
 ///   milsd train-verifier --model my.milsd --folder my_images/ --synth 0 --out my-loi.milsd
+///   milsd train-verifier --model runs/w1/model.milsd --york ../shared/data/york-urban --heldout 10 --out v.milsd
 #[derive(clap::Args)]
 #[command(verbatim_doc_comment)]
 pub struct Args {
@@ -28,6 +29,11 @@ pub struct Args {
     model: Option<PathBuf>,
     #[command(flatten)]
     data: DataArgs,
+    /// Labelled images left out, taken from the end as `milsd train --heldout` takes
+    /// them (at most a fifth), so that the backbone's held-out images stay unseen by its
+    /// verifier too.
+    #[arg(long, default_value_t = 0)]
+    heldout: usize,
     /// Synthetic scenes added to the training images.
     #[arg(long, default_value_t = 500)]
     synth: usize,
@@ -58,7 +64,9 @@ pub fn run(a: Args) -> Result<()> {
     cfg.candidates = a.candidates.clamp(1, milsd_core::format::MAX_CANDIDATES);
     cfg.epochs = a.epochs.max(1);
     cfg.seed = a.seed;
-    let (samples, mut skipped) = a.data.samples()?;
+    let (mut samples, mut skipped) = a.data.samples()?;
+    let held = a.heldout.min(samples.len() / 5);
+    samples.truncate(samples.len() - held);
     let real = load_real(&samples, &mut skipped);
     report_skipped(&skipped);
     if real.is_empty() && a.synth == 0 {

@@ -137,9 +137,11 @@ impl<'m, 'a> StreamEngine<'m, 'a> {
             Sink::Tta => {
                 let shape = (head.out_h, head.out_w, head.spec.out_c);
                 let sums = bytemuck::try_cast_slice_mut(&mut *parts.tta).unwrap_or(&mut []);
+                // The plan sized the accumulator; a mismatch is an error, not an empty result.
+                let (need, have) = (TtaAccumulator::len_for(shape.0, shape.1, shape.2), sums.len());
                 let Some(mut acc) = TtaAccumulator::with_shape(sums, shape, quant, model.representation())
                 else {
-                    return Ok(0);
+                    return Err(EngineError::TtaBufferTooSmall { need, have });
                 };
                 for view in View::ALL {
                     let mut on_rows = |layer: usize, rows: (usize, usize), rings: &Rings<'_>| {

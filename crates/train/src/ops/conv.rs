@@ -100,7 +100,8 @@ impl ConvShape {
 
 /// `dst(i, j) = dst[i·dst_rs + j·dst_cs]`, an `m×n` matrix, is set to (or, with
 /// `accumulate`, increased by) `a · b`, where `a(i, l) = a[i·a_rs + l·a_cs]` and
-/// `b(l, j) = b[l·b_rs + j·b_cs]`. The strides must not make `dst` overlap itself.
+/// `b(l, j) = b[l·b_rs + j·b_cs]`. Operands too small for their strides, or
+/// destination strides that would write one element twice, panic (a bug of the caller).
 fn matmul(
     (m, n, k): (usize, usize, usize),
     (dst, dst_rs, dst_cs, accumulate): (&mut [f32], usize, usize, bool),
@@ -117,9 +118,15 @@ fn matmul(
             && b.len() > last(b_rs, b_cs, k, n),
         "matmul: operand too small"
     );
+    // Distinct (i, j) write distinct elements: one stride steps over a whole line of the
+    // other (a row-major or column-major layout, padded or not).
+    assert!(
+        (dst_cs >= 1 && dst_rs >= n * dst_cs) || (dst_rs >= 1 && dst_cs >= m * dst_rs),
+        "matmul: destination strides overlap"
+    );
     // SAFETY: every index the product reads or writes is within the slices (asserted above),
-    // `dst` does not alias `a` or `b` (a `&mut` and two `&` slices), and callers' strides
-    // keep its elements apart.
+    // `dst` does not alias `a` or `b` (a `&mut` and two `&` slices), and its strides keep
+    // its elements apart (asserted above).
     unsafe {
         gemm::gemm(
             m,
@@ -414,6 +421,23 @@ mod tests {
             prop_assert_eq!(input_grad(&s, &w, &dy), reference::input_grad(&s, &w, &dy));
             prop_assert_eq!(weight_grad(&s, &x, &dy), reference::weight_grad(&s, &x, &dy));
         }
+    }
+
+    #[test]
+    fn matmul_takes_padded_and_transposed_destinations_and_refuses_overlapping_ones() {
+        let (a, b) = ([1.0, 2.0, 3.0, 4.0], [5.0, 6.0, 7.0, 8.0]);
+        // Row-major with a padded row (stride 3), then column-major: the same product.
+        let mut padded = [0.0f32; 6];
+        matmul((2, 2, 2), (&mut padded, 3, 1, false), (&a, 2, 1), (&b, 2, 1));
+        assert_eq!(padded, [19.0, 22.0, 0.0, 43.0, 50.0, 0.0]);
+        let mut transposed = [0.0f32; 4];
+        matmul((2, 2, 2), (&mut transposed, 1, 2, false), (&a, 2, 1), (&b, 2, 1));
+        assert_eq!(transposed, [19.0, 43.0, 22.0, 50.0]);
+        let overlapping = std::panic::catch_unwind(|| {
+            let mut dst = [0.0f32; 4];
+            matmul((2, 2, 2), (&mut dst, 1, 1, false), (&a, 2, 1), (&b, 2, 1));
+        });
+        assert!(overlapping.is_err(), "row stride 1 and column stride 1 write elements twice");
     }
 
     #[test]

@@ -31,6 +31,7 @@ pub fn conv2d_1x1_s8<'a>(
         return;
     }
     let Some(patch) = scratch.get_mut(..c) else {
+        debug_assert!(false, "the plan sizes the scratch patch for every layer");
         return;
     };
     let zp = layer.in_zp as i16;

@@ -56,6 +56,7 @@ pub fn conv2d_3x3_s8_row<'a>(
         return super::cortex_m7::first_layer_row(layer, p, rows, first_col, out);
     }
     let Some(patch) = scratch.get_mut(..kc) else {
+        debug_assert!(false, "the plan sizes the scratch patch for every layer");
         return;
     };
     let zp = layer.in_zp as i16;

@@ -144,6 +144,7 @@ pub(super) fn dot_blocks(words: &[u32], w: &[i8], kc: usize, acc: &mut [i32]) {
     let k8 = kc & !7;
     let blocks = acc.len() / 4;
     if k8 == 0 || blocks == 0 || words.len() < k8 / 2 || w.len() < 4 * kc * blocks {
+        debug_assert!(false, "callers pass kc ≥ 8 and the slices the model's shapes give");
         acc.fill(0);
         return;
     }
@@ -290,6 +291,7 @@ pub(super) fn requant(
         || shift.len() < 4 * n
         || out_q.len() < 8 * n
     {
+        debug_assert!(false, "callers pass the slices of one layer's channels");
         return;
     }
     // SAFETY: reads n i32 from acc, and 4n bytes of bias/multiplier/shift, bytes

@@ -141,6 +141,7 @@ fn requant16<'a>(layer: &Layer, p: &LayerParams<'a>, oc: usize, acc: &[i32], out
         params(p.shift.bytes(), 4),
         params(p.out_q_bytes(), 8),
     ) else {
+        debug_assert!(false, "Model::parse checked every parameter array's length");
         return;
     };
     let m16: __mmask16 = ((1u32 << n) - 1) as u16;
