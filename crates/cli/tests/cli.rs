@@ -496,3 +496,39 @@ fn textured_scenes_come_from_photos_and_carry_labels() {
     none.args(["synth", "--count", "1", "--textures"]).arg(&flat).arg("--out").arg(d.join("t"));
     assert_one_line_error(none, "no texture patch");
 }
+
+#[test]
+fn the_html_report_holds_every_segment_and_the_ground_truth() {
+    let d = tmp("html");
+    let york = shared().join("york-urban");
+    let image = york.join("images/P1020171.jpg");
+    let page = d.join("r.html");
+    let out = milsd()
+        .arg("detect")
+        .arg(&image)
+        .args(["--format", "html", "--gt"])
+        .arg(york.join("manhattan.json"))
+        .arg("--out")
+        .arg(&page)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let html = std::fs::read_to_string(&page).unwrap();
+    // The same segments as the JSON output at the html threshold, each with its score.
+    let json = milsd().arg("detect").arg(&image).args(["--threshold", "0.05"]).output().unwrap();
+    let v: serde_json::Value = serde_json::from_slice(&json.stdout).unwrap();
+    let segs = v["segments"].as_array().unwrap();
+    assert_eq!(html.matches("class=\"seg\"").count(), segs.len());
+    assert!(html.contains(&format!("data-score=\"{:.4}\"", segs[0]["score"].as_f64().unwrap())));
+    let gt: Vec<serde_json::Value> =
+        serde_json::from_slice(&std::fs::read(york.join("manhattan.json")).unwrap()).unwrap();
+    let lines =
+        gt.iter().find(|e| e["filename"] == "P1020171.jpg").unwrap()["lines"].as_array().unwrap().len();
+    assert_eq!(html.matches("class=\"gt\"").count(), lines);
+    let mut no_html = milsd();
+    no_html.arg("detect").arg(&image).arg("--gt").arg(york.join("manhattan.json"));
+    assert_one_line_error(no_html, "needs --format html");
+    let mut no_out = milsd();
+    no_out.arg("detect").arg(&image).args(["--format", "html"]);
+    assert_one_line_error(no_out, "needs --out FILE");
+}

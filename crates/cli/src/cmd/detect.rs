@@ -23,6 +23,7 @@ use std::time::Instant;
 ///   milsd detect york/images --format lcnn --out pred.json
 ///   milsd detect photo.jpg --method lsd            the classical LSD baseline
 ///   milsd detect photo.jpg --tta --threshold 0.4
+///   milsd detect york/images --format html --gt york/manhattan.json --out report.html
 #[derive(clap::Args)]
 #[command(verbatim_doc_comment)]
 pub struct Args {
@@ -42,15 +43,17 @@ pub struct Args {
     /// `milsd train-verifier`); --threshold then applies to verifier × center score.
     #[arg(long)]
     verify: bool,
-    /// Minimum final score (a probability). Default 0.25, or 0.01 with --format lcnn
-    /// (evaluation wants the whole ranking).
+    /// Minimum final score (a probability). Default 0.25, 0.01 with --format lcnn
+    /// (evaluation wants the whole ranking), 0.05 with --format html (its slider hides
+    /// the segments below the score it is set to).
     #[arg(long)]
     threshold: Option<f32>,
     /// Most segments per image (best first), 1 to 16384 (the cells of the 128² grid).
     #[arg(long, default_value_t = 300, value_parser = super::parse_top_k)]
     top_k: usize,
     /// Output: json (JSON Lines, one object per image), lcnn (prediction file for
-    /// `milsd eval`), svg or png (segments drawn over the image, score as opacity).
+    /// `milsd eval`), svg or png (segments drawn over the image, score as opacity), html
+    /// (one self-contained page: every image with its segments and a score slider).
     #[arg(long, value_enum, default_value = "json")]
     format: Format,
     /// Output file (json, lcnn; svg/png for one image) or directory (svg/png for several).
@@ -60,6 +63,10 @@ pub struct Args {
     /// Overwrite existing output files.
     #[arg(long)]
     force: bool,
+    /// With --format html: ground truth (an L-CNN label file, images matched by file
+    /// name) drawn beside each image's prediction.
+    #[arg(long)]
+    gt: Option<PathBuf>,
     /// Place each segment at its peak cell's centre (no parabolic sub-pixel refinement).
     #[arg(long)]
     no_subpixel: bool,
@@ -88,6 +95,7 @@ enum Format {
     Lcnn,
     Svg,
     Png,
+    Html,
 }
 
 /// A segment in image pixels.
@@ -250,7 +258,15 @@ fn write_svg(img_path: &Path, w: u32, h: u32, segs: &[Seg], path: &Path) -> Resu
 /// Run `milsd detect`: every image is processed; one that cannot be read is reported
 /// on stderr, the others go on, and the run fails at the end naming how many failed.
 pub fn run(a: Args) -> Result<()> {
-    let threshold = a.threshold.unwrap_or(if a.format == Format::Lcnn { 0.01 } else { 0.25 });
+    let threshold = a.threshold.unwrap_or(match a.format {
+        Format::Lcnn => 0.01,
+        Format::Html => 0.05,
+        _ => 0.25,
+    });
+    if a.gt.is_some() && a.format != Format::Html {
+        bail!("--gt draws ground truth in the html report: it needs --format html");
+    }
+    let gt = a.gt.as_deref().map(super::report::read_gt).transpose()?;
     if !(0.0..=1.0).contains(&threshold) {
         bail!("--threshold must be a probability in [0, 1]");
     }
@@ -273,6 +289,7 @@ pub fn run(a: Args) -> Result<()> {
         indicatif::ProgressBar::hidden()
     };
     let mut lcnn = Vec::new();
+    let mut pages = Vec::new();
     let mut json_out: Box<dyn Write> = match (a.format, &a.out) {
         (Format::Json, Some(p)) => {
             Box::new(std::fs::File::create(p).with_context(|| format!("{}: cannot create", p.display()))?)
@@ -320,6 +337,12 @@ pub fn run(a: Args) -> Result<()> {
                 width: w,
                 height: h,
             }),
+            Format::Html => pages.push(super::report::Page {
+                gt: gt.as_ref().and_then(|g| super::report::gt_for(g, path, (w, h))),
+                path: path.clone(),
+                size: (w, h),
+                segments: found.segments,
+            }),
             Format::Png | Format::Svg => {
                 // Every svg/png input was given an output path above.
                 let out = out.as_deref().context("no output path for a drawn image")?;
@@ -336,6 +359,11 @@ pub fn run(a: Args) -> Result<()> {
     if let Err(e) = json_out.flush() {
         return super::quiet_on_closed_pipe(e);
     }
+    if let (Format::Html, Some(p)) = (a.format, &a.out) {
+        let start = threshold.max(0.25);
+        std::fs::write(p, super::report::html(&model_name, &pages, start)?)
+            .with_context(|| format!("{}: cannot write", p.display()))?;
+    }
     if let (Format::Lcnn, Some(p)) = (a.format, &a.out) {
         std::fs::write(p, serde_json::to_vec(&lcnn)?)
             .with_context(|| format!("{}: cannot write", p.display()))?;
@@ -351,6 +379,7 @@ fn output_paths(a: &Args, images: &[PathBuf]) -> Result<Vec<Option<PathBuf>>> {
     let several = images.len() > 1;
     let outputs: Vec<Option<PathBuf>> = match (a.format, &a.out) {
         (Format::Lcnn, None) => bail!("--format lcnn needs --out FILE"),
+        (Format::Html, None) => bail!("--format html needs --out FILE"),
         (Format::Svg | Format::Png, None) => {
             bail!("--format svg/png needs --out (a file, or a directory for several images)")
         }

@@ -7,6 +7,7 @@ pub mod export;
 pub mod frame;
 pub mod memory;
 pub mod pseudo_label;
+pub mod report;
 #[cfg(feature = "train")]
 pub mod score;
 pub mod synth;
