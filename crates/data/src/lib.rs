@@ -9,12 +9,15 @@
 //!   images with one JSON per image; labels scaled to the 128 grid and clipped;
 //! - [`synth`]: seeded procedural scenes with exact segment labels;
 //! - [`targets`]: segments → training maps for v1, v2 and v6;
+//! - [`detector`]: the int8 detector on a host (buffers in `Vec`s), image → segments
+//!   in its pixels;
 //! - [`augment`]: flips and crops that transform image and labels together;
 //! - [`pseudo`]: pseudo-labels for unlabelled photos by homographic adaptation of a
 //!   teacher detector;
 //! - [`draw`]: segments and plot curves drawn into RGB images.
 
 pub mod augment;
+pub mod detector;
 pub mod draw;
 pub mod labels;
 pub mod preprocess;

@@ -4,11 +4,10 @@ use super::{check_writable, collect_images, model_bytes, parse_model};
 use anyhow::{Context, Result, bail};
 use base64::Engine as _;
 use image::{DynamicImage, RgbImage};
-use milsd_core::decode::TtaAccumulator;
-use milsd_core::pipeline::{decode_maps, infer};
-use milsd_core::{DecodeOptions, Engine, Model, Plan, Segment};
+use milsd_core::{DecodeOptions, Model};
+pub use milsd_data::detector::Detector;
 use milsd_data::draw::{Pen, line};
-use milsd_data::preprocess::{Decoded, decode_image, to_frame, to_gray};
+use milsd_data::preprocess::{Decoded, decode_image, to_gray};
 use serde::Serialize;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -131,71 +130,6 @@ struct Record {
     partial: bool,
     segments: Vec<Seg>,
     ms: Ms,
-}
-
-/// What [`Detector::run`] found in one frame.
-pub struct Detection {
-    /// Segments in grid coordinates, best first.
-    pub segments: Vec<Segment>,
-    /// Inference time (all TTA views), ms.
-    pub inference_ms: f64,
-    /// Decoding (and the verifier) time, ms.
-    pub decode_ms: f64,
-}
-
-/// The int8 detector with its buffers, reused across images.
-pub struct Detector<'m> {
-    model: &'m Model<'m>,
-    arena: Vec<u32>,
-    tta: Vec<i16>,
-    linker: Vec<u16>,
-    opts: DecodeOptions,
-    /// Final score threshold and count (after the verifier).
-    keep: (f32, usize),
-}
-
-impl<'m> Detector<'m> {
-    /// Buffers for `model`; TTA buffers only when asked for.
-    pub fn new(model: &'m Model<'m>, tta: bool, opts: DecodeOptions) -> Self {
-        let head = model.head();
-        let tta_len = if tta { TtaAccumulator::len_for(head.out_h, head.out_w, head.spec.out_c) } else { 0 };
-        Detector {
-            model,
-            // u32 storage keeps the arena 4-byte aligned, as the engine requires.
-            arena: vec![0u32; Plan::plain(model).arena_bytes().div_ceil(4)],
-            tta: vec![0i16; tta_len],
-            linker: vec![0u16; 2 * head.out_h * head.out_w],
-            keep: (opts.threshold, opts.top_k),
-            opts,
-        }
-    }
-
-    /// Keep, after decoding (and the verifier), the best `top_k` segments scoring at
-    /// least `threshold`.
-    pub fn keep(mut self, threshold: f32, top_k: usize) -> Self {
-        self.keep = (threshold, top_k);
-        self
-    }
-
-    /// Segments (grid coordinates) of a 256² frame, with the stages' times.
-    pub fn run(&mut self, frame: &[u8]) -> Result<Detection> {
-        let mut engine = Engine::new(self.model, bytemuck::cast_slice_mut(&mut self.arena))
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
-        let t0 = Instant::now();
-        let maps = infer(&mut engine, frame, &mut self.tta).map_err(|e| anyhow::anyhow!("{e}"))?;
-        let t1 = Instant::now();
-        let mut out = vec![Segment::default(); self.opts.top_k];
-        let mut n = decode_maps(&maps, &self.opts, &mut self.linker, &mut out);
-        if self.opts.verify {
-            n = engine.verify(&mut out, n);
-        }
-        out.truncate(n);
-        out.retain(|s| s.score >= self.keep.0);
-        out.truncate(self.keep.1);
-        let t2 = Instant::now();
-        let ms = |d: std::time::Duration| d.as_secs_f64() * 1e3;
-        Ok(Detection { segments: out, inference_ms: ms(t1 - t0), decode_ms: ms(t2 - t1) })
-    }
 }
 
 /// Run the classical LSD on the full-resolution grayscale image. Score `n / (n + 1)` with
@@ -438,21 +372,19 @@ struct Found {
 fn detect_image(a: &Args, detector: &mut Detector<'_>, path: &Path, threshold: f32) -> Result<Found> {
     let t0 = Instant::now();
     let Decoded { image, partial } = decode_image(path, a.allow_partial)?;
-    let (w, h) = (image.width(), image.height());
     let gray = to_gray(&image);
     let (segments, ms) = match a.method {
         Method::Milsd => {
-            let frame = to_frame(&gray);
-            let pre = t0.elapsed().as_secs_f64() * 1e3;
-            let found = detector.run(&frame)?;
-            let (sx, sy) = (w as f32 / 128.0, h as f32 / 128.0);
-            let (inf, dec) = (found.inference_ms, found.decode_ms);
-            let segs = found
-                .segments
-                .iter()
-                .map(|s| Seg { x1: s.x1 * sx, y1: s.y1 * sy, x2: s.x2 * sx, y2: s.y2 * sy, score: s.score })
-                .collect();
-            (segs, Ms { preprocess: pre, inference: inf, decode: dec })
+            let decode = t0.elapsed().as_secs_f64() * 1e3;
+            let found = detector.detect_gray(&gray).map_err(|e| anyhow::anyhow!("{e}"))?;
+            let segs =
+                found.segments.iter().map(|&[x1, y1, x2, y2, score]| Seg { x1, y1, x2, y2, score }).collect();
+            let ms = Ms {
+                preprocess: decode + found.preprocess_ms,
+                inference: found.inference_ms,
+                decode: found.decode_ms,
+            };
+            (segs, ms)
         }
         Method::Lsd => {
             let pre = t0.elapsed().as_secs_f64() * 1e3;

@@ -6,7 +6,7 @@ use anyhow::{Context, Result, bail};
 use image::GrayImage;
 use milsd_core::{DecodeOptions, Model};
 use milsd_data::Line;
-use milsd_data::preprocess::{GRID, load_image, to_frame, to_gray};
+use milsd_data::preprocess::{load_image, to_gray};
 use milsd_data::pseudo::fuse::{Fusion, MAX_VIEWS, fuse};
 use milsd_data::pseudo::{observe, photo_seed, warps};
 use serde::{Deserialize, Serialize};
@@ -159,9 +159,8 @@ fn label(
                 Teacher::Lsd => Ok(lsd_segments(img)?.iter().map(|s| [s.x1, s.y1, s.x2, s.y2]).collect()),
                 Teacher::Model => {
                     let d = detector.as_mut().context("model teacher without a model")?;
-                    let (sx, sy) = (img.width() as f32 / GRID, img.height() as f32 / GRID);
-                    let found = d.run(&to_frame(img))?;
-                    Ok(found.segments.iter().map(|s| [s.x1 * sx, s.y1 * sy, s.x2 * sx, s.y2 * sy]).collect())
+                    let found = d.detect_gray(img).map_err(|e| anyhow::anyhow!("{e}"))?;
+                    Ok(found.segments.iter().map(|s| [s[0], s[1], s[2], s[3]]).collect())
                 }
             }
         })?);

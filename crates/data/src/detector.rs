@@ -1,0 +1,107 @@
+//! The int8 detector on a host: a parsed model with its buffers in `Vec`s, reused from
+//! frame to frame, and the path from a grayscale image to segments in its own pixels.
+//! `milsd detect`, the pseudo-labeller's model teacher and the Python package all run
+//! this one path.
+
+use crate::preprocess::{GRID, to_frame};
+use image::GrayImage;
+use milsd_core::decode::TtaAccumulator;
+use milsd_core::pipeline::{decode_maps, infer};
+use milsd_core::{DecodeOptions, Engine, EngineError, Model, Plan, Segment};
+use std::time::Instant;
+
+/// What [`Detector::run`] found in one frame.
+pub struct Detection {
+    /// Segments in grid coordinates, best first.
+    pub segments: Vec<Segment>,
+    /// Inference time (all TTA views), ms.
+    pub inference_ms: f64,
+    /// Decoding (and the verifier) time, ms.
+    pub decode_ms: f64,
+}
+
+/// Segments of an image in its own pixels.
+pub struct ImageDetection {
+    /// `[x1, y1, x2, y2, score]`, best first.
+    pub segments: Vec<[f32; 5]>,
+    /// Time to make the 256² frame from the grayscale image, ms.
+    pub preprocess_ms: f64,
+    /// Inference time (all TTA views), ms.
+    pub inference_ms: f64,
+    /// Decoding (and the verifier) time, ms.
+    pub decode_ms: f64,
+}
+
+/// The int8 detector with its buffers.
+pub struct Detector<'m> {
+    model: &'m Model<'m>,
+    arena: Vec<u32>,
+    tta: Vec<i16>,
+    linker: Vec<u16>,
+    opts: DecodeOptions,
+    /// Final score threshold and count (after the verifier).
+    keep: (f32, usize),
+}
+
+impl<'m> Detector<'m> {
+    /// Buffers for `model`; TTA buffers only when asked for.
+    pub fn new(model: &'m Model<'m>, tta: bool, opts: DecodeOptions) -> Self {
+        let head = model.head();
+        let tta_len = if tta { TtaAccumulator::len_for(head.out_h, head.out_w, head.spec.out_c) } else { 0 };
+        Detector {
+            model,
+            // u32 storage keeps the arena 4-byte aligned, as the engine requires.
+            arena: vec![0u32; Plan::plain(model).arena_bytes().div_ceil(4)],
+            tta: vec![0i16; tta_len],
+            linker: vec![0u16; 2 * head.out_h * head.out_w],
+            keep: (opts.threshold, opts.top_k),
+            opts,
+        }
+    }
+
+    /// Keep, after decoding (and the verifier), the best `top_k` segments scoring at
+    /// least `threshold`.
+    pub fn keep(mut self, threshold: f32, top_k: usize) -> Self {
+        self.keep = (threshold, top_k);
+        self
+    }
+
+    /// Segments (grid coordinates) of a 256² frame, with the stages' times.
+    pub fn run(&mut self, frame: &[u8]) -> Result<Detection, EngineError> {
+        let mut engine = Engine::new(self.model, bytemuck::cast_slice_mut(&mut self.arena))?;
+        let t0 = Instant::now();
+        let maps = infer(&mut engine, frame, &mut self.tta)?;
+        let t1 = Instant::now();
+        let mut out = vec![Segment::default(); self.opts.top_k];
+        let mut n = decode_maps(&maps, &self.opts, &mut self.linker, &mut out);
+        if self.opts.verify {
+            n = engine.verify(&mut out, n);
+        }
+        out.truncate(n);
+        out.retain(|s| s.score >= self.keep.0);
+        out.truncate(self.keep.1);
+        let t2 = Instant::now();
+        let ms = |d: std::time::Duration| d.as_secs_f64() * 1e3;
+        Ok(Detection { segments: out, inference_ms: ms(t1 - t0), decode_ms: ms(t2 - t1) })
+    }
+
+    /// Segments of a grayscale image of any size, in its pixels: the one frame
+    /// conversion, [`Detector::run`], and the grid scaled back to the image.
+    pub fn detect_gray(&mut self, gray: &GrayImage) -> Result<ImageDetection, EngineError> {
+        let t0 = Instant::now();
+        let frame = to_frame(gray);
+        let preprocess_ms = t0.elapsed().as_secs_f64() * 1e3;
+        let found = self.run(&frame)?;
+        let (sx, sy) = (gray.width() as f32 / GRID, gray.height() as f32 / GRID);
+        Ok(ImageDetection {
+            segments: found
+                .segments
+                .iter()
+                .map(|s| [s.x1 * sx, s.y1 * sy, s.x2 * sx, s.y2 * sy, s.score])
+                .collect(),
+            preprocess_ms,
+            inference_ms: found.inference_ms,
+            decode_ms: found.decode_ms,
+        })
+    }
+}
