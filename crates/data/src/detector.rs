@@ -34,7 +34,7 @@ pub struct ImageDetection {
 
 /// The int8 detector with its buffers.
 pub struct Detector<'m> {
-    model: &'m Model<'m>,
+    model: Model<'m>,
     arena: Vec<u32>,
     tta: Vec<i16>,
     linker: Vec<u16>,
@@ -44,19 +44,26 @@ pub struct Detector<'m> {
 }
 
 impl<'m> Detector<'m> {
-    /// Buffers for `model`; TTA buffers only when asked for.
-    pub fn new(model: &'m Model<'m>, tta: bool, opts: DecodeOptions) -> Self {
+    /// Buffers for `model` (a parsed model: a view of its file's bytes); TTA buffers
+    /// only when asked for.
+    pub fn new(model: Model<'m>, tta: bool, opts: DecodeOptions) -> Self {
         let head = model.head();
         let tta_len = if tta { TtaAccumulator::len_for(head.out_h, head.out_w, head.spec.out_c) } else { 0 };
+        let linker = vec![0u16; 2 * head.out_h * head.out_w];
         Detector {
-            model,
             // u32 storage keeps the arena 4-byte aligned, as the engine requires.
-            arena: vec![0u32; Plan::plain(model).arena_bytes().div_ceil(4)],
+            arena: vec![0u32; Plan::plain(&model).arena_bytes().div_ceil(4)],
             tta: vec![0i16; tta_len],
-            linker: vec![0u16; 2 * head.out_h * head.out_w],
+            linker,
             keep: (opts.threshold, opts.top_k),
             opts,
+            model,
         }
+    }
+
+    /// The model.
+    pub fn model(&self) -> &Model<'m> {
+        &self.model
     }
 
     /// Keep, after decoding (and the verifier), the best `top_k` segments scoring at
@@ -68,7 +75,7 @@ impl<'m> Detector<'m> {
 
     /// Segments (grid coordinates) of a 256² frame, with the stages' times.
     pub fn run(&mut self, frame: &[u8]) -> Result<Detection, EngineError> {
-        let mut engine = Engine::new(self.model, bytemuck::cast_slice_mut(&mut self.arena))?;
+        let mut engine = Engine::new(&self.model, bytemuck::cast_slice_mut(&mut self.arena))?;
         let t0 = Instant::now();
         let maps = infer(&mut engine, frame, &mut self.tta)?;
         let t1 = Instant::now();

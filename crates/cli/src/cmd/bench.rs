@@ -44,7 +44,7 @@ pub fn run(a: Args) -> Result<()> {
     let bytes = model_bytes(a.model.as_deref())?;
     let model = parse_model(&bytes, a.model.as_deref())?;
     let opts = DecodeOptions { threshold: 0.25, ..DecodeOptions::for_model(&model) };
-    let mut det = Detector::new(&model, a.tta, opts);
+    let mut det = Detector::new(model.clone(), a.tta, opts);
     let iters = a.iters.max(1);
     let config = StreamConfig { band_rows: a.band as usize, tta: a.tta, top_k: opts.top_k, verify: false };
     let mut stream_arena = vec![0u32; StreamPlan::new(&model, config).arena_bytes().div_ceil(4)];

@@ -216,7 +216,7 @@ pub fn run(a: Args) -> Result<()> {
         Method::Milsd => model.name().to_string(),
     };
     let opts = decode_options(&a, &model, threshold)?;
-    let mut detector = Detector::new(&model, a.tta, opts).keep(threshold, a.top_k);
+    let mut detector = Detector::new(model.clone(), a.tta, opts).keep(threshold, a.top_k);
     let bar = if images.len() > 8 {
         indicatif::ProgressBar::new(images.len() as u64)
     } else {

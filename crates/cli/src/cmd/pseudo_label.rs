@@ -321,7 +321,7 @@ fn teacher_model<'m>(model: &'m Model<'m>, a: &Args) -> Detector<'m> {
         (true, Some(v)) => DecodeOptions { top_k: v.candidates, verify: true, ..base },
         _ => DecodeOptions { threshold: a.threshold, ..base },
     };
-    Detector::new(model, a.tta, opts).keep(a.threshold, 300)
+    Detector::new(model.clone(), a.tta, opts).keep(a.threshold, 300)
 }
 
 /// An entry of train.json / heldout.json: the L-CNN layout plus scores.

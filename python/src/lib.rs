@@ -1,0 +1,307 @@
+//! `milsd` for Python: the int8 detector of the `milsd` command (the same model files,
+//! the same image → frame conversion, the same decoder, so the segments are bit for bit
+//! those of `milsd detect` on the same pixels), drawing, and structural AP.
+
+use milsd_core::{DecodeOptions, Model};
+use milsd_data::detector::Detector as HostDetector;
+use milsd_data::preprocess::to_gray;
+use numpy::ndarray::{Array2, ArrayView2, ArrayViewD, Axis};
+use numpy::{IntoPyArray, PyArray2, PyArray3, PyReadonlyArray2, PyReadonlyArrayDyn};
+use pyo3::exceptions::{PyOSError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+use self_cell::self_cell;
+
+/// The model `milsd detect` embeds.
+const DEFAULT_MODEL: &[u8] = include_bytes!("../../models/milsd-w1-v6.milsd");
+/// Most segments per image: the cells of the 128² grid.
+const MAX_TOP_K: usize = milsd_core::decode::MAX_TOP_K;
+
+type Running<'a> = HostDetector<'a>;
+
+self_cell!(
+    /// The model file's bytes and the detector that reads them.
+    struct Loaded {
+        owner: Vec<u8>,
+        #[covariant]
+        dependent: Running,
+    }
+);
+
+/// A grayscale image from a uint8 array: HxW (gray) or HxWx3 (RGB), any strides.
+fn gray_image(image: &ArrayViewD<'_, u8>) -> PyResult<image::GrayImage> {
+    let shape = image.shape();
+    let (h, w) = match shape {
+        [h, w] | [h, w, 3] => (*h, *w),
+        [_, _, c] => {
+            return Err(PyValueError::new_err(format!("an HxWx3 RGB image has 3 channels, not {c}")));
+        }
+        _ => {
+            return Err(PyValueError::new_err(format!(
+                "image must be HxW (gray) or HxWx3 (RGB), not {}-dimensional",
+                shape.len()
+            )));
+        }
+    };
+    if h == 0 || w == 0 {
+        return Err(PyValueError::new_err(format!("image is empty ({h}x{w})")));
+    }
+    let (Ok(wu), Ok(hu)) = (u32::try_from(w), u32::try_from(h)) else {
+        return Err(PyValueError::new_err("image is too large"));
+    };
+    // Iterating in logical order makes the copy right for any strides (a transposed or
+    // sliced array, OpenCV's BGR flipped with [..., ::-1], …).
+    let pixels: Vec<u8> = image.iter().copied().collect();
+    let dynamic = if shape.len() == 2 {
+        image::DynamicImage::ImageLuma8(image::GrayImage::from_raw(wu, hu, pixels).ok_or_else(size_error)?)
+    } else {
+        image::DynamicImage::ImageRgb8(image::RgbImage::from_raw(wu, hu, pixels).ok_or_else(size_error)?)
+    };
+    // The conversion `milsd detect` applies to a decoded file.
+    Ok(to_gray(&dynamic))
+}
+
+fn size_error() -> PyErr {
+    PyValueError::new_err("image size does not match its pixels")
+}
+
+/// `threshold`: a probability.
+fn check_threshold(threshold: f32) -> PyResult<f32> {
+    if !(0.0..=1.0).contains(&threshold) {
+        return Err(PyValueError::new_err(format!(
+            "threshold must be a probability in [0, 1], not {threshold}"
+        )));
+    }
+    Ok(threshold)
+}
+
+/// A line-segment detector: parses its model once and keeps its buffers; detection
+/// releases the GIL.
+///
+/// Detector(model=None, tta=False, verify=False, threshold=0.25, top_k=300)
+///
+/// model: a path to a .milsd file, its bytes, or None for the embedded default model.
+#[pyclass(module = "milsd")]
+struct Detector {
+    loaded: Loaded,
+    name: String,
+}
+
+#[pymethods]
+impl Detector {
+    #[new]
+    #[pyo3(signature = (model=None, tta=false, verify=false, threshold=0.25, top_k=300))]
+    fn new(
+        model: Option<&Bound<'_, PyAny>>,
+        tta: bool,
+        verify: bool,
+        threshold: f32,
+        top_k: usize,
+    ) -> PyResult<Self> {
+        let threshold = check_threshold(threshold)?;
+        if !(1..=MAX_TOP_K).contains(&top_k) {
+            return Err(PyValueError::new_err(format!("top_k must be from 1 to {MAX_TOP_K}, not {top_k}")));
+        }
+        let (bytes, source) = match model {
+            None => (DEFAULT_MODEL.to_vec(), "embedded default model".to_string()),
+            Some(m) => {
+                if let Ok(b) = m.extract::<Vec<u8>>() {
+                    (b, "model bytes".to_string())
+                } else {
+                    let path: std::path::PathBuf = m.extract().map_err(|_| {
+                        PyValueError::new_err("model must be a path, the bytes of a .milsd file, or None")
+                    })?;
+                    let b = std::fs::read(&path).map_err(|e| {
+                        PyOSError::new_err(format!("{}: cannot read model: {e}", path.display()))
+                    })?;
+                    (b, path.display().to_string())
+                }
+            }
+        };
+        let loaded = Loaded::try_new(bytes, |b| -> PyResult<Running<'_>> {
+            let model = Model::parse(b).map_err(|e| PyValueError::new_err(format!("{source}: {e}")))?;
+            let base = DecodeOptions::for_model(&model);
+            let opts = match (verify, model.verifier()) {
+                (false, _) => DecodeOptions { threshold, top_k, ..base },
+                (true, None) => {
+                    return Err(PyValueError::new_err(format!(
+                        "{source}: the model has no LoI verifier section"
+                    )));
+                }
+                // The verifier re-scores the decoder's candidates; the threshold applies after it.
+                (true, Some(v)) => DecodeOptions {
+                    threshold: base.threshold.min(threshold),
+                    top_k: v.candidates,
+                    verify: true,
+                    ..base
+                },
+            };
+            Ok(HostDetector::new(model, tta, opts).keep(threshold, top_k))
+        })?;
+        let name = loaded.borrow_dependent().model().name().to_string();
+        Ok(Detector { loaded, name })
+    }
+
+    /// Segments of `image` (uint8, HxW gray or HxWx3 RGB; OpenCV users pass
+    /// cv2.cvtColor(img, cv2.COLOR_BGR2RGB) or a gray image) as a float32 array (N, 5):
+    /// x1, y1, x2, y2 in image pixels and the score, best first.
+    fn detect<'py>(
+        &mut self,
+        py: Python<'py>,
+        image: PyReadonlyArrayDyn<'py, u8>,
+    ) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let gray = gray_image(&image.as_array())?;
+        let found = py.detach(|| self.loaded.with_dependent_mut(|_, d| d.detect_gray(&gray)));
+        let found = found.map_err(|e| PyValueError::new_err(e.to_string()))?;
+        let rows: Vec<f32> = found.segments.iter().flatten().copied().collect();
+        let array = Array2::from_shape_vec((found.segments.len(), 5), rows)
+            .map_err(|e| PyValueError::new_err(e.to_string()))?;
+        Ok(array.into_pyarray(py))
+    }
+
+    /// The model's name.
+    #[getter]
+    fn model_name(&self) -> &str {
+        &self.name
+    }
+
+    fn __repr__(&self) -> String {
+        format!("milsd.Detector(model={:?})", self.name)
+    }
+}
+
+/// Segments of `image` with a new Detector (see Detector.detect); for many images, make
+/// one Detector and call its detect.
+#[pyfunction]
+#[pyo3(signature = (image, model=None, tta=false, verify=false, threshold=0.25, top_k=300))]
+fn detect<'py>(
+    py: Python<'py>,
+    image: PyReadonlyArrayDyn<'py, u8>,
+    model: Option<&Bound<'py, PyAny>>,
+    tta: bool,
+    verify: bool,
+    threshold: f32,
+    top_k: usize,
+) -> PyResult<Bound<'py, PyArray2<f32>>> {
+    Detector::new(model, tta, verify, threshold, top_k)?.detect(py, image)
+}
+
+/// Rows of an (N, 4) or (N, 5) float array as segments (and scores).
+fn segments(a: &ArrayView2<'_, f32>, what: &str) -> PyResult<Vec<[f32; 5]>> {
+    if a.ncols() != 4 && a.ncols() != 5 {
+        return Err(PyValueError::new_err(format!(
+            "{what} must be (N, 4) or (N, 5), not (N, {})",
+            a.ncols()
+        )));
+    }
+    let rows: Vec<[f32; 5]> = a
+        .axis_iter(Axis(0))
+        .map(|r| [r[0], r[1], r[2], r[3], if r.len() == 5 { r[4] } else { 1.0 }])
+        .collect();
+    if rows.iter().flatten().any(|v| !v.is_finite()) {
+        return Err(PyValueError::new_err(format!("{what} holds NaN or infinite values")));
+    }
+    Ok(rows)
+}
+
+/// `image` (uint8 HxW or HxWx3 RGB) as RGB with `segments` ((N, 4) or (N, 5) float32,
+/// image pixels) drawn over it, as `milsd detect --format png` draws them.
+#[pyfunction]
+#[pyo3(signature = (image, segments, color=(255, 40, 200), width=2))]
+fn draw<'py>(
+    py: Python<'py>,
+    image: PyReadonlyArrayDyn<'py, u8>,
+    segments: PyReadonlyArray2<'py, f32>,
+    color: (u8, u8, u8),
+    width: u32,
+) -> PyResult<Bound<'py, PyArray3<u8>>> {
+    let view = image.as_array();
+    let gray = gray_image(&view)?;
+    let (w, h) = (gray.width(), gray.height());
+    let mut rgb = if view.ndim() == 3 {
+        image::RgbImage::from_raw(w, h, view.iter().copied().collect()).ok_or_else(size_error)?
+    } else {
+        image::DynamicImage::ImageLuma8(gray).to_rgb8()
+    };
+    for s in self::segments(&segments.as_array(), "segments")? {
+        let pen = milsd_data::draw::Pen {
+            colour: [color.0, color.1, color.2],
+            alpha: s[4].clamp(0.15, 1.0),
+            width: width.clamp(1, 16),
+        };
+        milsd_data::draw::line(&mut rgb, (s[0], s[1]), (s[2], s[3]), pen);
+    }
+    let array = numpy::ndarray::Array3::from_shape_vec((h as usize, w as usize, 3), rgb.into_raw())
+        .map_err(|e| PyValueError::new_err(e.to_string()))?;
+    Ok(array.into_pyarray(py))
+}
+
+/// Structural AP (L-CNN protocol, in the 128x128 space, as `milsd eval`): `gt` (M, 4)
+/// and `pred` (N, 5) arrays in image pixels, or lists of them (one per image), with the
+/// image `size` (height, width) or a list of sizes. Returns {"sAP5", "sAP10", "sAP15"}
+/// in percent.
+#[pyfunction]
+fn sap<'py>(
+    py: Python<'py>,
+    gt: &Bound<'py, PyAny>,
+    pred: &Bound<'py, PyAny>,
+    size: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let many = |x: &Bound<'py, PyAny>| -> PyResult<Vec<PyReadonlyArray2<'py, f32>>> {
+        match x.extract::<PyReadonlyArray2<'py, f32>>() {
+            Ok(one) => Ok(vec![one]),
+            Err(_) => x
+                .extract()
+                .map_err(|_| PyValueError::new_err("gt and pred must be float32 arrays or lists of them")),
+        }
+    };
+    let (gts, preds) = (many(gt)?, many(pred)?);
+    let sizes: Vec<(usize, usize)> = match size.extract::<(usize, usize)>() {
+        Ok(one) => vec![one],
+        Err(_) => size
+            .extract()
+            .map_err(|_| PyValueError::new_err("size must be (height, width) or a list of them"))?,
+    };
+    if gts.len() != preds.len() || gts.len() != sizes.len() {
+        return Err(PyValueError::new_err(format!(
+            "{} ground truths, {} predictions and {} sizes: one of each per image",
+            gts.len(),
+            preds.len(),
+            sizes.len()
+        )));
+    }
+    let mut images = Vec::with_capacity(gts.len());
+    for ((g, p), &(h, w)) in gts.iter().zip(&preds).zip(&sizes) {
+        if h == 0 || w == 0 {
+            return Err(PyValueError::new_err(format!("image size {h}x{w} is empty")));
+        }
+        let (sx, sy) = (128.0 / w as f64, 128.0 / h as f64);
+        let grid = |s: &[f32; 5]| [s[0] as f64 * sx, s[1] as f64 * sy, s[2] as f64 * sx, s[3] as f64 * sy];
+        let (g, p) = (segments(&g.as_array(), "gt")?, segments(&p.as_array(), "pred")?);
+        if p.first().is_some() && p.iter().any(|s| !(0.0..=f32::MAX).contains(&s[4])) {
+            return Err(PyValueError::new_err("pred scores must be finite and not negative"));
+        }
+        images.push(milsd_eval::ImageEval {
+            gt: g.iter().map(grid).collect(),
+            pred: p.iter().map(grid).collect(),
+            scores: p.iter().map(|s| s[4] as f64).collect(),
+        });
+    }
+    let s = milsd_eval::summary(&images);
+    let out = PyDict::new(py);
+    out.set_item("sAP5", s.sap5)?;
+    out.set_item("sAP10", s.sap10)?;
+    out.set_item("sAP15", s.sap15)?;
+    Ok(out)
+}
+
+/// MiLSD: a learned line-segment detector (int8, the same bits as on a Cortex-M7).
+#[pymodule]
+fn milsd(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<Detector>()?;
+    m.add_function(wrap_pyfunction!(detect, m)?)?;
+    m.add_function(wrap_pyfunction!(draw, m)?)?;
+    m.add_function(wrap_pyfunction!(sap, m)?)?;
+    m.add("DEFAULT_THRESHOLD", 0.25)?;
+    Ok(())
+}
