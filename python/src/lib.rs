@@ -278,8 +278,8 @@ fn sap<'py>(
         let (sx, sy) = (128.0 / w as f64, 128.0 / h as f64);
         let grid = |s: &[f32; 5]| [s[0] as f64 * sx, s[1] as f64 * sy, s[2] as f64 * sx, s[3] as f64 * sy];
         let (g, p) = (segments(&g.as_array(), "gt")?, segments(&p.as_array(), "pred")?);
-        if p.first().is_some() && p.iter().any(|s| !(0.0..=f32::MAX).contains(&s[4])) {
-            return Err(PyValueError::new_err("pred scores must be finite and not negative"));
+        if p.iter().any(|s| s[4] < 0.0) {
+            return Err(PyValueError::new_err("pred scores must not be negative"));
         }
         images.push(milsd_eval::ImageEval {
             gt: g.iter().map(grid).collect(),

@@ -137,7 +137,7 @@ pub fn html(model: &str, pages: &[Page], start: f32) -> Result<String> {
         }
         out.push_str("</div></section>");
     }
-    let _ = write!(out, "<script>{SCRIPT}</script></body></html>\n");
+    let _ = writeln!(out, "<script>{SCRIPT}</script></body></html>");
     Ok(out)
 }
 

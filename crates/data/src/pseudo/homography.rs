@@ -23,7 +23,7 @@ impl Homography {
     pub fn apply(&self, p: [f64; 2]) -> Option<[f64; 2]> {
         let m = &self.0;
         let w = m[6] * p[0] + m[7] * p[1] + m[8];
-        if !(w > 1e-9) {
+        if w.is_nan() || w <= 1e-9 {
             return None;
         }
         Some([(m[0] * p[0] + m[1] * p[1] + m[2]) / w, (m[3] * p[0] + m[4] * p[1] + m[5]) / w])
@@ -64,7 +64,7 @@ impl Homography {
             m[0] * m[4] - m[1] * m[3],
         ];
         let det = m[0] * c[0] + m[1] * c[3] + m[2] * c[6];
-        if !(det.abs() > 1e-12) || !det.is_finite() {
+        if !det.is_finite() || det.abs() <= 1e-12 {
             return None;
         }
         Some(Homography(c.map(|v| v / det)))
@@ -86,11 +86,12 @@ impl Homography {
                 return None;
             }
             a.swap(col, pivot);
-            for row in 0..8 {
+            let pivot_row = a[col];
+            for (row, r) in a.iter_mut().enumerate() {
                 if row != col {
-                    let f = a[row][col] / a[col][col];
-                    for k in col..9 {
-                        a[row][k] -= f * a[col][k];
+                    let f = r[col] / pivot_row[col];
+                    for (x, p) in r[col..].iter_mut().zip(&pivot_row[col..]) {
+                        *x -= f * p;
                     }
                 }
             }
