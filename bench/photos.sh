@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Model selection for the models retrained on real photographs (docs/data.md): each
-# model, one view and with --tta --verify, on the held-out images only:
+# model, one view and with --tta --verify (--tta alone without a verifier section), on
+# the held-out images only:
 #   - the last 10 images of York Urban's train split (`milsd train --heldout 10`), both
 #     label sets, with the per-length recall;
 #   - the held-out scenes of a pseudo-labelled set (its heldout.json: LSD under
@@ -29,8 +30,12 @@ names=()
 for spec in "$@"; do
     name=${spec%%=*}
     model=${spec#*=}
+    # "full": TTA and the verifier, or TTA alone for a model without a verifier section.
+    full=(--tta --verify)
+    first=${york_images%% *}
+    "$bin" detect "$first" --model "$model" --verify >/dev/null 2>&1 || full=(--tta)
     for mode in plain full; do
-        flags=(); if [ "$mode" = full ]; then flags=(--tta --verify); fi
+        flags=(); if [ "$mode" = full ]; then flags=("${full[@]}"); fi
         tag=$name-$mode
         # shellcheck disable=SC2086
         "$bin" detect $york_images --model "$model" "${flags[@]}" --format lcnn --out "$out/$tag-york.json" --force >/dev/null
