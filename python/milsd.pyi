@@ -45,17 +45,18 @@ def detect(
 
 def draw(
     image: npt.NDArray[np.uint8],
-    segments: npt.NDArray[np.float32],
+    segments: npt.ArrayLike,
     color: Tuple[int, int, int] = (255, 40, 200),
     width: int = 2,
 ) -> npt.NDArray[np.uint8]:
-    """The image as HxWx3 RGB with the (N, 4) or (N, 5) segments drawn over it."""
+    """The image as HxWx3 RGB with the (N, 4) or (N, 5) segments (any float dtype)
+    drawn over it."""
 
 def sap(
-    gt: Union[npt.NDArray[np.float32], Sequence[npt.NDArray[np.float32]]],
-    pred: Union[npt.NDArray[np.float32], Sequence[npt.NDArray[np.float32]]],
+    gt: Union[npt.ArrayLike, Sequence[npt.ArrayLike]],
+    pred: Union[npt.ArrayLike, Sequence[npt.ArrayLike]],
     size: Union[Tuple[int, int], Sequence[Tuple[int, int]]],
 ) -> dict:
     """Structural AP in percent ({"sAP5", "sAP10", "sAP15"}), L-CNN protocol in the
-    128x128 space: gt (M, 4) and pred (N, 5) in image pixels, one per image, with each
-    image's (height, width)."""
+    128x128 space: gt (M, 4) and pred (N, 5) in image pixels, an array for one image or
+    a list of arrays (one per image), with each image's (height, width)."""

@@ -28,6 +28,21 @@ self_cell!(
     }
 );
 
+/// `image` as a uint8 array; anything else is a ValueError naming what it is.
+fn uint8_array<'py>(image: &Bound<'py, PyAny>) -> PyResult<PyReadonlyArrayDyn<'py, u8>> {
+    image.extract::<PyReadonlyArrayDyn<'py, u8>>().map_err(|_| {
+        let what = match image.getattr("dtype") {
+            Ok(d) => format!("an array of {d}"),
+            Err(_) => {
+                image.get_type().name().map_or_else(|_| "something else".to_string(), |n| n.to_string())
+            }
+        };
+        PyValueError::new_err(format!(
+            "image must be a numpy uint8 array (HxW gray or HxWx3 RGB), not {what}"
+        ))
+    })
+}
+
 /// A grayscale image from a uint8 array: HxW (gray) or HxWx3 (RGB), any strides.
 fn gray_image(image: &ArrayViewD<'_, u8>) -> PyResult<image::GrayImage> {
     let shape = image.shape();
@@ -148,8 +163,9 @@ impl Detector {
     fn detect<'py>(
         &mut self,
         py: Python<'py>,
-        image: PyReadonlyArrayDyn<'py, u8>,
+        image: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let image = uint8_array(image)?;
         let gray = gray_image(&image.as_array())?;
         let found = py.detach(|| self.loaded.with_dependent_mut(|_, d| d.detect_gray(&gray)));
         let found = found.map_err(|e| PyValueError::new_err(e.to_string()))?;
@@ -176,7 +192,7 @@ impl Detector {
 #[pyo3(signature = (image, model=None, tta=false, verify=false, threshold=0.25, top_k=300))]
 fn detect<'py>(
     py: Python<'py>,
-    image: PyReadonlyArrayDyn<'py, u8>,
+    image: &Bound<'py, PyAny>,
     model: Option<&Bound<'py, PyAny>>,
     tta: bool,
     verify: bool,
@@ -184,6 +200,18 @@ fn detect<'py>(
     top_k: usize,
 ) -> PyResult<Bound<'py, PyArray2<f32>>> {
     Detector::new(model, tta, verify, threshold, top_k)?.detect(py, image)
+}
+
+/// `x` (any array-like of numbers) as a float32 2-D array, converted as numpy does.
+fn float_rows<'py>(x: &Bound<'py, PyAny>, what: &str) -> PyResult<PyReadonlyArray2<'py, f32>> {
+    let numpy = x.py().import("numpy")?;
+    let converted = numpy
+        .call_method1("asarray", (x, "float32"))
+        .map_err(|e| PyValueError::new_err(format!("{what} must be an array of numbers: {e}")))?;
+    converted.extract::<PyReadonlyArray2<'py, f32>>().map_err(|_| {
+        let ndim = converted.getattr("ndim").and_then(|n| n.extract::<usize>()).unwrap_or(0);
+        PyValueError::new_err(format!("{what} must be 2-D, (N, 4) or (N, 5), not {ndim}-dimensional"))
+    })
 }
 
 /// Rows of an (N, 4) or (N, 5) float array as segments (and scores).
@@ -210,11 +238,12 @@ fn segments(a: &ArrayView2<'_, f32>, what: &str) -> PyResult<Vec<[f32; 5]>> {
 #[pyo3(signature = (image, segments, color=(255, 40, 200), width=2))]
 fn draw<'py>(
     py: Python<'py>,
-    image: PyReadonlyArrayDyn<'py, u8>,
-    segments: PyReadonlyArray2<'py, f32>,
+    image: &Bound<'py, PyAny>,
+    segments: &Bound<'py, PyAny>,
     color: (u8, u8, u8),
     width: u32,
 ) -> PyResult<Bound<'py, PyArray3<u8>>> {
+    let image = uint8_array(image)?;
     let view = image.as_array();
     let gray = gray_image(&view)?;
     let (w, h) = (gray.width(), gray.height());
@@ -223,7 +252,7 @@ fn draw<'py>(
     } else {
         image::DynamicImage::ImageLuma8(gray).to_rgb8()
     };
-    for s in self::segments(&segments.as_array(), "segments")? {
+    for s in self::segments(&float_rows(segments, "segments")?.as_array(), "segments")? {
         let pen = milsd_data::draw::Pen {
             colour: [color.0, color.1, color.2],
             alpha: s[4].clamp(0.15, 1.0),
@@ -247,15 +276,14 @@ fn sap<'py>(
     pred: &Bound<'py, PyAny>,
     size: &Bound<'py, PyAny>,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let many = |x: &Bound<'py, PyAny>| -> PyResult<Vec<PyReadonlyArray2<'py, f32>>> {
-        match x.extract::<PyReadonlyArray2<'py, f32>>() {
-            Ok(one) => Ok(vec![one]),
-            Err(_) => x
-                .extract()
-                .map_err(|_| PyValueError::new_err("gt and pred must be float32 arrays or lists of them")),
+    // One array (an image) or a list of arrays (one per image).
+    let many = |x: &Bound<'py, PyAny>, what: &str| -> PyResult<Vec<PyReadonlyArray2<'py, f32>>> {
+        if let Ok(list) = x.cast::<pyo3::types::PyList>() {
+            return list.iter().map(|item| float_rows(&item, what)).collect();
         }
+        Ok(vec![float_rows(x, what)?])
     };
-    let (gts, preds) = (many(gt)?, many(pred)?);
+    let (gts, preds) = (many(gt, "gt")?, many(pred, "pred")?);
     let sizes: Vec<(usize, usize)> = match size.extract::<(usize, usize)>() {
         Ok(one) => vec![one],
         Err(_) => size

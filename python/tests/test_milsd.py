@@ -86,7 +86,8 @@ def test_any_strides_give_the_same_segments(pngs):
 @pytest.mark.parametrize(
     "image, message",
     [
-        (np.zeros((64, 64), dtype=np.float32), "uint8"),
+        (np.zeros((64, 64), dtype=np.float32), "uint8 array.*float32"),
+        ([[0, 1], [2, 3]], "uint8 array.*list"),
         (np.zeros(64, dtype=np.uint8), "dimensional"),
         (np.zeros((64, 64, 4), dtype=np.uint8), "3 channels"),
         (np.zeros((0, 64), dtype=np.uint8), "empty"),
@@ -94,9 +95,10 @@ def test_any_strides_give_the_same_segments(pngs):
     ],
 )
 def test_bad_images_raise_value_error(image, message):
-    with pytest.raises((ValueError, TypeError)) as e:
+    with pytest.raises(ValueError, match=message):
         milsd.detect(image)
-    assert message in str(e.value) or e.type is TypeError
+    with pytest.raises(ValueError, match=message):
+        milsd.draw(image, np.zeros((0, 4), dtype=np.float32))
 
 
 @pytest.mark.parametrize(
@@ -129,6 +131,10 @@ def test_draw_returns_the_image_with_segments(pngs):
     assert np.array_equal(milsd.draw(img, segs[:0]), np.stack([img] * 3, axis=-1))
     with pytest.raises(ValueError, match="NaN"):
         milsd.draw(img, np.full((1, 5), np.nan, dtype=np.float32))
+    # float64 segments (OpenCV's LSD gives them) are taken as they are.
+    assert np.array_equal(milsd.draw(img, segs.astype(np.float64)), out)
+    with pytest.raises(ValueError, match="2-D"):
+        milsd.draw(img, np.zeros(4))
 
 
 def test_sap_equals_the_cli_eval(pngs, tmp_path):
@@ -156,5 +162,6 @@ def test_sap_equals_the_cli_eval(pngs, tmp_path):
     for k in ["sAP5", "sAP10", "sAP15"]:
         assert abs(got[k] - want[k]) < 1e-6, (k, got[k], want[k])
     assert milsd.sap(gts[0], gts[0], sizes[0])["sAP10"] > 99.0
+    assert milsd.sap([g.astype(np.float64) for g in gts], preds, sizes) == got
     with pytest.raises(ValueError, match="one of each"):
         milsd.sap(gts, preds[:1], sizes)
