@@ -12,6 +12,7 @@ cd "$(dirname "$0")/.."
 pseudo=$1
 textures=$2
 york=../shared/data/york-urban
+# A build with the training stack (cargo build --release -p milsd-cli --features train).
 bin=${MILSD_BIN:-target/release/milsd}
 out=runs/data-ablation
 mkdir -p "$out"
@@ -24,7 +25,11 @@ train() {
     "$bin" train "${common[@]}" "$@" --out "$run" "${resume[@]}" >"$out/$name.log" 2>&1
 }
 train textured --synth 1500 --textured 1500 --synth-textures "$textures" &
+first=$!
 train pseudo --synth 3000 --pseudo "$pseudo" --pseudo-fraction 0.6 &
-wait
+second=$!
+# Either run failing fails the script (its log says why).
+wait "$first"
+wait "$second"
 bench/photos.sh "$pseudo" control=runs/long-lines/paper/model.milsd \
     textured=$out/textured/model.milsd pseudo=$out/pseudo/model.milsd
