@@ -69,26 +69,23 @@ pub fn load_real(samples: &[Sample], skipped: &mut Vec<Skipped>) -> Vec<RealImag
 
 /// Render `count` synthetic scenes of `seed` (in parallel, deterministic).
 pub fn render_synth(seed: u64, count: usize) -> Vec<Frame> {
-    use rayon::prelude::*;
-    (0..count as u64)
-        .into_par_iter()
-        .map(|i| {
-            let sc = synth::scene(seed, i, INPUT_SIZE as usize);
-            let s = GRID / INPUT_SIZE as f32;
-            Frame { pixels: sc.pixels, lines: sc.lines.iter().map(|l| l.map(|v| v * s)).collect() }
-        })
-        .collect()
+    render(count, |i| synth::scene(seed, i, INPUT_SIZE as usize))
 }
 
 /// Render `count` textured scenes of `seed` (in parallel, deterministic for the seed
 /// and the textures).
 pub fn render_textured(seed: u64, count: usize, textures: &Textures) -> Vec<Frame> {
+    render(count, |i| synth::textured_scene(seed, i, INPUT_SIZE as usize, textures))
+}
+
+/// Scenes `0..count` as frames, labels scaled to the grid.
+fn render(count: usize, scene: impl Fn(u64) -> synth::Scene + Sync) -> Vec<Frame> {
     use rayon::prelude::*;
+    let s = GRID / INPUT_SIZE as f32;
     (0..count as u64)
         .into_par_iter()
         .map(|i| {
-            let sc = synth::textured_scene(seed, i, INPUT_SIZE as usize, textures);
-            let s = GRID / INPUT_SIZE as f32;
+            let sc = scene(i);
             Frame { pixels: sc.pixels, lines: sc.lines.iter().map(|l| l.map(|v| v * s)).collect() }
         })
         .collect()

@@ -2,7 +2,6 @@
 
 use super::{check_writable, collect_images, model_bytes, parse_model};
 use anyhow::{Context, Result, bail};
-use base64::Engine as _;
 use image::{DynamicImage, RgbImage};
 use milsd_core::{DecodeOptions, Model};
 pub use milsd_data::detector::Detector;
@@ -166,18 +165,10 @@ fn draw_png(img: &DynamicImage, segs: &[Seg], path: &Path) -> Result<()> {
 }
 
 fn write_svg(img_path: &Path, w: u32, h: u32, segs: &[Seg], path: &Path) -> Result<()> {
-    let bytes = std::fs::read(img_path).with_context(|| format!("{}: cannot read", img_path.display()))?;
-    let mime = match img_path.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).as_deref()
-    {
-        Some("png") => "image/png",
-        Some("bmp") => "image/bmp",
-        Some("jpg" | "jpeg") => "image/jpeg",
-        _ => "application/octet-stream",
-    };
-    let b64 = base64::engine::general_purpose::STANDARD.encode(bytes);
+    let url = super::report::data_url(img_path)?;
     let mut s = format!(
         "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w}\" height=\"{h}\" viewBox=\"0 0 {w} {h}\">\n\
-         <image width=\"{w}\" height=\"{h}\" href=\"data:{mime};base64,{b64}\"/>\n"
+         <image width=\"{w}\" height=\"{h}\" href=\"{url}\"/>\n"
     );
     for g in segs {
         s.push_str(&format!(

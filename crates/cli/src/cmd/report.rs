@@ -43,15 +43,14 @@ fn escape(text: &str) -> String {
         .replace('\'', "&#39;")
 }
 
-/// The `data:` URL of an image file.
-fn data_url(path: &Path) -> Result<String> {
+/// The `data:` URL of an image file (the SVG output embeds its image the same way).
+pub fn data_url(path: &Path) -> Result<String> {
     let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
     let ext = path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
     let mime = match ext.as_deref() {
         Some("png") => "image/png",
         Some("bmp") => "image/bmp",
         Some("jpg" | "jpeg") => "image/jpeg",
-        Some("pgm" | "pnm" | "ppm") => "image/x-portable-anymap",
         _ => "application/octet-stream",
     };
     Ok(format!("data:{mime};base64,{}", base64::engine::general_purpose::STANDARD.encode(bytes)))

@@ -3,9 +3,9 @@
 use anyhow::{Context, Result, bail};
 use milsd_data::labels::LcnnEntry;
 use milsd_data::preprocess::{load_image, to_gray};
-use milsd_data::synth::textures::Textures;
+use milsd_data::synth::textures::{PATCHES_PER_PHOTO, Textures};
 use milsd_data::synth::{scene, textured_scene};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 /// Render procedural scenes with exact segment labels, as an L-CNN dataset
 /// (images/ + train.json) that `milsd train --lcnn` reads.
@@ -35,7 +35,7 @@ pub struct Args {
     #[arg(long, num_args = 1..)]
     textures: Vec<PathBuf>,
     /// Texture patches taken from each photo at most.
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, default_value_t = PATCHES_PER_PHOTO)]
     patches_per_photo: usize,
     /// Write into an existing directory, overwriting its files.
     #[arg(long)]
@@ -48,7 +48,7 @@ pub fn load_textures(inputs: &[PathBuf], per_photo: usize, seed: u64) -> Result<
     let paths = super::collect_images(inputs)?;
     let photos: Vec<image::GrayImage> = paths
         .iter()
-        .filter_map(|p: &PathBuf| match load_image(Path::new(p)) {
+        .filter_map(|p| match load_image(p) {
             Ok(img) => Some(to_gray(&img)),
             Err(e) => {
                 eprintln!("skipped {e}");

@@ -2,6 +2,7 @@
 
 use anyhow::{Context, Result, bail};
 use milsd_data::labels::{Sample, Skipped, load_folder, load_lcnn, load_york};
+use milsd_data::synth::textures::PATCHES_PER_PHOTO;
 use milsd_export::network::Arch;
 use milsd_train::data::{TrainSet, load_real, render_synth, render_textured};
 use milsd_train::model::{NetConfig, ReprName};
@@ -268,7 +269,7 @@ pub fn run(a: Args) -> Result<()> {
     );
     let mut synth = render_synth(config.seed, config.synth_count);
     if config.textured_count > 0 {
-        let textures = super::synth::load_textures(&config.synth_textures, 4, config.seed)?;
+        let textures = super::synth::load_textures(&config.synth_textures, PATCHES_PER_PHOTO, config.seed)?;
         synth.extend(render_textured(config.seed ^ 0x7E47, config.textured_count, &textures));
     }
     let heldout = heldout_frames(&held_real, config.seed ^ 0x5EED, 32);

@@ -8,6 +8,8 @@ use rand::{Rng, SeedableRng};
 
 /// Side of a texture patch in pixels.
 pub const PATCH: u32 = 96;
+/// Patches taken from each photo at most, unless asked otherwise.
+pub const PATCHES_PER_PHOTO: usize = 4;
 
 /// Screened texture patches.
 #[derive(Debug, Clone, Default)]
