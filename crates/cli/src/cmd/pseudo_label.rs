@@ -9,6 +9,7 @@ use milsd_data::Line;
 use milsd_data::preprocess::{load_image, to_gray};
 use milsd_data::pseudo::fuse::{Fusion, MAX_VIEWS, fuse};
 use milsd_data::pseudo::{observe, photo_seed, warps};
+use milsd_eval::PredEntry;
 use serde::{Deserialize, Serialize};
 use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};
@@ -91,14 +92,12 @@ struct Settings {
     seed: u64,
 }
 
-/// One labelled photo: the L-CNN entry plus scores, and where it goes.
+/// One labelled photo: its entry of train.json or heldout.json (the prediction layout:
+/// lines and their scores), where it goes, and what it cost.
 #[derive(Serialize, Deserialize)]
 struct Entry {
-    filename: String,
-    lines: Vec<[f64; 4]>,
-    scores: Vec<f64>,
-    width: u32,
-    height: u32,
+    #[serde(flatten)]
+    labels: PredEntry,
     heldout: bool,
     /// Teacher seconds for this photo (all views).
     seconds: f64,
@@ -178,11 +177,13 @@ fn process(a: &Args, photo: &Photo, images: &Path, detector: &mut Option<Detecto
     let dst = images.join(&photo.name);
     std::fs::copy(&photo.path, &dst).with_context(|| format!("{}: cannot write", dst.display()))?;
     Ok(Entry {
-        filename: photo.name.clone(),
-        lines: lines.iter().map(|(l, _)| l.map(|v| v as f64)).collect(),
-        scores: lines.iter().map(|(_, s)| *s as f64).collect(),
-        width: gray.width(),
-        height: gray.height(),
+        labels: PredEntry {
+            filename: photo.name.clone(),
+            lines: lines.iter().map(|(l, _)| l.map(|v| v as f64)).collect(),
+            scores: lines.iter().map(|(_, s)| *s as f64).collect(),
+            width: gray.width(),
+            height: gray.height(),
+        },
         heldout: a.heldout.iter().any(|k| photo.name.contains(k.as_str())),
         seconds,
     })
@@ -245,7 +246,7 @@ pub fn run(a: Args) -> Result<()> {
     }
     let all = photos(&a.inputs)?;
     let mut entries = start_or_resume(&a)?;
-    let done: std::collections::HashSet<String> = entries.iter().map(|e| e.filename.clone()).collect();
+    let done: std::collections::HashSet<String> = entries.iter().map(|e| e.labels.filename.clone()).collect();
     let todo: Vec<&Photo> = all.iter().filter(|p| !done.contains(&p.name)).collect();
     let bytes = model_bytes(a.model.as_deref())?;
     let model = parse_model(&bytes, a.model.as_deref())?;
@@ -324,39 +325,19 @@ fn teacher_model<'m>(model: &'m Model<'m>, a: &Args) -> Detector<'m> {
     Detector::new(model.clone(), a.tta, opts).keep(a.threshold, 300)
 }
 
-/// An entry of train.json / heldout.json: the L-CNN layout plus scores.
-#[derive(Serialize)]
-struct Labelled<'e> {
-    filename: &'e str,
-    lines: &'e [[f64; 4]],
-    scores: &'e [f64],
-    width: u32,
-    height: u32,
-}
-
 /// train.json and heldout.json from the entries, sorted by name (the same labels give
 /// the same bytes, however the run was split); a summary on stderr.
 fn write_dataset(out: &Path, mut entries: Vec<Entry>) -> Result<()> {
-    entries.sort_by(|p, q| p.filename.cmp(&q.filename));
-    entries.dedup_by(|p, q| p.filename == q.filename);
+    entries.sort_by(|p, q| p.labels.filename.cmp(&q.labels.filename));
+    entries.dedup_by(|p, q| p.labels.filename == q.labels.filename);
     for (name, held) in [("train.json", false), ("heldout.json", true)] {
-        let part: Vec<Labelled> = entries
-            .iter()
-            .filter(|e| e.heldout == held)
-            .map(|e| Labelled {
-                filename: &e.filename,
-                lines: &e.lines,
-                scores: &e.scores,
-                width: e.width,
-                height: e.height,
-            })
-            .collect();
+        let part: Vec<&PredEntry> = entries.iter().filter(|e| e.heldout == held).map(|e| &e.labels).collect();
         let p = out.join(name);
         std::fs::write(&p, serde_json::to_vec(&part)?)
             .with_context(|| format!("{}: cannot write", p.display()))?;
     }
     let held = entries.iter().filter(|e| e.heldout).count();
-    let lines: usize = entries.iter().map(|e| e.lines.len()).sum();
+    let lines: usize = entries.iter().map(|e| e.labels.lines.len()).sum();
     let seconds: f64 = entries.iter().map(|e| e.seconds).sum();
     eprintln!(
         "{} photos ({} held out), {lines} lines, {seconds:.0} s of teacher time; wrote {}",

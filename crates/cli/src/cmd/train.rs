@@ -167,6 +167,13 @@ impl DataArgs {
     }
 }
 
+/// The last `n` labelled samples (at most a fifth of them), taken out of `samples`: the
+/// images `--heldout` keeps unseen, by `milsd train` and by `milsd train-verifier` alike.
+pub fn split_heldout(samples: &mut Vec<Sample>, n: usize) -> Vec<Sample> {
+    let held = n.min(samples.len() / 5);
+    samples.split_off(samples.len() - held)
+}
+
 /// Print each skipped sample with its reason, and the count.
 pub fn report_skipped(skipped: &[Skipped]) {
     for s in skipped {
@@ -253,8 +260,7 @@ pub fn run(a: Args) -> Result<()> {
     if samples.is_empty() && pseudo_samples.is_empty() && config.synth_count == 0 {
         bail!("no training data: give --york, --lcnn/--images, --folder, --pseudo or --synth N");
     }
-    let held = a.heldout.min(samples.len() / 5);
-    let held_samples = samples.split_off(samples.len() - held);
+    let held_samples = split_heldout(&mut samples, a.heldout);
     let real = load_real(&samples, &mut skipped);
     let held_real = load_real(&held_samples, &mut skipped);
     let pseudo = load_real(&pseudo_samples, &mut skipped);

@@ -1,6 +1,6 @@
 //! `milsd train-verifier`.
 
-use super::train::{DataArgs, report_skipped};
+use super::train::{DataArgs, report_skipped, split_heldout};
 use super::{check_writable, model_bytes, parse_model};
 use anyhow::{Context, Result, bail};
 use milsd_train::data::{Frame, load_real, real_frame, render_synth};
@@ -65,8 +65,7 @@ pub fn run(a: Args) -> Result<()> {
     cfg.epochs = a.epochs.max(1);
     cfg.seed = a.seed;
     let (mut samples, mut skipped) = a.data.samples()?;
-    let held = a.heldout.min(samples.len() / 5);
-    samples.truncate(samples.len() - held);
+    split_heldout(&mut samples, a.heldout);
     let real = load_real(&samples, &mut skipped);
     report_skipped(&skipped);
     if real.is_empty() && a.synth == 0 {
