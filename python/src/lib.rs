@@ -3,7 +3,7 @@
 //! those of `milsd detect` on the same pixels), drawing, and structural AP.
 
 use milsd_core::{DecodeOptions, Model};
-use milsd_data::detector::Detector as HostDetector;
+use milsd_data::detector::{Detector as HostDetector, decode_options};
 use milsd_data::preprocess::to_gray;
 use numpy::ndarray::{Array2, ArrayView2, ArrayViewD, Axis};
 use numpy::{IntoPyArray, PyArray2, PyArray3, PyReadonlyArray2, PyReadonlyArrayDyn};
@@ -135,22 +135,10 @@ impl Detector {
         };
         let loaded = Loaded::try_new(bytes, |b| -> PyResult<Running<'_>> {
             let model = Model::parse(b).map_err(|e| PyValueError::new_err(format!("{source}: {e}")))?;
-            let base = DecodeOptions::for_model(&model);
-            let opts = match (verify, model.verifier()) {
-                (false, _) => DecodeOptions { threshold, top_k, ..base },
-                (true, None) => {
-                    return Err(PyValueError::new_err(format!(
-                        "{source}: the model has no LoI verifier section"
-                    )));
-                }
-                // The verifier re-scores the decoder's candidates; the threshold applies after it.
-                (true, Some(v)) => DecodeOptions {
-                    threshold: base.threshold.min(threshold),
-                    top_k: v.candidates,
-                    verify: true,
-                    ..base
-                },
-            };
+            let opts = decode_options(&model, DecodeOptions::for_model(&model), verify, threshold, top_k)
+                .ok_or_else(|| {
+                    PyValueError::new_err(format!("{source}: the model has no LoI verifier section"))
+                })?;
             Ok(HostDetector::new(model, tta, opts).keep(threshold, top_k))
         })?;
         let name = loaded.borrow_dependent().model().name().to_string();

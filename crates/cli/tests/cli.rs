@@ -444,6 +444,17 @@ fn pseudo_labels_are_a_dataset_deterministic_and_resumable() {
     foreign.arg("pseudo-label").arg(&photos).arg("--out").arg(d.join("mine"));
     assert_one_line_error(foreign, "not a pseudo-label dataset");
     assert_eq!(std::fs::read_to_string(d.join("mine/notes.txt")).unwrap(), "mine");
+    // A bad model is refused before the output directory is made.
+    std::fs::write(d.join("bad.milsd"), b"not a model").unwrap();
+    let mut bad_model = milsd();
+    bad_model
+        .arg("pseudo-label")
+        .arg(&photos)
+        .args(["--teacher", "model", "--model"])
+        .arg(d.join("bad.milsd"));
+    bad_model.arg("--out").arg(d.join("never"));
+    assert_one_line_error(bad_model, "bad.milsd");
+    assert!(!d.join("never").exists());
     // The labels are also a prediction file: scored against themselves, sAP is 100.
     let eval = milsd()
         .args(["eval", "--json", "--gt"])

@@ -10,6 +10,30 @@ use milsd_core::pipeline::{decode_maps, infer};
 use milsd_core::{DecodeOptions, Engine, EngineError, Model, Plan, Segment};
 use std::time::Instant;
 
+/// The decoder's options on top of `base` for a final `threshold` and `top_k`: without
+/// the verifier those two; with it, the verifier's own candidate count at the decoder's
+/// threshold (at most the final one), the final threshold then applying to the
+/// re-scored segments (see [`Detector::keep`]). `None` when `verify` is asked of a model
+/// without a verifier section.
+pub fn decode_options(
+    model: &Model<'_>,
+    base: DecodeOptions,
+    verify: bool,
+    threshold: f32,
+    top_k: usize,
+) -> Option<DecodeOptions> {
+    match (verify, model.verifier()) {
+        (false, _) => Some(DecodeOptions { threshold, top_k, ..base }),
+        (true, None) => None,
+        (true, Some(v)) => Some(DecodeOptions {
+            threshold: base.threshold.min(threshold),
+            top_k: v.candidates,
+            verify: true,
+            ..base
+        }),
+    }
+}
+
 /// What [`Detector::run`] found in one frame.
 pub struct Detection {
     /// Segments in grid coordinates, best first.

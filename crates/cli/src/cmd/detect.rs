@@ -336,19 +336,13 @@ fn decode_options(a: &Args, model: &Model<'_>, threshold: f32) -> Result<DecodeO
         link: model.links_pieces() && !a.no_link,
         ..Default::default()
     };
-    Ok(match (a.verify, model.verifier()) {
-        (false, _) => DecodeOptions { threshold, top_k: a.top_k, ..base },
-        (true, None) => bail!(
+    let Some(opts) = milsd_data::detector::decode_options(model, base, a.verify, threshold, a.top_k) else {
+        bail!(
             "--verify: model {} has no LoI verifier section (add one with `milsd train-verifier`)",
             a.model.as_deref().map_or_else(|| model.name().to_string(), |p| p.display().to_string())
-        ),
-        (true, Some(v)) => DecodeOptions {
-            threshold: DecodeOptions::default().threshold.min(threshold),
-            top_k: v.candidates,
-            verify: true,
-            ..base
-        },
-    })
+        )
+    };
+    Ok(opts)
 }
 
 /// One image's detections in image pixels.

@@ -4,8 +4,9 @@ use super::detect::{Detector, lsd_segments};
 use super::{collect_images, model_bytes, parse_model};
 use anyhow::{Context, Result, bail};
 use image::GrayImage;
-use milsd_core::{DecodeOptions, Model};
+use milsd_core::DecodeOptions;
 use milsd_data::Line;
+use milsd_data::detector::decode_options;
 use milsd_data::preprocess::{load_image, to_gray};
 use milsd_data::pseudo::fuse::{Fusion, MAX_VIEWS, fuse};
 use milsd_data::pseudo::{observe, photo_seed, warps};
@@ -245,14 +246,16 @@ pub fn run(a: Args) -> Result<()> {
         bail!("--views × teachers must be at most {MAX_VIEWS}");
     }
     let all = photos(&a.inputs)?;
+    let bytes = model_bytes(a.model.as_deref())?;
+    let model = parse_model(&bytes, a.model.as_deref())?;
+    // The `model` teacher decodes as `milsd detect` does (its top 300 at --threshold).
+    let top_k = DecodeOptions::default().top_k;
+    let teacher_opts = decode_options(&model, DecodeOptions::for_model(&model), a.verify, a.threshold, top_k)
+        .context("--verify: the model has no LoI verifier section")?;
+    // Only with the inputs and the model checked is the output directory made.
     let mut entries = start_or_resume(&a)?;
     let done: std::collections::HashSet<String> = entries.iter().map(|e| e.labels.filename.clone()).collect();
     let todo: Vec<&Photo> = all.iter().filter(|p| !done.contains(&p.name)).collect();
-    let bytes = model_bytes(a.model.as_deref())?;
-    let model = parse_model(&bytes, a.model.as_deref())?;
-    if a.verify && model.verifier().is_none() {
-        bail!("--verify: the model has no LoI verifier section");
-    }
     let images = a.out.join("images");
     let progress = a.out.join("progress.jsonl");
     let mut log = std::fs::OpenOptions::new()
@@ -271,7 +274,11 @@ pub fn run(a: Args) -> Result<()> {
         for _ in 0..threads {
             let (tx, next, todo, model, images, a) = (tx.clone(), &next, &todo, &model, &images, &a);
             s.spawn(move || {
-                let mut detector = a.teacher.contains(&Teacher::Model).then(|| teacher_model(model, a));
+                // Each worker has its own buffers.
+                let mut detector = a
+                    .teacher
+                    .contains(&Teacher::Model)
+                    .then(|| Detector::new(model.clone(), a.tta, teacher_opts).keep(a.threshold, top_k));
                 loop {
                     let i = next.fetch_add(1, Ordering::Relaxed);
                     let Some(p) = todo.get(i) else { break };
@@ -313,16 +320,6 @@ pub fn run(a: Args) -> Result<()> {
         );
     }
     Ok(())
-}
-
-/// The `model` teacher's detector (each worker has its own buffers).
-fn teacher_model<'m>(model: &'m Model<'m>, a: &Args) -> Detector<'m> {
-    let base = DecodeOptions::for_model(model);
-    let opts = match (a.verify, model.verifier()) {
-        (true, Some(v)) => DecodeOptions { top_k: v.candidates, verify: true, ..base },
-        _ => DecodeOptions { threshold: a.threshold, ..base },
-    };
-    Detector::new(model.clone(), a.tta, opts).keep(a.threshold, 300)
 }
 
 /// train.json and heldout.json from the entries, sorted by name (the same labels give
