@@ -43,8 +43,8 @@ fn uint8_array<'py>(image: &Bound<'py, PyAny>) -> PyResult<PyReadonlyArrayDyn<'p
     })
 }
 
-/// A grayscale image from a uint8 array: HxW (gray) or HxWx3 (RGB), any strides.
-fn gray_image(image: &ArrayViewD<'_, u8>) -> PyResult<image::GrayImage> {
+/// The image of a uint8 array: HxW (gray) or HxWx3 (RGB), any strides.
+fn decoded(image: &ArrayViewD<'_, u8>) -> PyResult<image::DynamicImage> {
     let shape = image.shape();
     let (h, w) = match shape {
         [h, w] | [h, w, 3] => (*h, *w),
@@ -67,13 +67,11 @@ fn gray_image(image: &ArrayViewD<'_, u8>) -> PyResult<image::GrayImage> {
     // Iterating in logical order makes the copy right for any strides (a transposed or
     // sliced array, OpenCV's BGR flipped with [..., ::-1], …).
     let pixels: Vec<u8> = image.iter().copied().collect();
-    let dynamic = if shape.len() == 2 {
+    Ok(if shape.len() == 2 {
         image::DynamicImage::ImageLuma8(image::GrayImage::from_raw(wu, hu, pixels).ok_or_else(size_error)?)
     } else {
         image::DynamicImage::ImageRgb8(image::RgbImage::from_raw(wu, hu, pixels).ok_or_else(size_error)?)
-    };
-    // The conversion `milsd detect` applies to a decoded file.
-    Ok(to_gray(&dynamic))
+    })
 }
 
 fn size_error() -> PyErr {
@@ -154,7 +152,8 @@ impl Detector {
         image: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyArray2<f32>>> {
         let image = uint8_array(image)?;
-        let gray = gray_image(&image.as_array())?;
+        // The conversion `milsd detect` applies to a decoded file.
+        let gray = to_gray(&decoded(&image.as_array())?);
         let found = py.detach(|| self.loaded.with_dependent_mut(|_, d| d.detect_gray(&gray)));
         let found = found.map_err(|e| PyValueError::new_err(e.to_string()))?;
         let rows: Vec<f32> = found.segments.iter().flatten().copied().collect();
@@ -232,14 +231,8 @@ fn draw<'py>(
     width: u32,
 ) -> PyResult<Bound<'py, PyArray3<u8>>> {
     let image = uint8_array(image)?;
-    let view = image.as_array();
-    let gray = gray_image(&view)?;
-    let (w, h) = (gray.width(), gray.height());
-    let mut rgb = if view.ndim() == 3 {
-        image::RgbImage::from_raw(w, h, view.iter().copied().collect()).ok_or_else(size_error)?
-    } else {
-        image::DynamicImage::ImageLuma8(gray).to_rgb8()
-    };
+    let mut rgb = decoded(&image.as_array())?.into_rgb8();
+    let (w, h) = (rgb.width(), rgb.height());
     for s in self::segments(&float_rows(segments, "segments")?.as_array(), "segments")? {
         let pen = milsd_data::draw::Pen {
             colour: [color.0, color.1, color.2],
