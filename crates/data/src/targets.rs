@@ -15,6 +15,8 @@ use milsd_core::decode::MapSource;
 pub const MASK_THRESHOLD: f32 = 0.1;
 /// Gaussian σ in cells.
 pub const SIGMA: f32 = 1.0;
+/// A center target that carries no loss (see [`ignore_doubtful`]).
+pub const IGNORE: f32 = -1.0;
 
 /// Dense targets of one image.
 #[derive(Debug, Clone, PartialEq)]
@@ -108,6 +110,39 @@ pub fn encode(repr: Representation, lines: &[Line], size: usize) -> Targets {
         }
     }
     Targets { size, repr, maps }
+}
+
+/// Incomplete labels: the center target of every cell within one cell of a `doubtful`
+/// segment becomes [`IGNORE`], unless the cell is within one cell of a `labels` segment
+/// or already a positive. Pseudo-labels keep only the lines a teacher is sure of, so a
+/// line it found in some views only is neither a positive nor a safe negative; without
+/// this the loss teaches the network to stay silent on exactly those (mostly short)
+/// lines. `center` is the `size × size` center map of [`encode`].
+pub fn ignore_doubtful(center: &mut [f32], size: usize, labels: &[Line], doubtful: &[Line]) {
+    let n = size * size;
+    let (mut near_doubt, mut near_label) = (vec![0f32; n], vec![0f32; n]);
+    doubtful.iter().for_each(|l| rasterize(l, size, &mut near_doubt));
+    labels.iter().for_each(|l| rasterize(l, size, &mut near_label));
+    let (near_doubt, near_label) = (dilate(&near_doubt, size), dilate(&near_label, size));
+    for ((c, &d), &l) in center.iter_mut().zip(&near_doubt).zip(&near_label).take(n) {
+        if d && !l && *c <= MASK_THRESHOLD {
+            *c = IGNORE;
+        }
+    }
+}
+
+/// Cells of `mask` (non-zero) grown by one cell in the eight directions.
+fn dilate(mask: &[f32], size: usize) -> Vec<bool> {
+    let mut out = vec![false; size * size];
+    for (at, _) in mask.iter().enumerate().filter(|&(_, &v)| v != 0.0) {
+        let (i, j) = (at / size, at % size);
+        for y in i.saturating_sub(1)..=(i + 1).min(size - 1) {
+            for x in j.saturating_sub(1)..=(j + 1).min(size - 1) {
+                out[y * size + x] = true;
+            }
+        }
+    }
+    out
 }
 
 /// Mark every cell the segment passes through (samples every quarter cell).
@@ -205,6 +240,39 @@ mod tests {
         for (a, b) in d.iter().zip(want) {
             assert!((a - b).abs() < 1e-4, "{d:?}");
         }
+    }
+
+    #[test]
+    fn doubtful_lines_are_ignored_except_near_labels() {
+        let size = 16;
+        let labels = [[2.0, 3.5, 12.0, 3.5]];
+        let doubtful = [[2.0, 3.5, 12.0, 3.5], [3.0, 10.5, 9.0, 10.5], [14.5, 0.0, 14.5, 16.0]];
+        let mut t = encode(Representation::FClip, &labels, size);
+        let before = t.maps.clone();
+        ignore_doubtful(&mut t.maps[..size * size], size, &labels, &doubtful);
+        let c = |y: usize, x: usize| t.maps[y * size + x];
+        // The labelled line's cells and their neighbours keep their targets.
+        for y in 2..=4 {
+            for x in 1..=12 {
+                assert_eq!(c(y, x), before[y * size + x], "({y}, {x})");
+            }
+        }
+        // The unlabelled doubtful line and one cell around it carry no loss…
+        for y in 9..=11 {
+            for x in 2..=9 {
+                assert_eq!(c(y, x), IGNORE, "({y}, {x})");
+            }
+        }
+        // …but the vertical one stays a negative within one cell of the label and is
+        // ignored elsewhere.
+        assert_eq!(c(3, 13), 0.0);
+        assert_eq!(c(3, 14), IGNORE);
+        assert_eq!(c(8, 14), IGNORE);
+        assert_eq!(c(8, 15), IGNORE);
+        assert_eq!(c(8, 12), 0.0);
+        // Far from every line: a negative; the geometry maps are untouched.
+        assert_eq!(c(14, 4), 0.0);
+        assert_eq!(t.maps[size * size..], before[size * size..]);
     }
 
     #[test]

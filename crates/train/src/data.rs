@@ -10,8 +10,9 @@ use milsd_core::decode::link::PIECE_LEN;
 use milsd_data::augment::{flip_frame_h, flip_frame_v, flip_lines_h, flip_lines_v, random_crop};
 use milsd_data::labels::{Sample, Skipped, to_grid};
 use milsd_data::preprocess::{GRID, INPUT_SIZE, load_image, to_frame, to_gray};
+use milsd_data::pseudo::lsd_lines;
 use milsd_data::synth::textures::Textures;
-use milsd_data::targets::{encode, pieces};
+use milsd_data::targets::{encode, ignore_doubtful, pieces};
 use milsd_data::{Line, synth};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -31,6 +32,9 @@ pub struct Frame {
     pub pixels: Vec<u8>,
     /// Segments on the 128 grid.
     pub lines: Vec<Line>,
+    /// Segments on the grid that may be lines the labels left out: no center loss near
+    /// them ([`milsd_data::targets::ignore_doubtful`]). Empty for complete labels.
+    pub doubtful: Vec<Line>,
 }
 
 /// Everything a run samples from.
@@ -45,6 +49,9 @@ pub struct TrainSet {
     pub real_fraction: f64,
     /// Probability that a real sample is a pseudo-labelled photo (when both kinds exist).
     pub pseudo_fraction: f64,
+    /// Treat the pseudo-labels as incomplete: what LSD finds in a pseudo-labelled
+    /// sample's frame, one view, becomes its [`Frame::doubtful`] segments.
+    pub ignore_doubtful: bool,
 }
 
 /// Decode samples; unreadable images are reported (path and reason) and skipped.
@@ -86,14 +93,22 @@ fn render(count: usize, scene: impl Fn(u64) -> synth::Scene + Sync) -> Vec<Frame
         .into_par_iter()
         .map(|i| {
             let sc = scene(i);
-            Frame { pixels: sc.pixels, lines: sc.lines.iter().map(|l| l.map(|v| v * s)).collect() }
+            Frame {
+                pixels: sc.pixels,
+                lines: sc.lines.iter().map(|l| l.map(|v| v * s)).collect(),
+                doubtful: Vec::new(),
+            }
         })
         .collect()
 }
 
 /// A real image as a full frame (no crop): for evaluation and calibration.
 pub fn real_frame(r: &RealImage) -> Frame {
-    Frame { pixels: to_frame(&r.gray), lines: to_grid(&r.lines, r.gray.width(), r.gray.height()) }
+    Frame {
+        pixels: to_frame(&r.gray),
+        lines: to_grid(&r.lines, r.gray.width(), r.gray.height()),
+        doubtful: Vec::new(),
+    }
 }
 
 /// A frame and its three flips (h, v, both), labels moved with the pixels.
@@ -124,16 +139,19 @@ impl TrainSet {
         let mut f = if use_real {
             // Without pseudo-labelled photos no draw is made: older runs resume on the
             // same batches.
-            let pool = if !self.pseudo.is_empty()
-                && (self.real.is_empty() || rng.random_bool(self.pseudo_fraction))
-            {
-                &self.pseudo
-            } else {
-                &self.real
-            };
+            let pseudo =
+                !self.pseudo.is_empty() && (self.real.is_empty() || rng.random_bool(self.pseudo_fraction));
+            let pool = if pseudo { &self.pseudo } else { &self.real };
             let r = &pool[rng.random_range(0..pool.len())];
             let (crop, lines) = random_crop(&r.gray, &r.lines, 0.5, rng);
-            Frame { pixels: to_frame(&crop), lines: to_grid(&lines, crop.width(), crop.height()) }
+            let pixels = to_frame(&crop);
+            let doubtful = if pseudo && self.ignore_doubtful {
+                let (side, s) = (INPUT_SIZE as usize, GRID / INPUT_SIZE as f32);
+                lsd_lines(&pixels, side, side).iter().map(|l| l.map(|v| v * s)).collect()
+            } else {
+                Vec::new()
+            };
+            Frame { pixels, lines: to_grid(&lines, crop.width(), crop.height()), doubtful }
         } else {
             self.synth[rng.random_range(0..self.synth.len())].clone()
         };
@@ -141,10 +159,12 @@ impl TrainSet {
         if rng.random_bool(0.5) {
             flip_frame_h(&mut f.pixels, side);
             flip_lines_h(&mut f.lines, GRID);
+            flip_lines_h(&mut f.doubtful, GRID);
         }
         if rng.random_bool(0.5) {
             flip_frame_v(&mut f.pixels, side);
             flip_lines_v(&mut f.lines, GRID);
+            flip_lines_v(&mut f.doubtful, GRID);
         }
         f
     }
@@ -165,7 +185,17 @@ pub fn tensors(frames: &[Frame], net: &NetConfig, device: &Device) -> (Tensor<4>
     let repr = net.repr.repr();
     let x: Vec<f32> = frames.iter().flat_map(|f| f.pixels.iter().map(|&p| p as f32 / 255.0)).collect();
     let lines = |f: &Frame| if net.pieces { pieces(&f.lines, PIECE_LEN) } else { f.lines.clone() };
-    let t: Vec<f32> = frames.iter().flat_map(|f| encode(repr, &lines(f), grid).maps).collect();
+    let t: Vec<f32> = frames
+        .iter()
+        .flat_map(|f| {
+            let labels = lines(f);
+            let mut t = encode(repr, &labels, grid);
+            if !f.doubtful.is_empty() {
+                ignore_doubtful(&mut t.maps[..grid * grid], grid, &labels, &f.doubtful);
+            }
+            t.maps
+        })
+        .collect();
     let x = Tensor::from_data(TensorData::new(x, [b, 1, side, side]), device);
     let t = Tensor::from_data(TensorData::new(t, [b, repr.maps(), grid, grid]), device);
     (x, t)
@@ -193,6 +223,7 @@ mod tests {
             synth: vec![],
             real_fraction: 1.0,
             pseudo_fraction,
+            ignore_doubtful: false,
         };
         assert_eq!(share_of_pseudo(&set(0.0)), 0.0);
         assert_eq!(share_of_pseudo(&set(1.0)), 1.0);
@@ -201,5 +232,46 @@ mod tests {
         // Pseudo-labelled photos alone are drawn whatever the share.
         let alone = TrainSet { real: vec![], ..set(0.0) };
         assert_eq!(share_of_pseudo(&alone), 1.0);
+    }
+
+    /// A photo with one unlabelled vertical step edge: with `ignore_doubtful` its samples
+    /// carry LSD's segments of the edge (vertical, moved with every flip and crop, on
+    /// the grid), and no center target near them carries loss; without it, none.
+    #[test]
+    fn pseudo_samples_carry_what_lsd_finds_as_doubtful() {
+        let photo = RealImage {
+            gray: GrayImage::from_fn(96, 96, |x, _| image::Luma([if x < 48 { 40 } else { 200 }])),
+            lines: vec![],
+        };
+        let set = |ignore_doubtful| TrainSet {
+            real: vec![],
+            pseudo: vec![RealImage { gray: photo.gray.clone(), lines: vec![] }],
+            synth: vec![],
+            real_fraction: 1.0,
+            pseudo_fraction: 1.0,
+            ignore_doubtful,
+        };
+        let frames = set(true).batch(3, 0, 8);
+        let mut with_edge = 0;
+        for f in &frames {
+            // Where the frame's first row crosses mid-grey (a crop may miss the edge).
+            let cross = |x: &usize| (f.pixels[x - 1] < 120) != (f.pixels[*x] < 120);
+            let Some(step) = (1..INPUT_SIZE as usize).find(cross) else {
+                assert!(f.doubtful.is_empty());
+                continue;
+            };
+            with_edge += 1;
+            assert!(!f.doubtful.is_empty());
+            for l in &f.doubtful {
+                assert!((l[0] - l[2]).abs() < 1.0 && (l[1] - l[3]).abs() > 32.0, "{l:?}");
+                assert!((l[0] * 2.0 - step as f32).abs() < 3.0, "{l:?} vs the step at {step}");
+            }
+        }
+        assert!(with_edge >= 4, "{with_edge} of 8 crops hold the edge");
+        let net = NetConfig::paper(1, crate::model::ReprName::V6);
+        let (_, t) = tensors(&frames, &net, &Device::flex());
+        let t = t.into_data().try_to_vec::<f32>().unwrap();
+        assert!(t.contains(&milsd_data::targets::IGNORE));
+        assert!(set(false).batch(3, 0, 8).iter().all(|f| f.doubtful.is_empty()));
     }
 }

@@ -1,11 +1,12 @@
 //! The MiLSD loss: BCE with logits on the center (or v1 line) map with
 //! `pos_weight = min((1 − p)/p, 50)`, `p` the fraction of cells whose target exceeds 0.1,
-//! plus 2.0 × L1 on the geometry maps, masked to those cells.
+//! plus 2.0 × L1 on the geometry maps, masked to those cells. A center target of
+//! [`IGNORE`] carries no loss (its cell still counts in the mean).
 
 use crate::ops::{CpuOps, on_flex};
 use burn::backend::Dispatch;
 use burn::tensor::Tensor;
-use milsd_data::targets::MASK_THRESHOLD;
+use milsd_data::targets::{IGNORE, MASK_THRESHOLD};
 
 /// Weight of the geometry term.
 pub const GEOMETRY_WEIGHT: f32 = 2.0;
@@ -39,6 +40,8 @@ pub fn from_tensor_ops(pred: Tensor<4>, target: Tensor<4>) -> LossParts {
     let [b, c, h, w] = pred.dims();
     let logits = pred.clone().narrow(1, 0, 1);
     let y = target.clone().narrow(1, 0, 1);
+    let kept = y.clone().not_equal_elem(IGNORE).float();
+    let y = y.clamp_min(0.0);
     let mask = y.clone().greater_elem(MASK_THRESHOLD).float();
     let n = (b * h * w) as f32;
     let pos = mask.clone().sum().into_scalar::<f32>();
@@ -47,7 +50,8 @@ pub fn from_tensor_ops(pred: Tensor<4>, target: Tensor<4>) -> LossParts {
     // Stable BCE with logits and positive weight:
     // (1 − y)·x + (1 + (pw − 1)·y) · (log(1 + e^{−|x|}) + max(−x, 0)).
     let soft = logits.clone().abs().neg().exp().log1p() + logits.clone().neg().clamp_min(0.0);
-    let bce = (y.clone().neg().add_scalar(1.0) * logits) + (y.mul_scalar(pw - 1.0).add_scalar(1.0) * soft);
+    let bce =
+        ((y.clone().neg().add_scalar(1.0) * logits) + (y.mul_scalar(pw - 1.0).add_scalar(1.0) * soft)) * kept;
     let center = bce.mean();
     if c == 1 {
         let v = center.clone().into_scalar::<f32>();

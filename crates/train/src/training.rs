@@ -40,6 +40,10 @@ pub struct TrainConfig {
     /// Probability that a real sample is a pseudo-labelled photo (when there are any).
     #[serde(default)]
     pub pseudo_fraction: f64,
+    /// Pseudo-labels as incomplete: no center loss near what LSD finds in a
+    /// pseudo-labelled sample and its labels leave out.
+    #[serde(default)]
+    pub ignore_doubtful: bool,
     /// Synthetic scenes rendered for the run.
     pub synth_count: usize,
     /// Textured synthetic scenes rendered for the run (besides `synth_count` plain ones).
@@ -69,6 +73,7 @@ impl Default for TrainConfig {
             seed: 42,
             real_fraction: 0.5,
             pseudo_fraction: 0.0,
+            ignore_doubtful: false,
             synth_count: 2000,
             textured_count: 0,
             synth_textures: Vec::new(),

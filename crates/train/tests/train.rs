@@ -113,6 +113,7 @@ fn tiny_run(dir: &std::path::Path) -> Run {
             synth: render_synth(5, 6),
             real_fraction: 0.0,
             pseudo_fraction: 0.0,
+            ignore_doubtful: false,
         },
         heldout: render_synth(6, 2),
         config,

@@ -56,6 +56,11 @@ pub struct Args {
     /// human-labelled image.
     #[arg(long, default_value_t = 0.5)]
     pseudo_fraction: f64,
+    /// Treat the --pseudo labels as incomplete: no center loss within a cell of what
+    /// LSD finds in a pseudo-labelled sample (one view) but its labels leave out, so the
+    /// network is not taught silence on lines the teacher was unsure of.
+    #[arg(long, requires = "pseudo")]
+    ignore_doubtful: bool,
     /// Width multiplier W (1: ~25k parameters, 4: ~0.39M).
     #[arg(long, default_value_t = 1)]
     width: usize,
@@ -244,6 +249,7 @@ pub fn run(a: Args) -> Result<()> {
             seed: a.seed,
             real_fraction: a.real_fraction,
             pseudo_fraction: a.pseudo_fraction,
+            ignore_doubtful: a.ignore_doubtful,
             synth_count: a.synth,
             textured_count: a.textured,
             synth_textures: a.synth_textures.clone(),
@@ -287,6 +293,7 @@ pub fn run(a: Args) -> Result<()> {
             synth,
             real_fraction: config.real_fraction,
             pseudo_fraction: config.pseudo_fraction,
+            ignore_doubtful: config.ignore_doubtful,
         },
         heldout,
         config,

@@ -6,7 +6,7 @@
 
 use super::zeros;
 use crate::loss::{GEOMETRY_WEIGHT, MAX_POS_WEIGHT};
-use milsd_data::targets::MASK_THRESHOLD;
+use milsd_data::targets::{IGNORE, MASK_THRESHOLD};
 use rayon::prelude::*;
 
 /// The layout of a prediction (and its target): `[batch, maps, plane]`, map 0 the center
@@ -60,6 +60,9 @@ pub fn loss_and_grad(s: &Maps, pred: &[f32], target: &[f32]) -> (Terms, Vec<f32>
         .map(|(g, (x, t))| {
             let (mut bce, mut l1) = (0.0f64, 0.0f64);
             for ((g, &x), &y) in g[..s.plane].iter_mut().zip(&x[..s.plane]).zip(&t[..s.plane]) {
+                if y == IGNORE {
+                    continue;
+                }
                 let (soft, slope) = softplus_neg(x);
                 let w = 1.0 + (pw - 1.0) * y;
                 bce += ((1.0 - y) * x + w * soft) as f64;

@@ -312,24 +312,43 @@ mod tests {
 
     /// The fused loss against the same loss from burn's tensor operations: total, both
     /// terms and the gradient of the total, for v6 (4 maps) and v1 (1 map), with and
-    /// without cells above the mask threshold.
+    /// without cells above the mask threshold, with and without ignored center cells.
     #[test]
     fn fused_loss_matches_burns_tensor_ops() {
         use crate::loss::{from_tensor_ops, loss};
         let device = Device::flex().autodiff();
-        for (maps, level) in [(4, 0.5), (1, 0.5), (4, -1.0)] {
+        for (maps, level, ignored) in [(4, 0.5, false), (1, 0.5, false), (4, -1.0, false), (4, 0.3, true)] {
             let shape = [3, maps, 9, 7];
             let pred = values::<4>(shape, 0.0, 2.0, &device).require_grad();
             // Targets in [0, 1] around the 0.1 threshold (level −1: all below it).
-            let target = values::<4>(shape, level, 0.25, &device).clamp(0.0, 1.0).detach();
+            let mut target = values::<4>(shape, level, 0.25, &device).clamp(0.0, 1.0).detach();
+            if ignored {
+                // Every third center cell without loss.
+                let mut t = target.clone().into_data().try_to_vec::<f32>().unwrap();
+                let plane = shape[2] * shape[3];
+                for (at, v) in t.iter_mut().enumerate() {
+                    if (at / plane) % maps == 0 && at % 3 == 0 {
+                        *v = milsd_data::targets::IGNORE;
+                    }
+                }
+                target = Tensor::from_data(burn::tensor::TensorData::new(t, shape), &device);
+            }
             let (a, b) = (loss(pred.clone(), target.clone()), from_tensor_ops(pred.clone(), target));
             let (ta, tb) = (a.total.clone().into_scalar::<f32>(), b.total.clone().into_scalar::<f32>());
             assert!((ta - tb).abs() < 1e-5 * tb.abs().max(1.0), "{maps} maps: total {ta} vs {tb}");
+            assert!(ta.is_finite() && ta > 0.0);
             assert!((a.center - b.center).abs() < 1e-5, "{maps} maps: center {} vs {}", a.center, b.center);
             assert!((a.geometry - b.geometry).abs() < 1e-5, "{maps} maps: geometry");
             let (ga, gb) = (a.total.backward(), b.total.backward());
-            let d = (pred.grad(&ga).unwrap() - pred.grad(&gb).unwrap()).abs().max().into_scalar::<f32>();
+            let (da, db) = (pred.grad(&ga).unwrap(), pred.grad(&gb).unwrap());
+            let d = (da.clone() - db).abs().max().into_scalar::<f32>();
             assert!(d < 1e-6, "{maps} maps: gradient differs by {d}");
+            if ignored {
+                let (g, plane) = (da.into_data().try_to_vec::<f32>().unwrap(), shape[2] * shape[3]);
+                let center = |at: &usize| (at / plane) % maps == 0;
+                assert!((0..g.len()).filter(center).filter(|at| at % 3 == 0).all(|at| g[at] == 0.0));
+                assert!((0..g.len()).filter(center).filter(|at| at % 3 != 0).all(|at| g[at] != 0.0));
+            }
         }
     }
 
