@@ -6,8 +6,9 @@
 use crate::preprocess::{GRID, to_frame};
 use image::GrayImage;
 use milsd_core::decode::TtaAccumulator;
-use milsd_core::pipeline::{decode_maps, infer};
-use milsd_core::{DecodeOptions, Engine, EngineError, Model, Plan, Segment};
+use milsd_core::kernels::{KernelSet, run_layer, scratch_len};
+use milsd_core::pipeline::{Maps, decode_maps, infer};
+use milsd_core::{DecodeOptions, Engine, EngineError, HeadMaps, Model, Plan, Segment};
 use std::time::Instant;
 
 /// The decoder's options on top of `base` for a final `threshold` and `top_k`: without
@@ -42,6 +43,17 @@ pub struct Detection {
     pub inference_ms: f64,
     /// Decoding (and the verifier) time, ms.
     pub decode_ms: f64,
+}
+
+/// Head maps from elsewhere that cannot be decoded.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum MapsError {
+    /// Not `maps · height · width` values.
+    #[error("{found} values given, the model's head has {expected} ({maps} maps of {height}x{width})")]
+    Size { expected: usize, found: usize, maps: usize, height: usize, width: usize },
+    /// A NaN or an infinity.
+    #[error("map {map} holds a non-finite value at cell ({y}, {x})")]
+    NonFinite { map: usize, y: usize, x: usize },
 }
 
 /// Segments of an image in its own pixels.
@@ -114,6 +126,64 @@ impl<'m> Detector<'m> {
         let t2 = Instant::now();
         let ms = |d: std::time::Duration| d.as_secs_f64() * 1e3;
         Ok(Detection { segments: out, inference_ms: ms(t1 - t0), decode_ms: ms(t2 - t1) })
+    }
+
+    /// The int8 output of every layer on `frame`, `[out_h][out_w][out_c]` each (the last
+    /// is the head's maps), by the engine's kernels one layer at a time into buffers of
+    /// their own: for checking another runtime (an ONNX export) layer by layer.
+    pub fn layer_outputs(&self, frame: &[u8]) -> Result<Vec<Vec<i8>>, EngineError> {
+        let (h, w) = self.model.input_size();
+        if frame.len() != h * w {
+            return Err(EngineError::InputSize { expected: h * w, found: frame.len() });
+        }
+        // p − 128, as the engine loads a frame.
+        let mut input: Vec<i8> = frame.iter().map(|&p| (p ^ 0x80) as i8).collect();
+        let mut outputs = Vec::with_capacity(self.model.layer_count());
+        for layer in self.model.layers() {
+            let mut output = vec![0i8; layer.output_bytes()];
+            let mut scratch = vec![0i16; scratch_len(layer)];
+            let params = self.model.params(layer);
+            run_layer(KernelSet::Optimized, layer, &params, &input, &mut output, &mut scratch);
+            input = output.clone();
+            outputs.push(output);
+        }
+        Ok(outputs)
+    }
+
+    /// Segments (grid coordinates) of head maps computed elsewhere (an ONNX runtime, say):
+    /// `[maps][height][width]` real values, quantized with the model's own head scales
+    /// (so the dequantized int8 maps of a QDQ export decode exactly as the engine's),
+    /// then decoded as [`Detector::run`] decodes (linking included; one view, and no
+    /// verifier: it needs the backbone's features).
+    pub fn decode_real(&mut self, maps: &[f32]) -> Result<Vec<Segment>, MapsError> {
+        let head = *self.model.head();
+        let (m, height, width) = (head.spec.out_c, head.out_h, head.out_w);
+        let expected = m * height * width;
+        if maps.len() != expected {
+            return Err(MapsError::Size { expected, found: maps.len(), maps: m, height, width });
+        }
+        let params = self.model.params(&head);
+        let mut quant = [(0.0, 0); 8];
+        let mut data = vec![0i8; expected];
+        for (c, q) in quant.iter_mut().enumerate().take(m) {
+            *q = (params.out_scale(c), params.out_zp(c));
+            for (at, &v) in maps[c * height * width..(c + 1) * height * width].iter().enumerate() {
+                if !v.is_finite() {
+                    return Err(MapsError::NonFinite { map: c, y: at / width, x: at % width });
+                }
+                let v = (v / q.0).round() as i32 + q.1;
+                data[at * m + c] = v.clamp(-128, 127) as i8;
+            }
+        }
+        let representation = self.model.representation();
+        let maps = HeadMaps { data: &data, rows: height, height, width, maps: m, quant, representation };
+        let opts = DecodeOptions { verify: false, ..self.opts };
+        let mut out = vec![Segment::default(); opts.top_k];
+        let n = decode_maps(&Maps::Single(maps), &opts, &mut self.linker, &mut out);
+        out.truncate(n);
+        out.retain(|s| s.score >= self.keep.0);
+        out.truncate(self.keep.1);
+        Ok(out)
     }
 
     /// Segments of a grayscale image of any size, in its pixels: the one frame

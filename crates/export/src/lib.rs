@@ -7,9 +7,11 @@
 //! - [`quantize`]: calibration of activation ranges and int8 quantization
 //!   (symmetric per-channel weights, asymmetric per-tensor activations, a separate
 //!   scale per head map);
-//! - [`write_model`]: serialisation to the versioned `.milsd` byte layout.
+//! - [`write_model`]: serialisation to the versioned `.milsd` byte layout;
+//! - [`onnx`]: a `.milsd` model as a QDQ ONNX graph, a float network as a float one.
 
 pub mod network;
+pub mod onnx;
 mod quantize;
 mod writer;
 
