@@ -1,7 +1,7 @@
 """MiLSD: a learned line-segment detector (int8, the same bits as on a Cortex-M7)."""
 
 import os
-from typing import Optional, Sequence, Tuple, Union
+from typing import List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import numpy.typing as npt
@@ -30,6 +30,16 @@ class Detector:
         """Segments of a uint8 image, HxW (gray) or HxWx3 (RGB; OpenCV users pass
         cv2.cvtColor(img, cv2.COLOR_BGR2RGB) or a gray image), any strides: a float32
         array (N, 5) of x1, y1, x2, y2 in image pixels and the score, best first."""
+    def layers(self, frame: npt.NDArray[np.uint8]) -> List[npt.NDArray[np.int8]]:
+        """The int8 output (C, H, W) of every layer on a frame (see frame()), the last
+        the head's maps: to check another runtime against the engine layer by layer."""
+    def decode(
+        self, maps: npt.NDArray[np.float32], size: Optional[Tuple[int, int]] = None
+    ) -> npt.NDArray[np.float32]:
+        """Segments (N, 5) of head maps computed elsewhere (onnxruntime on the ONNX
+        export), float32 (M, H, W) or (1, M, H, W), quantized with the model's head
+        scales and decoded as detect decodes one view, in the pixels of an image of
+        size (height, width) (default: the frame). Not with verify=True."""
     @property
     def model_name(self) -> str: ...
 
@@ -42,6 +52,10 @@ def detect(
     top_k: int = 300,
 ) -> npt.NDArray[np.float32]:
     """Detector(model, tta, verify, threshold, top_k).detect(image)."""
+
+def frame(image: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
+    """The 256x256 uint8 frame the engine sees for a gray or RGB image; the ONNX
+    export's input is frame / 255 as [1, 1, 256, 256] float32."""
 
 def draw(
     image: npt.NDArray[np.uint8],

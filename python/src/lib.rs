@@ -4,7 +4,7 @@
 
 use milsd_core::{DecodeOptions, Model};
 use milsd_data::detector::{Detector as HostDetector, decode_options};
-use milsd_data::preprocess::to_gray;
+use milsd_data::preprocess::{GRID, to_frame, to_gray};
 use numpy::ndarray::{Array2, ArrayView2, ArrayViewD, Axis};
 use numpy::{IntoPyArray, PyArray2, PyArray3, PyReadonlyArray2, PyReadonlyArrayDyn};
 use pyo3::exceptions::{PyOSError, PyValueError};
@@ -162,6 +162,72 @@ impl Detector {
         Ok(array.into_pyarray(py))
     }
 
+    /// The int8 output of every layer on `frame` (uint8, the model's input size: see
+    /// milsd.frame), as int8 arrays (C, H, W), the last the head's maps: for checking
+    /// another runtime (the ONNX export) against the engine layer by layer.
+    fn layers<'py>(
+        &self,
+        py: Python<'py>,
+        frame: &Bound<'py, PyAny>,
+    ) -> PyResult<Vec<Bound<'py, PyArray3<i8>>>> {
+        let frame = uint8_array(frame)?;
+        let pixels: Vec<u8> = frame.as_array().iter().copied().collect();
+        let d = self.loaded.borrow_dependent();
+        let model = d.model();
+        let (h, w) = model.input_size();
+        let shape = frame.as_array().shape().to_vec();
+        if shape != [h, w] {
+            return Err(PyValueError::new_err(format!("frame must be {h}x{w}, not {shape:?}")));
+        }
+        let outputs =
+            py.detach(|| d.layer_outputs(&pixels)).map_err(|e| PyValueError::new_err(e.to_string()))?;
+        outputs
+            .into_iter()
+            .zip(model.layers())
+            .map(|(hwc, l)| {
+                let a = numpy::ndarray::Array3::from_shape_vec((l.out_h, l.out_w, l.spec.out_c), hwc)
+                    .map_err(|e| PyValueError::new_err(e.to_string()))?;
+                Ok(a.permuted_axes([2, 0, 1]).as_standard_layout().to_owned().into_pyarray(py))
+            })
+            .collect()
+    }
+
+    /// Segments of head maps computed elsewhere (onnxruntime on the ONNX export, say):
+    /// `maps` float32 (M, H, W) or (1, M, H, W), quantized with the model's head scales
+    /// (a QDQ export's maps then decode exactly as the engine's) and decoded as detect
+    /// decodes one view (no verifier: it needs the network's features). Segments are in
+    /// the pixels of an image of `size` (height, width), by default the model's frame.
+    #[pyo3(signature = (maps, size=None))]
+    fn decode<'py>(
+        &mut self,
+        py: Python<'py>,
+        maps: &Bound<'py, PyAny>,
+        size: Option<(usize, usize)>,
+    ) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let maps = maps.extract::<PyReadonlyArrayDyn<'py, f32>>().map_err(|_| {
+            PyValueError::new_err("maps must be a numpy float32 array (M, H, W) or (1, M, H, W)")
+        })?;
+        let shape = maps.as_array().shape().to_vec();
+        if !(shape.len() == 3 || (shape.len() == 4 && shape[0] == 1)) {
+            return Err(PyValueError::new_err(format!(
+                "maps must be (M, H, W) or (1, M, H, W), not {shape:?}"
+            )));
+        }
+        let values: Vec<f32> = maps.as_array().iter().copied().collect();
+        let (h, w) = size.unwrap_or_else(|| self.loaded.borrow_dependent().model().input_size());
+        if h == 0 || w == 0 {
+            return Err(PyValueError::new_err(format!("size must be positive, not ({h}, {w})")));
+        }
+        let found = py.detach(|| self.loaded.with_dependent_mut(|_, d| d.decode_real(&values)));
+        let found = found.map_err(|e| PyValueError::new_err(e.to_string()))?;
+        let (sx, sy) = (w as f32 / GRID, h as f32 / GRID);
+        let rows: Vec<f32> =
+            found.iter().flat_map(|s| [s.x1 * sx, s.y1 * sy, s.x2 * sx, s.y2 * sy, s.score]).collect();
+        let array = Array2::from_shape_vec((found.len(), 5), rows)
+            .map_err(|e| PyValueError::new_err(e.to_string()))?;
+        Ok(array.into_pyarray(py))
+    }
+
     /// The model's name.
     #[getter]
     fn model_name(&self) -> &str {
@@ -171,6 +237,19 @@ impl Detector {
     fn __repr__(&self) -> String {
         format!("milsd.Detector(model={:?})", self.name)
     }
+}
+
+/// The 256x256 uint8 frame the engine sees for `image` (uint8 HxW gray or HxWx3 RGB),
+/// exactly as detect makes it: feed `frame / 255` as `image` [1, 1, 256, 256] to the
+/// ONNX export.
+#[pyfunction]
+fn frame<'py>(py: Python<'py>, image: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray2<u8>>> {
+    let image = uint8_array(image)?;
+    let gray = to_gray(&decoded(&image.as_array())?);
+    let side = milsd_data::preprocess::INPUT_SIZE as usize;
+    let array = Array2::from_shape_vec((side, side), to_frame(&gray))
+        .map_err(|e| PyValueError::new_err(e.to_string()))?;
+    Ok(array.into_pyarray(py))
 }
 
 /// Segments of `image` with a new Detector (see Detector.detect); for many images, make
@@ -309,6 +388,7 @@ fn sap<'py>(
 fn milsd(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Detector>()?;
     m.add_function(wrap_pyfunction!(detect, m)?)?;
+    m.add_function(wrap_pyfunction!(frame, m)?)?;
     m.add_function(wrap_pyfunction!(draw, m)?)?;
     m.add_function(wrap_pyfunction!(sap, m)?)?;
     m.add("DEFAULT_THRESHOLD", 0.25)?;

@@ -54,6 +54,11 @@ pub enum MapsError {
     /// A NaN or an infinity.
     #[error("map {map} holds a non-finite value at cell ({y}, {x})")]
     NonFinite { map: usize, y: usize, x: usize },
+    /// The detector re-scores with the verifier, which needs the network's features.
+    #[error(
+        "the LoI verifier needs the network's features, not only its maps: decode with a detector without it"
+    )]
+    Verifier,
 }
 
 /// Segments of an image in its own pixels.
@@ -153,9 +158,12 @@ impl<'m> Detector<'m> {
     /// Segments (grid coordinates) of head maps computed elsewhere (an ONNX runtime, say):
     /// `[maps][height][width]` real values, quantized with the model's own head scales
     /// (so the dequantized int8 maps of a QDQ export decode exactly as the engine's),
-    /// then decoded as [`Detector::run`] decodes (linking included; one view, and no
-    /// verifier: it needs the backbone's features).
+    /// then decoded as [`Detector::run`] decodes (linking included; one view). A
+    /// detector with the verifier refuses: it needs the backbone's features.
     pub fn decode_real(&mut self, maps: &[f32]) -> Result<Vec<Segment>, MapsError> {
+        if self.opts.verify {
+            return Err(MapsError::Verifier);
+        }
         let head = *self.model.head();
         let (m, height, width) = (head.spec.out_c, head.out_h, head.out_w);
         let expected = m * height * width;
@@ -177,9 +185,8 @@ impl<'m> Detector<'m> {
         }
         let representation = self.model.representation();
         let maps = HeadMaps { data: &data, rows: height, height, width, maps: m, quant, representation };
-        let opts = DecodeOptions { verify: false, ..self.opts };
-        let mut out = vec![Segment::default(); opts.top_k];
-        let n = decode_maps(&Maps::Single(maps), &opts, &mut self.linker, &mut out);
+        let mut out = vec![Segment::default(); self.opts.top_k];
+        let n = decode_maps(&Maps::Single(maps), &self.opts, &mut self.linker, &mut out);
         out.truncate(n);
         out.retain(|s| s.score >= self.keep.0);
         out.truncate(self.keep.1);

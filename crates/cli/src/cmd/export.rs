@@ -2,14 +2,20 @@
 
 use super::{check_writable, model_bytes, parse_model};
 use anyhow::{Context, Result, bail};
+use milsd_data::detector::Detector;
+use milsd_data::preprocess::load_frame;
 use std::path::{Path, PathBuf};
 
-/// Export a trained run to .milsd, or a .milsd model to a C header for firmware.
+/// Export a trained run to .milsd, a .milsd model to a C header for firmware, or either
+/// to ONNX for other runtimes (docs/onnx.md).
 ///
 /// Examples:
 ///   milsd export --run runs/w1 --out my-model.milsd          PTQ/QAT export of the last checkpoint
 ///   milsd export --model my-model.milsd --c-header model.h   const array + arena size
 ///   milsd export --c-header default_model.h                   the embedded default model
+///   milsd export --onnx milsd-qdq.onnx                        the embedded model as QDQ int8 ONNX
+///   milsd export --run runs/w1 --onnx w1-float.onnx          the trained float network
+///   milsd export --onnx m.onnx --reference photo.jpg --reference-out maps.npy
 #[derive(clap::Args)]
 #[command(verbatim_doc_comment)]
 pub struct Args {
@@ -25,6 +31,19 @@ pub struct Args {
     /// Write a C header here.
     #[arg(long)]
     c_header: Option<PathBuf>,
+    /// Write an ONNX file here (opset 13): the .milsd model as a QDQ int8 graph, or with
+    /// --run the trained float network (BN folded). Input `image` [1, 1, 256, 256]:
+    /// the frame's pixels / 255; output `maps` [1, maps, 128, 128].
+    #[arg(long)]
+    onnx: Option<PathBuf>,
+    /// Also compute the head maps the exported model gives for this image's frame (the
+    /// int8 engine's, dequantized; with --run the float model's), to check another
+    /// runtime against.
+    #[arg(long, requires_all = ["reference_out", "onnx"])]
+    reference: Option<PathBuf>,
+    /// Where --reference writes its maps: a .npy array, f32 [1, maps, 128, 128].
+    #[arg(long, requires = "reference")]
+    reference_out: Option<PathBuf>,
     /// C symbol of the array.
     #[arg(long, default_value = "milsd_model")]
     symbol: String,
@@ -35,32 +54,92 @@ pub struct Args {
 
 /// Run `milsd export`.
 pub fn run(a: Args) -> Result<()> {
-    if a.out.is_none() && a.c_header.is_none() {
-        bail!("nothing to write: give --out and/or --c-header");
+    if a.out.is_none() && a.c_header.is_none() && a.onnx.is_none() {
+        bail!("nothing to write: give --out, --c-header and/or --onnx");
     }
-    for p in a.out.iter().chain(&a.c_header) {
+    for p in a.out.iter().chain(&a.c_header).chain(&a.onnx).chain(&a.reference_out) {
         check_writable(p, a.force)?;
     }
+    let frame = a.reference.as_deref().map(|p| load_frame(p).map(|(f, _, _)| f)).transpose()?;
+    // The .milsd bytes: a run's export, or the model to convert.
     let bytes = match &a.run {
-        Some(dir) => export_run(dir)?,
-        None => model_bytes(a.model.as_deref())?,
+        Some(dir) if a.out.is_some() || a.c_header.is_some() => Some(export_run(dir)?),
+        Some(_) => None,
+        None => Some(model_bytes(a.model.as_deref())?),
     };
-    parse_model(&bytes, a.model.as_deref())?;
-    if let Some(p) = &a.out {
-        std::fs::write(p, &bytes).with_context(|| format!("{}: cannot write", p.display()))?;
+    if let Some(bytes) = &bytes {
+        parse_model(bytes, a.model.as_deref())?;
+    }
+    // The ONNX graph and the reference maps: a run's float network, or the model as QDQ.
+    let onnx = match (&a.onnx, &a.run, &bytes) {
+        (None, _, _) => None,
+        (Some(_), Some(dir), _) => Some(float_onnx(dir, frame.as_deref())?),
+        (Some(_), None, Some(bytes)) => {
+            let model = parse_model(bytes, a.model.as_deref())?;
+            let maps = frame.as_deref().map(|f| engine_maps(&model, f)).transpose()?;
+            Some((milsd_export::onnx::qdq(&model)?, maps))
+        }
+        (Some(_), None, None) => None,
+    };
+    if let (Some(p), Some(bytes)) = (&a.out, &bytes) {
+        std::fs::write(p, bytes).with_context(|| format!("{}: cannot write", p.display()))?;
         eprintln!("wrote {} ({} bytes)", p.display(), bytes.len());
     }
-    if let Some(p) = &a.c_header {
+    if let (Some(p), Some(bytes)) = (&a.c_header, &bytes) {
         if !a.symbol.chars().all(|c| c.is_ascii_alphanumeric() || c == '_')
             || a.symbol.starts_with(|c: char| c.is_ascii_digit())
         {
             bail!("--symbol {:?} is not a C identifier", a.symbol);
         }
-        let h = milsd_export::c_header(&bytes, &a.symbol)?;
+        let h = milsd_export::c_header(bytes, &a.symbol)?;
         std::fs::write(p, h).with_context(|| format!("{}: cannot write", p.display()))?;
         eprintln!("wrote {}", p.display());
     }
+    if let (Some(p), Some((graph, maps))) = (&a.onnx, onnx) {
+        std::fs::write(p, &graph).with_context(|| format!("{}: cannot write", p.display()))?;
+        eprintln!("wrote {} ({} bytes)", p.display(), graph.len());
+        if let (Some(out), Some((maps, shape))) = (&a.reference_out, maps) {
+            write_npy(out, &maps, &shape)?;
+            eprintln!("wrote {}", out.display());
+        }
+    }
     Ok(())
+}
+
+/// Head maps with their `[1, maps, h, w]` shape.
+type RefMaps = (Vec<f32>, [usize; 4]);
+
+/// The int8 engine's head maps for `frame`, dequantized, `[maps][h][w]`.
+fn engine_maps(model: &milsd_core::Model<'_>, frame: &[u8]) -> Result<RefMaps> {
+    let det = Detector::new(model.clone(), false, milsd_core::DecodeOptions::for_model(model));
+    let layers = det.layer_outputs(frame)?;
+    let head = model.head();
+    let (m, cells) = (head.spec.out_c, head.out_h * head.out_w);
+    let p = model.params(head);
+    let q = layers.last().map(Vec::as_slice).unwrap_or_default();
+    let maps = (0..m)
+        .flat_map(|c| (0..cells).map(move |i| (c, i)))
+        .map(|(c, i)| {
+            p.out_scale(c) * (q.get(i * m + c).copied().unwrap_or_default() as i32 - p.out_zp(c)) as f32
+        })
+        .collect();
+    Ok((maps, [1, m, head.out_h, head.out_w]))
+}
+
+/// `values` as a NumPy `.npy` file (format 1.0, little-endian f32, C order).
+fn write_npy(path: &Path, values: &[f32], shape: &[usize]) -> Result<()> {
+    let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
+    let mut header = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': ({}), }}", dims.join(", "));
+    // Magic (6) + version (2) + length (2) + header, padded with spaces to a multiple
+    // of 64 and ended by a newline.
+    header.push_str(&" ".repeat((64 - (10 + header.len() + 1) % 64) % 64));
+    header.push('\n');
+    let mut bytes = Vec::with_capacity(10 + header.len() + 4 * values.len());
+    bytes.extend_from_slice(b"\x93NUMPY\x01\x00");
+    bytes.extend_from_slice(&(header.len() as u16).to_le_bytes());
+    bytes.extend_from_slice(header.as_bytes());
+    bytes.extend(values.iter().flat_map(|v| v.to_le_bytes()));
+    std::fs::write(path, bytes).with_context(|| format!("{}: cannot write", path.display()))
 }
 
 /// The `.milsd` bytes of a training run's last checkpoint.
@@ -73,8 +152,36 @@ fn export_run(dir: &Path) -> Result<Vec<u8>> {
     Ok(milsd_train::training::export_checkpoint(dir, &config)?)
 }
 
+/// The float ONNX graph of a training run's last checkpoint, and the float model's head
+/// maps for `frame`.
+#[cfg(feature = "train")]
+fn float_onnx(dir: &Path, frame: Option<&[u8]>) -> Result<(Vec<u8>, Option<RefMaps>)> {
+    use milsd_train::training::{TrainConfig, load_checkpoint};
+    let p = dir.join("config.json");
+    let text = std::fs::read_to_string(&p).with_context(|| format!("{}: not a training run", p.display()))?;
+    let config: TrainConfig =
+        serde_json::from_str(&text).with_context(|| format!("{}: invalid", p.display()))?;
+    let (model, _) = load_checkpoint(dir, &config)?;
+    let net = milsd_train::export::to_float_network(&model, &config.net);
+    let graph = milsd_export::onnx::float(&net)?;
+    let maps = frame.map(|f| {
+        let frames = [milsd_train::data::Frame { pixels: f.to_vec(), lines: vec![], doubtful: vec![] }];
+        let repr = config.net.repr.repr();
+        let device = milsd_train::Device::flex();
+        let maps = milsd_train::evaluate::predict(&model, &frames, repr, &device, None).concat();
+        (maps, [1, repr.maps(), 128, 128])
+    });
+    Ok((graph, maps))
+}
+
 /// Without the training stack a run's checkpoint cannot be read.
 #[cfg(not(feature = "train"))]
 fn export_run(dir: &Path) -> Result<Vec<u8>> {
+    bail!("{}: exporting a training run needs the training stack: {}", dir.display(), super::TRAIN_BUILD)
+}
+
+/// Without the training stack a run's checkpoint cannot be read.
+#[cfg(not(feature = "train"))]
+fn float_onnx(dir: &Path, _frame: Option<&[u8]>) -> Result<(Vec<u8>, Option<RefMaps>)> {
     bail!("{}: exporting a training run needs the training stack: {}", dir.display(), super::TRAIN_BUILD)
 }

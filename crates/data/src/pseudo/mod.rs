@@ -46,6 +46,16 @@ pub fn photo_seed(seed: u64, name: &str) -> u64 {
     name.bytes().fold(0xcbf2_9ce4_8422_2325 ^ seed, |h, b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
 }
 
+/// Every segment the classical LSD (lsdetect) finds in a `w × h` grayscale image, in its
+/// pixels, in one view and without any agreement: the lines a pseudo-labelled frame may
+/// hold beyond its labels ([`crate::targets::ignore_doubtful`]). An image LSD refuses
+/// (none of the sizes a frame has) holds none.
+pub fn lsd_lines(pixels: &[u8], w: usize, h: usize) -> Vec<Line> {
+    lsdetect::detect(pixels, w, h, lsdetect::SCALE)
+        .map(|s| s.iter().map(|s| [s.x1 as f32, s.y1 as f32, s.x2 as f32, s.y2 as f32]).collect())
+        .unwrap_or_default()
+}
+
 #[cfg(test)]
 mod tests {
     use super::fuse::{Fusion, fuse};
@@ -170,12 +180,3 @@ mod tests {
     }
 }
 
-/// Every segment the classical LSD (lsdetect) finds in a `w × h` grayscale image, in its
-/// pixels, in one view and without any agreement: the lines a pseudo-labelled frame may
-/// hold beyond its labels ([`crate::targets::ignore_doubtful`]). An image LSD refuses
-/// (none of the sizes a frame has) holds none.
-pub fn lsd_lines(pixels: &[u8], w: usize, h: usize) -> Vec<Line> {
-    lsdetect::detect(pixels, w, h, lsdetect::SCALE)
-        .map(|s| s.iter().map(|s| [s.x1 as f32, s.y1 as f32, s.x2 as f32, s.y2 as f32]).collect())
-        .unwrap_or_default()
-}

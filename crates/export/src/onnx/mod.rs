@@ -19,8 +19,8 @@
 pub mod proto;
 
 use crate::{ExportError, FloatNetwork};
-use milsd_core::format::Model;
 use milsd_core::LayerSpec;
+use milsd_core::format::Model;
 use proto::*;
 
 /// The opset the graphs use (per-axis `DequantizeLinear` needs 13).
@@ -70,7 +70,12 @@ pub fn qdq(model: &Model<'_>) -> Result<Vec<u8>, ExportError> {
             g.init_f32(&name("b_scale"), &[n as i64], &b_scale);
             g.init(&name("b_zp"), &[n as i64], data_type::INT32, vec![0; 4 * n]);
             let axis0 = vec![int("axis", 0)];
-            g.node("DequantizeLinear", &[&name("w"), &name("w_scale"), &name("w_zp")], &name("wdq"), axis0.clone());
+            g.node(
+                "DequantizeLinear",
+                &[&name("w"), &name("w_scale"), &name("w_zp")],
+                &name("wdq"),
+                axis0.clone(),
+            );
             g.node("DequantizeLinear", &[&name("b"), &name("b_scale"), &name("b_zp")], &name("bdq"), axis0);
             g.node("Conv", &[&x_up, &name("wdq"), &name("bdq")], &name("conv"), conv_attributes(&spec));
             let mut y = name("conv");
@@ -125,7 +130,8 @@ pub fn float(net: &FloatNetwork) -> Result<Vec<u8>, ExportError> {
         }
         x = out;
     }
-    let meta = vec![entry("milsd.representation", net.representation.name()), entry("milsd.width", net.width)];
+    let meta =
+        vec![entry("milsd.representation", net.representation.name()), entry("milsd.width", net.width)];
     let maps = net.layers.last().map_or(0, |l| l.spec.out_c);
     Ok(g.finish(net.input, (maps, size.0, size.1), meta))
 }
@@ -171,7 +177,12 @@ fn shape(layer: usize) -> ExportError {
 
 fn conv_attributes(spec: &LayerSpec) -> Vec<AttributeProto> {
     let (k, s, p, d) = (spec.kernel() as i64, spec.stride as i64, spec.pad() as i64, spec.dilation as i64);
-    vec![ints("kernel_shape", &[k, k]), ints("strides", &[s, s]), ints("pads", &[p, p, p, p]), ints("dilations", &[d, d])]
+    vec![
+        ints("kernel_shape", &[k, k]),
+        ints("strides", &[s, s]),
+        ints("pads", &[p, p, p, p]),
+        ints("dilations", &[d, d]),
+    ]
 }
 
 fn int(name: &str, i: i64) -> AttributeProto {
@@ -183,7 +194,12 @@ fn ints(name: &str, v: &[i64]) -> AttributeProto {
 }
 
 fn string(name: &str, s: &str) -> AttributeProto {
-    AttributeProto { name: name.into(), r#type: attribute_type::STRING, s: s.as_bytes().to_vec(), ..Default::default() }
+    AttributeProto {
+        name: name.into(),
+        r#type: attribute_type::STRING,
+        s: s.as_bytes().to_vec(),
+        ..Default::default()
+    }
 }
 
 fn le<T: bytemuck::NoUninit>(v: &[T]) -> Vec<u8> {
@@ -229,7 +245,8 @@ impl Graph {
 
     /// Scalars `{name}.scale` (f32) and `{name}.zp` (int8) of a per-tensor quantization.
     fn scalar_quant(&mut self, name: &str, scale: f32, zp: i32, layer: usize) -> Result<(), ExportError> {
-        let zp = i8::try_from(zp).map_err(|_| ExportError::Shape { layer, what: "zero point outside int8" })?;
+        let zp =
+            i8::try_from(zp).map_err(|_| ExportError::Shape { layer, what: "zero point outside int8" })?;
         self.init_f32(&format!("{name}.scale"), &[], &[scale]);
         self.init(&format!("{name}.zp"), &[], data_type::INT8, vec![zp as u8]);
         Ok(())

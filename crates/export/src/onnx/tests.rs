@@ -97,7 +97,8 @@ fn qdq_graph_holds_the_models_integers_and_scales() {
         }
         let resize = g.node.iter().filter(|n| n.op_type == "Resize").count();
         assert_eq!(resize, 1);
-        let meta: HashMap<_, _> = m.metadata_props.iter().map(|e| (e.key.as_str(), e.value.as_str())).collect();
+        let meta: HashMap<_, _> =
+            m.metadata_props.iter().map(|e| (e.key.as_str(), e.value.as_str())).collect();
         assert_eq!(meta["milsd.representation"], "v6");
         assert_eq!(meta["milsd.head_quant"].split(',').count(), 4);
     }
