@@ -327,7 +327,7 @@ mod tests {
                 let mut t = target.clone().into_data().try_to_vec::<f32>().unwrap();
                 let plane = shape[2] * shape[3];
                 for (at, v) in t.iter_mut().enumerate() {
-                    if (at / plane) % maps == 0 && at % 3 == 0 {
+                    if (at / plane).is_multiple_of(maps) && at.is_multiple_of(3) {
                         *v = milsd_data::targets::IGNORE;
                     }
                 }
@@ -345,9 +345,11 @@ mod tests {
             assert!(d < 1e-6, "{maps} maps: gradient differs by {d}");
             if ignored {
                 let (g, plane) = (da.into_data().try_to_vec::<f32>().unwrap(), shape[2] * shape[3]);
-                let center = |at: &usize| (at / plane) % maps == 0;
-                assert!((0..g.len()).filter(center).filter(|at| at % 3 == 0).all(|at| g[at] == 0.0));
-                assert!((0..g.len()).filter(center).filter(|at| at % 3 != 0).all(|at| g[at] != 0.0));
+                let center = |at: &usize| (at / plane).is_multiple_of(maps);
+                assert!((0..g.len()).filter(center).filter(|at| at.is_multiple_of(3)).all(|at| g[at] == 0.0));
+                assert!(
+                    (0..g.len()).filter(center).filter(|at| !at.is_multiple_of(3)).all(|at| g[at] != 0.0)
+                );
             }
         }
     }
