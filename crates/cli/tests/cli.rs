@@ -142,6 +142,9 @@ fn a_build_without_the_training_stack_says_how_to_get_it() {
     c.args(["export", "--run", "runs/w1", "--out", "x.milsd"]);
     assert_one_line_error(c, "--features train");
     let mut c = milsd();
+    c.args(["export", "--run", "runs/w1", "--onnx", "x.onnx"]);
+    assert_one_line_error(c, "--features train");
+    let mut c = milsd();
     c.arg("detcet");
     assert_one_line_error(c, "unknown subcommand \"detcet\"");
     let help = milsd().arg("--help").output().unwrap();
@@ -152,6 +155,46 @@ fn milsd_cli_default_model(d: &Path) -> PathBuf {
     let p = d.join("default.milsd");
     milsd().args(["export", "--out"]).arg(&p).assert().success();
     p
+}
+
+#[test]
+fn export_onnx_writes_a_graph_and_its_reference_maps_and_refuses_bad_input() {
+    let d = tmp("onnx");
+    let photo = shared().join("photos/home.jpg");
+    let (onnx, maps) = (d.join("m.onnx"), d.join("maps.npy"));
+    milsd()
+        .args(["export", "--onnx"])
+        .arg(&onnx)
+        .arg("--reference")
+        .arg(&photo)
+        .arg("--reference-out")
+        .arg(&maps)
+        .assert()
+        .success();
+    // A protobuf ModelProto: field 1 (ir_version) = 7 first.
+    assert_eq!(std::fs::read(&onnx).unwrap()[..2], [0x08, 0x07]);
+    let npy = std::fs::read(&maps).unwrap();
+    let header = u16::from_le_bytes([npy[8], npy[9]]) as usize;
+    assert_eq!(&npy[..8], b"\x93NUMPY\x01\x00");
+    assert!(String::from_utf8_lossy(&npy[10..10 + header]).contains("'shape': (1, 4, 128, 128)"));
+    assert_eq!((10 + header) % 64, 0);
+    assert_eq!(npy.len(), 10 + header + 4 * 4 * 128 * 128);
+
+    std::fs::write(d.join("corrupt.jpg"), b"\xff\xd8\xff\xe0 not a jpeg").unwrap();
+    let bytes = std::fs::read(milsd_cli_default_model(&d)).unwrap();
+    std::fs::write(d.join("truncated.milsd"), &bytes[..bytes.len() / 3]).unwrap();
+    let fresh = d.join("new.onnx");
+    let mut c = milsd();
+    c.args(["export", "--onnx"]).arg(&fresh).arg("--model").arg(d.join("truncated.milsd"));
+    assert_one_line_error(c, "truncated.milsd");
+    let mut c = milsd();
+    c.args(["export", "--onnx"]).arg(&fresh).arg("--reference").arg(d.join("corrupt.jpg"));
+    c.arg("--reference-out").arg(d.join("r.npy"));
+    assert_one_line_error(c, "corrupt.jpg");
+    assert!(!fresh.exists(), "a refused export wrote nothing");
+    let mut c = milsd();
+    c.args(["export", "--onnx"]).arg(&onnx);
+    assert_one_line_error(c, "already exists");
 }
 
 #[test]
