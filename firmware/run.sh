@@ -4,8 +4,10 @@
 # --band runs the row-band streamed plan (ROWS head rows per band) instead of the plain one.
 # The image (any photo) is preprocessed to 256x256 by `milsd frame`, as `milsd detect`
 # does. Ends with machine-readable lines: bit_exact=, instr_per_mac=, peak_sram_bytes=,
-# kernel_conformance=, flash_bytes=. Exit code 0 only when the firmware's maps and segments
-# equal the host's and its DSP kernels equal the reference kernels on random networks.
+# kernel_conformance=, core_panic_sites=, flash_bytes=. Exit code 0 only when the
+# firmware's maps and segments equal the host's, its DSP kernels equal the reference
+# kernels on random networks, and no call of a panic remains in milsd-core's code in
+# the release ELF (firmware/panic-sites.sh).
 set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)
 [ $# -ge 2 ] || { echo "usage: $0 MODEL IMAGE [--profile f746|h7|large|tiny] [--band ROWS]" >&2; exit 2; }
@@ -44,6 +46,7 @@ timeout 600 qemu-system-arm -M mps2-an500 -nographic -icount shift=0 \
     -semihosting-config enable=on,target=native -kernel "$elf"
 rc=$?
 set -e
+"$here/panic-sites.sh" "$elf" || rc=1
 flash=$(size -A "$elf" | awk '$1 ~ /^\.(vector_table|text|rodata|data)$/ {s += $2} END {print s}')
 echo "flash_bytes=$flash"
 exit $rc

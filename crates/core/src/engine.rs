@@ -107,8 +107,8 @@ impl<'m, 'a> Engine<'m, 'a> {
             return Err(EngineError::InputSize { expected: span.len, found: pixels.len() });
         }
         let (h, w) = self.model.input_size();
-        let dst = &mut self.arena[span.offset..span.end()];
-        for (y, row) in dst.chunks_exact_mut(w).enumerate() {
+        let dst = self.arena.get_mut(span.offset..span.end()).unwrap_or_default();
+        for (y, row) in dst.chunks_exact_mut(w.max(1)).enumerate() {
             load_row(pixels, (h, w), view, y, row);
         }
         Ok(())
@@ -123,8 +123,8 @@ impl<'m, 'a> Engine<'m, 'a> {
     /// instruction counts on the target).
     pub fn run_observed(&mut self, mut after_layer: impl FnMut(usize)) -> HeadMaps<'_> {
         let scratch_span = self.plan.scratch();
-        let (acts, rest) = self.arena.split_at_mut(self.plan.activation_bytes());
-        let pad = scratch_span.offset - self.plan.activation_bytes();
+        let (acts, rest) = self.arena.split_at_mut(self.plan.activation_bytes().min(self.arena.len()));
+        let pad = scratch_span.offset.saturating_sub(self.plan.activation_bytes());
         let scratch: &mut [i16] = rest
             .get_mut(pad..pad + scratch_span.len)
             .and_then(|s| bytemuck::try_cast_slice_mut(s).ok())
@@ -212,11 +212,11 @@ impl<'m, 'a> Engine<'m, 'a> {
 
     /// The head maps of the last run.
     pub fn head_maps(&self) -> HeadMaps<'_> {
-        let span = self.plan.buffer(self.plan.buffer_count() - 1);
+        let span = self.plan.buffer(self.plan.buffer_count().saturating_sub(1));
         let head = self.model.head();
         let quant = head_quant(self.model);
         HeadMaps {
-            data: bytemuck::cast_slice(&self.arena[span.offset..span.end()]),
+            data: bytemuck::cast_slice(self.arena.get(span.offset..span.end()).unwrap_or_default()),
             rows: head.out_h,
             height: head.out_h,
             width: head.out_w,
@@ -287,11 +287,12 @@ fn split_disjoint(
     b_off: usize,
     b_len: usize,
 ) -> (&[u8], &mut [u8]) {
+    // Out-of-range spans (a plan bug) give empty slices, which the kernels refuse.
     if a_off < b_off {
-        let (lo, hi) = buf.split_at_mut(b_off);
-        (&lo[a_off..a_off + a_len], &mut hi[..b_len])
+        let (lo, hi) = buf.split_at_mut(b_off.min(buf.len()));
+        (lo.get(a_off..a_off + a_len).unwrap_or_default(), hi.get_mut(..b_len).unwrap_or_default())
     } else {
-        let (lo, hi) = buf.split_at_mut(a_off);
-        (&hi[..a_len], &mut lo[b_off..b_off + b_len])
+        let (lo, hi) = buf.split_at_mut(a_off.min(buf.len()));
+        (hi.get(..a_len).unwrap_or_default(), lo.get_mut(b_off..b_off + b_len).unwrap_or_default())
     }
 }

@@ -83,7 +83,9 @@ impl LayerSpec {
     /// Output `(height, width)` for a stored input of `(h, w)`: `ceil(h·up / stride)`.
     pub const fn out_size(&self, (h, w): (usize, usize)) -> (usize, usize) {
         let up = if self.upsample { 2 } else { 1 };
-        ((h * up).div_ceil(self.stride), (w * up).div_ceil(self.stride))
+        // A parsed layer's stride is 1 or 2; never a division by zero.
+        let stride = if self.stride == 0 { 1 } else { self.stride };
+        ((h * up).div_ceil(stride), (w * up).div_ceil(stride))
     }
     /// Multiply-accumulates for a stored input of `(h, w)` (u64: a large layer
     /// overflows a 32-bit `usize`).

@@ -82,22 +82,24 @@ impl Plan {
         sizes[0] = input_bytes;
         let mut n = 1;
         let mut scratch_elems = 0;
-        for (out_bytes, scratch) in layers.take(MAX_LAYERS) {
-            sizes[n] = out_bytes;
+        for (slot, (out_bytes, scratch)) in sizes.iter_mut().skip(1).zip(layers) {
+            *slot = out_bytes;
             n += 1;
             scratch_elems = scratch_elems.max(scratch);
         }
-        let mut activations = sizes[..n].windows(2).map(|p| p[0] + p[1]).max().unwrap_or(sizes[0]);
+        let used = sizes.get(..n).unwrap_or_default();
+        let mut activations = used.windows(2).map(|p| p[0] + p[1]).max().unwrap_or(input_bytes);
         // The verifier's vectors sit above the lower of the last two buffers.
-        let lower = if n % 2 == 0 { sizes[n - 2] } else { sizes[n - 1] };
+        let size = |i: usize| sizes.get(i).copied().unwrap_or(0);
+        let lower = size(if n.is_multiple_of(2) { n.wrapping_sub(2) } else { n - 1 });
         let mut verifier_span = Span::default();
         if let Some(v) = verifier.filter(|_| n >= 2) {
             verifier_span = Span { offset: lower.next_multiple_of(4), len: v.work_bytes };
-            activations = activations.max(verifier_span.end() + sizes[n - 1] + sizes[n - 2] - lower);
+            activations = activations.max(verifier_span.end() + size(n - 1) + size(n - 2) - lower);
             scratch_elems = scratch_elems.max(v.scratch);
         }
         let mut buffers = [Span::default(); MAX_LAYERS + 1];
-        for (i, (b, &len)) in buffers.iter_mut().zip(&sizes[..n]).enumerate() {
+        for (i, (b, &len)) in buffers.iter_mut().zip(used).enumerate() {
             let offset = if i % 2 == 0 { 0 } else { activations - len };
             *b = Span { offset, len };
         }

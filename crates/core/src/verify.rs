@@ -108,7 +108,7 @@ fn samples_on(
             let top = (1.0 - fx) * grid.q(y0, x0, c) + fx * grid.q(y0, x1, c);
             let bottom = (1.0 - fx) * grid.q(y1, x0, c) + fx * grid.q(y1, x1, c);
             let (scale, zp) = grid.quant(c);
-            f(c, k / per_bin, scale * ((1.0 - fy) * top + fy * bottom - zp as f32));
+            f(c, k / per_bin.max(1), scale * ((1.0 - fy) * top + fy * bottom - zp as f32));
         }
     }
 }
@@ -179,7 +179,9 @@ pub fn score(model: &Model<'_>, v: &Verifier, seg: &Segment, work: &mut [i8], sc
     };
     let n_pooled = v.features - GEOMETRY;
     for (j, g) in geometry(seg, model.head().out_w).into_iter().enumerate() {
-        input[n_pooled + j] = quantize(g, scales.get(n_pooled + j));
+        if let Some(slot) = input.get_mut(n_pooled + j) {
+            *slot = quantize(g, scales.get(n_pooled + j));
+        }
     }
     let mut x: &[i8] = input;
     let mut last: Option<&Layer> = None;

@@ -17,12 +17,31 @@ fi
 model_args=()
 if [ $# -ge 1 ]; then model_args=(--model "$(realpath "$1")"); fi
 "$bin" export "${model_args[@]}" --c-header "$out/model.h" --force >/dev/null
-(cd "$root" && cargo build --release -q -p milsd-ffi --target thumbv7em-none-eabihf --features dsp)
-lib="$root/target/thumbv7em-none-eabihf/release/libmilsd.a"
-arm-none-eabi-gcc -mcpu=cortex-m7 -mthumb -mfloat-abi=hard -mfpu=fpv5-d16 -O2 -std=c11 -Wall -Wextra -Werror \
+# The library as a firmware links it (the `embedded` profile: LTO), with the
+# `panic-never` handler: it references an undefined symbol, so the example links only if
+# no panic path survived anywhere in the library.
+(cd "$root" && cargo build --profile embedded -q -p milsd-ffi --target thumbv7em-none-eabihf --features dsp,panic-never)
+lib="$root/target/thumbv7em-none-eabihf/embedded/libmilsd.a"
+if ! arm-none-eabi-gcc -mcpu=cortex-m7 -mthumb -mfloat-abi=hard -mfpu=fpv5-d16 -O2 -std=c11 -Wall -Wextra -Werror \
     -ffreestanding -nostdlib -nostartfiles -I"$root/crates/ffi/include" -I"$out" \
     -T "$here/mps2.ld" -Wl,--gc-sections -Wl,-z,noexecstack "$here/startup.c" "$here/main.c" "$lib" -lgcc \
-    -o "$out/example.elf"
+    -o "$out/example.elf"; then
+    echo "the C example does not link: if the undefined symbol is milsd_panic_path_survived_in_the_release_build," >&2
+    echo "a panic path survives in the library (build it without panic-never and run firmware/panic-sites.sh on the ELF)" >&2
+    exit 1
+fi
+# The negative control: one function that can panic, kept by the linker, must break it.
+(cd "$root" && cargo build --profile embedded -q -p milsd-ffi --target thumbv7em-none-eabihf \
+    --features dsp,panic-never,panic-probe --target-dir "$root/target/panic-probe")
+if arm-none-eabi-gcc -mcpu=cortex-m7 -mthumb -mfloat-abi=hard -mfpu=fpv5-d16 -O2 -ffreestanding -nostdlib \
+    -nostartfiles -I"$root/crates/ffi/include" -I"$out" -T "$here/mps2.ld" -Wl,--gc-sections \
+    -Wl,--undefined=milsd_panic_probe "$here/startup.c" "$here/main.c" \
+    "$root/target/panic-probe/thumbv7em-none-eabihf/embedded/libmilsd.a" -lgcc -o "$out/probe.elf" 2>"$out/probe.log"; then
+    echo "a library with a panic path linked with the panic-never handler: the check proves nothing" >&2
+    exit 1
+fi
+grep -q milsd_panic_path_survived_in_the_release_build "$out/probe.log"
+echo "panic_never=yes (the library links with a panic handler that cannot exist; a panicking probe does not)"
 arm-none-eabi-size "$out/example.elf"
 (cd "$root" && cargo build --release -q -p milsd-ffi)
 cc -O2 -std=c11 -Wall -Wextra -Werror -I"$root/crates/ffi/include" -I"$out" "$here/host.c" "$here/main.c" \

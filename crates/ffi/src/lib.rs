@@ -221,10 +221,32 @@ pub extern "C" fn milsd_status_message(status: i32) -> *const c_char {
 
 /// Bare-metal targets: a panic cannot unwind into C; stop here. The core never panics
 /// on any input, so this is reached only through a bug.
-#[cfg(target_os = "none")]
+#[cfg(all(target_os = "none", not(feature = "panic-never")))]
 #[panic_handler]
 fn panic(_: &core::panic::PanicInfo<'_>) -> ! {
     loop {
         core::hint::spin_loop();
     }
+}
+
+/// The panic-never check's negative control: indexing with a caller's value keeps a
+/// bounds-check panic, so a library built with it must not link (`example/run.sh`).
+#[cfg(feature = "panic-probe")]
+#[unsafe(no_mangle)]
+pub extern "C" fn milsd_panic_probe(i: usize) -> u8 {
+    [1u8, 2, 3][i]
+}
+
+/// The proof that no panic path survives (`panic-never`): the handler calls a function
+/// that exists nowhere, so a program that links this library links only if the
+/// optimiser removed every call to the handler.
+#[cfg(all(target_os = "none", feature = "panic-never"))]
+#[panic_handler]
+fn panic(_: &core::panic::PanicInfo<'_>) -> ! {
+    unsafe extern "C" {
+        /// Deliberately undefined.
+        fn milsd_panic_path_survived_in_the_release_build() -> !;
+    }
+    // SAFETY: never called in a program that links (see above).
+    unsafe { milsd_panic_path_survived_in_the_release_build() }
 }

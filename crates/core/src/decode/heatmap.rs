@@ -1,6 +1,7 @@
 //! v1 heatmap linker: threshold the line map, group cells into 8-connected
 //! components, fit each with its principal axis (PCA) and span its cells.
 
+use super::peaks::insert_at;
 use super::{DecodeOptions, MapSource, Segment, sigmoid};
 
 /// Smallest component (cells) that becomes a segment.
@@ -17,55 +18,64 @@ pub fn decode_heatmap<M: MapSource>(
 ) -> usize {
     let (h, w) = (maps.height(), maps.width());
     let cells = h * w;
-    if scratch.len() < 2 * cells || cells > u16::MAX as usize + 1 {
+    if w == 0 || cells > u16::MAX as usize + 1 {
         return 0;
     }
-    let (visited, queue) = scratch.split_at_mut(cells);
+    let Some((visited, queue)) = scratch.get_mut(..2 * cells).and_then(|s| s.split_at_mut_checked(cells))
+    else {
+        return 0;
+    };
     visited.fill(0);
     let cap = out.len().min(opts.top_k);
     let mut n = 0;
-    let on = |y: usize, x: usize| sigmoid(maps.real(y, x, 0)) >= opts.threshold;
+    let on = |c: usize| sigmoid(maps.real(c / w, c % w, 0)) >= opts.threshold;
     for start in 0..cells {
-        if visited[start] != 0 || !on(start / w, start % w) {
+        let Some(seen) = visited.get_mut(start) else { break };
+        if *seen != 0 || !on(start) {
             continue;
         }
-        // Flood fill; the queue keeps every member for the second pass.
-        visited[start] = 1;
-        queue[0] = start as u16;
-        let (mut head, mut len) = (0, 1);
-        while head < len {
-            let c = queue[head] as usize;
+        // Flood fill; the queue keeps every member for the second pass (each cell
+        // enters it once, so it never holds more than `cells`).
+        *seen = 1;
+        let mut len = 0;
+        if let Some(q) = queue.get_mut(0) {
+            *q = start as u16;
+            len = 1;
+        }
+        let mut head = 0;
+        while let Some(&c) = queue.get(head).filter(|_| head < len) {
             head += 1;
-            let (y, x) = (c / w, c % w);
+            let (y, x) = (c as usize / w, c as usize % w);
             for dy in 0..3usize {
                 for dx in 0..3usize {
                     let (ny, nx) = ((y + dy).wrapping_sub(1), (x + dx).wrapping_sub(1));
-                    if ny < h && nx < w && visited[ny * w + nx] == 0 && on(ny, nx) {
-                        visited[ny * w + nx] = 1;
-                        queue[len] = (ny * w + nx) as u16;
-                        len += 1;
+                    if ny >= h || nx >= w {
+                        continue;
+                    }
+                    let cell = ny * w + nx;
+                    match (visited.get_mut(cell), queue.get_mut(len)) {
+                        (Some(v), Some(q)) if *v == 0 && on(cell) => {
+                            *v = 1;
+                            *q = cell as u16;
+                            len += 1;
+                        }
+                        _ => {}
                     }
                 }
             }
         }
-        if len < MIN_CELLS || cap == 0 {
+        let Some(members) = queue.get(..len).filter(|_| len >= MIN_CELLS && cap > 0) else { continue };
+        let seg = fit(maps, members, w);
+        let Some(list) = out.get_mut(..cap) else { continue };
+        if n >= cap && list.last().is_none_or(|last| seg.score <= last.score) {
             continue;
         }
-        let seg = fit(maps, &queue[..len], w);
-        if n == cap {
-            if seg.score <= out[n - 1].score {
-                continue;
-            }
-            n -= 1;
-        }
-        let at = out[..n].partition_point(|s| s.score >= seg.score);
-        out.copy_within(at..n, at + 1);
-        out[at] = seg;
-        n += 1;
+        let at = list.get(..n).map_or(0, |r| r.partition_point(|s| s.score >= seg.score));
+        n = insert_at(list, n, at, seg);
     }
-    match opts.segment_nms {
-        Some(d2) => super::suppress_duplicates(&mut out[..n], d2),
-        None => n,
+    match (opts.segment_nms, out.get_mut(..n)) {
+        (Some(d2), Some(kept)) => super::suppress_duplicates(kept, d2),
+        _ => n,
     }
 }
 

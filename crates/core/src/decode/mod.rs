@@ -147,9 +147,9 @@ pub fn decode<M: MapSource>(maps: &M, opts: &DecodeOptions, out: &mut [Segment])
         return 0;
     }
     let cap = out.len().min(opts.top_k);
-    let out = &mut out[..cap];
+    let Some(out) = out.get_mut(..cap) else { return 0 };
     let n = peaks::top_peaks(maps, opts.threshold, out);
-    for seg in out[..n].iter_mut() {
+    for seg in out.iter_mut().take(n) {
         *seg = peak_segment(maps, peaks::Peak::unpack(seg), opts);
     }
     finish(out, n, opts)

@@ -15,9 +15,11 @@ fn endpoint_distance(a: &Segment, b: &Segment) -> f32 {
 pub fn suppress_duplicates(segs: &mut [Segment], d2: f32) -> usize {
     let mut kept = 0;
     for i in 0..segs.len() {
-        let s = segs[i];
-        if segs[..kept].iter().all(|k| endpoint_distance(k, &s) >= d2) {
-            segs[kept] = s;
+        let (Some(&s), Some(earlier)) = (segs.get(i), segs.get(..kept)) else { break };
+        if earlier.iter().all(|k| endpoint_distance(k, &s) >= d2) {
+            if let Some(slot) = segs.get_mut(kept) {
+                *slot = s;
+            }
             kept += 1;
         }
     }

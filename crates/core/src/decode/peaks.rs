@@ -74,7 +74,8 @@ pub(crate) fn top_peaks<M: MapSource>(maps: &M, threshold: f32, out: &mut [Segme
             if v < vmin || !is_peak(maps, y, x, v) {
                 continue;
             }
-            let Some(at) = rank_slot(n, out.len(), v, |i| out[i].score as i32) else {
+            let Some(at) = rank_slot(n, out.len(), v, |i| out.get(i).map_or(i32::MIN, |s| s.score as i32))
+            else {
                 continue;
             };
             n = insert_at(out, n, at, Peak { y, x, value: v }.pack());
@@ -88,7 +89,7 @@ pub(crate) fn top_peaks<M: MapSource>(maps: &M, threshold: f32, out: &mut [Segme
 /// keep their arrival (raster) order. `None` when the list is full and `v` does not beat
 /// its last entry.
 pub(crate) fn rank_slot(n: usize, cap: usize, v: i32, value_at: impl Fn(usize) -> i32) -> Option<usize> {
-    if cap == 0 || (n >= cap && v <= value_at(cap - 1)) {
+    if cap == 0 || (n >= cap && v <= value_at(cap.saturating_sub(1))) {
         return None;
     }
     let (mut lo, mut hi) = (0, n.min(cap));
@@ -102,9 +103,13 @@ pub(crate) fn rank_slot(n: usize, cap: usize, v: i32, value_at: impl Fn(usize) -
 /// Insert `item` at `at` (from [`rank_slot`]) into the first `n` entries of `list`,
 /// dropping the last one when the list is full; returns the new count.
 pub(crate) fn insert_at<T: Copy>(list: &mut [T], n: usize, at: usize, item: T) -> usize {
-    let keep = n.min(list.len() - 1);
-    list.copy_within(at..keep, at + 1);
-    list[at] = item;
+    let keep = n.min(list.len().saturating_sub(1));
+    let Some(moved) = list.get_mut(at..=keep) else { return n.min(list.len()) };
+    // `item` into `at`, each entry after it one place on, the last one out.
+    let mut carry = item;
+    for slot in moved {
+        core::mem::swap(slot, &mut carry);
+    }
     keep + 1
 }
 

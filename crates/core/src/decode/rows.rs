@@ -46,7 +46,9 @@ impl<'o> RowDecoder<'o> {
                 if v < self.vmin || !is_peak(maps, y, x, v) {
                     continue;
                 }
-                let Some(at) = rank_slot(self.n, self.out.len(), v, |i| self.ranks[i]) else {
+                let Some(at) =
+                    rank_slot(self.n, self.out.len(), v, |i| self.ranks.get(i).copied().unwrap_or(i32::MIN))
+                else {
                     continue;
                 };
                 let seg = peak_segment(maps, Peak { y, x, value: v }, &self.opts);

@@ -89,7 +89,7 @@ impl<'a> TtaAccumulator<'a> {
             return false;
         }
         let row = self.width * self.maps;
-        for (y, data) in maps.data.chunks_exact(row).take(self.height).enumerate() {
+        for (y, data) in maps.data.chunks_exact(row.max(1)).take(self.height).enumerate() {
             self.add_row(view, y, data);
         }
         self.end_view();
@@ -108,10 +108,14 @@ impl<'a> TtaAccumulator<'a> {
         let (dy, _) = view.source(y, 0, h, w);
         for x in 0..w {
             let (_, sx) = view.source(dy, x, h, w);
-            let dst = &mut self.sums[(dy * w + x) * c..][..c];
+            let at = (dy * w + x) * c;
+            let (Some(dst), Some(src)) = (self.sums.get_mut(at..at + c), data.get(sx * c..sx * c + c)) else {
+                return;
+            };
             for (m, d) in dst.iter_mut().enumerate() {
                 let src_m = source_map(repr, view, m);
-                let v = data[sx * c + src_m] as i16 - quant[src_m].1 as i16;
+                let (q, zp) = (src.get(src_m).copied().unwrap_or(0), quant.get(src_m).map_or(0, |q| q.1));
+                let v = q as i16 - zp as i16;
                 *d += if negates(repr, view, m) { -v } else { v };
             }
         }

@@ -178,7 +178,7 @@ impl<'m, 'a> StreamEngine<'m, 'a> {
         let Some(src) = model.layer(v.source_layer) else {
             return Ok(n);
         };
-        let cands = &out[..k];
+        let cands = out.get(..k).unwrap_or_default();
         let mut on_rows = |layer: usize, rows: (usize, usize), rings: &Rings<'_>| {
             // Only the rows this piece of work added count: of the feature map (grid 0)
             // or of the head (grid 1).
@@ -187,20 +187,25 @@ impl<'m, 'a> StreamEngine<'m, 'a> {
                 l if l + 1 == n_layers => [0..0, rows.0..rows.1],
                 _ => return,
             };
-            let bytes =
-                (bytemuck::cast_slice(&*rings[v.source_layer + 1]), bytemuck::cast_slice(&*rings[n_layers]));
+            let (Some(feature), Some(head)) = (rings.get(v.source_layer + 1), rings.get(n_layers)) else {
+                return;
+            };
+            let bytes = (bytemuck::cast_slice(feature), bytemuck::cast_slice(head));
             let ring_rows = [plan.ring_rows(v.source_layer + 1), plan.ring_rows(n_layers)];
             let [feature, maps] = loi_grids(model, src, bytes, ring_rows);
-            for (seg, p) in cands.iter().zip(pooled.chunks_exact_mut(per)) {
+            for (seg, p) in cands.iter().zip(pooled.chunks_exact_mut(per.max(1))) {
                 pool_int8(sampling, seg, [&feature, &maps], [&ranges[0], &ranges[1]], &|j| scales.get(j), p);
             }
         };
         run_view(pass, (&mut parts.rings, scratch), View::Original, &mut on_rows, &mut observe);
-        for (seg, p) in out[..k].iter_mut().zip(pooled.chunks_exact(per)) {
-            work[..per].copy_from_slice(p);
+        let top = out.get_mut(..k).unwrap_or_default();
+        for (seg, p) in top.iter_mut().zip(pooled.chunks_exact(per.max(1))) {
+            if let Some(w) = work.get_mut(..p.len()) {
+                w.copy_from_slice(p);
+            }
             seg.score *= score(model, v, seg, work, scratch);
         }
-        sort_best_first(&mut out[..k]);
+        sort_best_first(top);
         observe(Stage::Decode);
         Ok(k)
     }
@@ -208,8 +213,9 @@ impl<'m, 'a> StreamEngine<'m, 'a> {
 
 /// The head rows in `rings`, shaped like `probe`.
 fn ring_maps<'r>(rings: &'r Rings<'_>, plan: &StreamPlan, probe: &HeadMaps<'_>) -> HeadMaps<'r> {
-    let n = plan.ring_count() - 1;
-    HeadMaps { data: bytemuck::cast_slice(&*rings[n]), rows: plan.ring_rows(n).max(1), ..*probe }
+    let n = plan.ring_count().saturating_sub(1);
+    let data = rings.get(n).map_or(&[][..], |r| bytemuck::cast_slice(r));
+    HeadMaps { data, rows: plan.ring_rows(n).max(1), ..*probe }
 }
 
 /// The rings of a run.

@@ -75,15 +75,20 @@ impl StreamPlan {
         };
         let verifier = model.verifier().filter(|_| config.verify);
         let mut ring_rows = [0usize; MAX_LAYERS + 1];
+        let mut widen = |ring: usize, rows: usize| {
+            if let Some(r) = ring_rows.get_mut(ring) {
+                *r = (*r).max(rows);
+            }
+        };
         for work in Schedule::new(model, config.band_rows) {
             let i = work.layer;
-            ring_rows[work.input] = ring_rows[work.input].max(work.window.1 - work.window.0);
+            widen(work.input, work.window.1 - work.window.0);
             // The verifier's pass samples rows r and r − 1 of the feature map and the
             // head as each band arrives.
             if let Some(v) = verifier
                 && (i == v.source_layer || i + 1 == n)
             {
-                ring_rows[i + 1] = ring_rows[i + 1].max(work.rows.1 - work.rows.0 + 1);
+                widen(i + 1, work.rows.1 - work.rows.0 + 1);
             }
             if i + 1 == n {
                 let (r0, r1) = work.rows;
@@ -92,7 +97,7 @@ impl StreamPlan {
                     Sink::Tta => r1 - r0,
                     Sink::Whole => head.out_h,
                 };
-                ring_rows[n] = ring_rows[n].max(window);
+                widen(n, window);
             }
         }
         let mut cursor = 0usize;
@@ -104,11 +109,13 @@ impl StreamPlan {
         let (_, w) = model.input_size();
         let mut rings = [Span::default(); MAX_LAYERS + 1];
         rings[0] = take(ring_rows[0] * w);
-        for (i, layer) in model.layers().enumerate() {
+        for ((i, layer), (ring, &rows)) in
+            model.layers().enumerate().zip(rings.iter_mut().zip(&ring_rows).skip(1))
+        {
             // The output of a 3x3 fused with the 1x1 after it is one chunk, not rows.
             let fused = is_fused(model, i + 1);
-            let row = if fused { FUSED_CHUNK.min(layer.out_w) } else { ring_rows[i + 1] * layer.out_w };
-            rings[i + 1] = take(row * layer.spec.out_c);
+            let row = if fused { FUSED_CHUNK.min(layer.out_w) } else { rows * layer.out_w };
+            *ring = take(row * layer.spec.out_c);
         }
         let ranks = take(if sink == Sink::Rows { 4 * config.top_k } else { 0 });
         let tta_len = TtaAccumulator::len_for(head.out_h, head.out_w, head.spec.out_c);

@@ -75,7 +75,7 @@ impl Iterator for Schedule<'_> {
 
     fn next(&mut self) -> Option<Work> {
         let n = self.model.layer_count();
-        let mut target = (self.done[n] + self.band).min(self.model.head().out_h);
+        let mut target = (self.done.get(n)? + self.band).min(self.model.head().out_h);
         let mut i = n.checked_sub(1)?;
         loop {
             let fused = is_fused(self.model, i);

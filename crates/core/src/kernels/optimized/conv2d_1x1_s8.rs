@@ -35,7 +35,7 @@ pub fn conv2d_1x1_s8<'a>(
         return;
     };
     let zp = layer.in_zp as i16;
-    for (src, out) in input.chunks_exact(c).zip(output.chunks_exact_mut(layer.spec.out_c)) {
+    for (src, out) in input.chunks_exact(c.max(1)).zip(output.chunks_exact_mut(layer.spec.out_c.max(1))) {
         widen_minus_zp(patch, src, zp);
         channels_from_patch(layer, p, patch, out);
     }

@@ -14,7 +14,7 @@ pub fn conv2d_3x3_s8(
     scratch: &mut [i16],
 ) {
     let (in_row, out_row) = (layer.in_w * layer.spec.in_c, layer.out_w * layer.spec.out_c);
-    for (oy, out) in output.chunks_exact_mut(out_row).take(layer.out_h).enumerate() {
+    for (oy, out) in output.chunks_exact_mut(out_row.max(1)).take(layer.out_h).enumerate() {
         let rows = source_rows(layer, oy).map(|r| r.and_then(|r| input.get(r * in_row..(r + 1) * in_row)));
         conv2d_3x3_s8_row(layer, p, rows, 0, out, scratch);
     }
@@ -89,7 +89,7 @@ fn each_pixel<T: Copy + Default>(
     let shift = spec.upsample as usize;
     let vw = layer.in_w << shift;
     let cols = layer.out_w.saturating_sub(first_col);
-    for (ox, o) in out.chunks_exact_mut(spec.out_c).take(cols).enumerate() {
+    for (ox, o) in out.chunks_exact_mut(spec.out_c.max(1)).take(cols).enumerate() {
         let ox = first_col + ox;
         // Inside the image (no upsample, no dilation), a kernel row's three taps are one
         // contiguous run of the input row and of the patch: one conversion instead of three.
@@ -116,8 +116,14 @@ fn each_pixel<T: Copy + Default>(
                 let Some(dst) = patch.get_mut(ky * 3 * c..(ky + 1) * 3 * c) else { return };
                 match row.and_then(|r| r.get(a * c..(a + 2) * c)) {
                     Some(src) => {
-                        widen(&mut dst[conv..conv + 2 * c], src);
-                        dst.copy_within(c..2 * c, dup);
+                        if let Some(pair) = dst.get_mut(conv..conv + 2 * c) {
+                            widen(pair, src);
+                        }
+                        // The middle column again, at the free end (dst is 3c long).
+                        let (lo, hi) = dst.split_at_mut(c.min(dst.len()));
+                        let (middle, last) = hi.split_at_mut(c.min(hi.len()));
+                        let (to, from) = if dup == 0 { (lo, &*middle) } else { (last, &*middle) };
+                        to.iter_mut().zip(from).for_each(|(t, &f)| *t = f);
                     }
                     None => dst.fill(T::default()),
                 }

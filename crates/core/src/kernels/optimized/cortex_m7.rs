@@ -21,9 +21,9 @@ pub(super) fn channels<'a>(
     mut dots: impl FnMut(&[i8], &mut [i32]),
 ) {
     let mut acc = [0i32; ACC_CHUNK];
-    let chunks = out.chunks_mut(ACC_CHUNK).zip(p.weights.chunks(ACC_CHUNK * kc));
+    let chunks = out.chunks_mut(ACC_CHUNK).zip(p.weights.chunks((ACC_CHUNK * kc).max(1)));
     for (c0, (outs, ws)) in (0..).step_by(ACC_CHUNK).zip(chunks) {
-        let acc = &mut acc[..outs.len()];
+        let Some(acc) = acc.get_mut(..outs.len()) else { return };
         dots(ws, acc);
         let params = |b: &'a [u8], size: usize| b.get(c0 * size..).unwrap_or(&[]);
         dsp::requant(
@@ -47,11 +47,11 @@ pub(super) fn dots(patch: &[i16], words: &[u32], ws: &[i8], kc: usize, acc: &mut
     let (blocks, rest) = acc.split_at_mut(full);
     dsp::dot_blocks(words, ws, kc, blocks);
     if !kc.is_multiple_of(8) {
-        for (a, row) in blocks.iter_mut().zip(ws.chunks_exact(kc)) {
+        for (a, row) in blocks.iter_mut().zip(ws.chunks_exact(kc.max(1))) {
             *a = a.wrapping_add(dsp::dot_tail(patch, words, row, kc & !7));
         }
     }
-    for (a, w) in rest.iter_mut().zip(ws.get(full * kc..).unwrap_or(&[]).chunks_exact(kc)) {
+    for (a, w) in rest.iter_mut().zip(ws.get(full * kc..).unwrap_or(&[]).chunks_exact(kc.max(1))) {
         *a = dsp::dot1(patch, words, w);
     }
 }
@@ -76,7 +76,7 @@ pub(super) fn first_layer_row(
     };
     let pack = |lo: i16, hi: i16| lo as u16 as u32 | (hi as u16 as u32) << 16;
     let cols = layer.out_w.saturating_sub(first_col);
-    for (ox, o) in out.chunks_exact_mut(layer.spec.out_c).take(cols).enumerate() {
+    for (ox, o) in out.chunks_exact_mut(layer.spec.out_c.max(1)).take(cols).enumerate() {
         // wrapping: −1 at the left edge becomes usize::MAX, which `tap` reads as padding.
         let ix = ((first_col + ox) * layer.spec.stride).wrapping_sub(1);
         let v: [i16; 9] = if shift == 0 && ix.checked_add(3).is_some_and(|end| end <= layer.in_w) {

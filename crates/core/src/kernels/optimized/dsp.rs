@@ -42,7 +42,10 @@ fn smlad(a: u32, b: u32, acc: i32) -> i32 {
 /// One packed weight word (four int8) from an exact chunk.
 #[inline(always)]
 fn word(c: &[i8]) -> u32 {
-    u32::from_le_bytes([c[0] as u8, c[1] as u8, c[2] as u8, c[3] as u8])
+    match c.first_chunk::<4>() {
+        Some(&[a, b, c, d]) => u32::from_le_bytes([a as u8, b as u8, c as u8, d as u8]),
+        None => 0,
+    }
 }
 
 /// `a·sxtb16(x) + b·sxtb16(x ror 8) + acc`: four MACs.
@@ -358,7 +361,7 @@ pub(super) fn dot_tail(patch: &[i16], words: &[u32], w: &[i8], from: usize) -> i
     let groups = words.get(from / 2..k4 / 2).unwrap_or(&[]);
     let acc = groups
         .chunks_exact(2)
-        .zip(w[from.min(k4)..k4].chunks_exact(4))
+        .zip(w.get(from.min(k4)..k4).unwrap_or_default().chunks_exact(4))
         .fold(0i32, |acc, (ab, x)| mac4(ab[0], ab[1], word(x), acc));
     patch.iter().zip(w).skip(k4.max(from)).fold(acc, |acc, (&a, &b)| acc.wrapping_add(a as i32 * b as i32))
 }

@@ -51,13 +51,13 @@ fn channels_from_patch<'a>(layer: &Layer, p: &LayerParams<'a>, patch: &mut [i16]
             dsp::order_for_smlad(patch);
         }
         let patch = &*patch;
-        if let Ok(words) = bytemuck::try_cast_slice::<i16, u32>(&patch[..kc & !1]) {
+        if let Ok(words) = bytemuck::try_cast_slice::<i16, u32>(patch.get(..kc & !1).unwrap_or_default()) {
             return cortex_m7::channels(layer, p, out, kc, |ws, acc| {
                 cortex_m7::dots(patch, words, ws, kc, acc)
             });
         }
     }
-    for (oc, (o, w)) in out.iter_mut().zip(p.weights.chunks_exact(kc)).enumerate() {
+    for (oc, (o, w)) in out.iter_mut().zip(p.weights.chunks_exact(kc.max(1))).enumerate() {
         let acc = p.bias.get(oc).wrapping_add(dot(patch, w));
         *o = requant_channel(layer, p, oc, acc);
     }

@@ -3,8 +3,11 @@ use crate::kernels::requant_channel;
 
 /// Reference 3x3 convolution, stride 1 or 2, dilation `d` (taps `d` pixels apart,
 /// padding `d`), optional fused ReLU. With `upsample` the input is read as if
-/// nearest-upsampled x2 (input pixel `(y/2, x/2)` for virtual pixel `(y, x)`).
+/// nearest-upsampled x2 (input pixel `(y/2, x/2)` for virtual pixel `(y, x)`). (Slices
+/// are read with `get`, an element out of range as 0: the parser proved the shapes, and
+/// the core has no panic path.)
 pub fn conv2d_3x3_s8(layer: &Layer, p: &LayerParams<'_>, input: &[i8], output: &mut [i8]) {
+    let at = |s: &[i8], i: usize| s.get(i).map_or(0, |&v| v as i32);
     let spec = &layer.spec;
     let d = spec.dilation as isize;
     let up = if spec.upsample { 2 } else { 1 };
@@ -22,14 +25,16 @@ pub fn conv2d_3x3_s8(layer: &Layer, p: &LayerParams<'_>, input: &[i8], output: &
                         }
                         let (sy, sx) = (iy as usize / up, ix as usize / up);
                         for ic in 0..spec.in_c {
-                            let x = input[(sy * layer.in_w + sx) * spec.in_c + ic] as i32;
+                            let x = at(input, (sy * layer.in_w + sx) * spec.in_c + ic);
                             let w =
-                                p.weights[((oc * 3 + ky as usize) * 3 + kx as usize) * spec.in_c + ic] as i32;
+                                at(p.weights, ((oc * 3 + ky as usize) * 3 + kx as usize) * spec.in_c + ic);
                             acc += (x - layer.in_zp) * w;
                         }
                     }
                 }
-                output[(oy * layer.out_w + ox) * spec.out_c + oc] = requant_channel(layer, p, oc, acc);
+                if let Some(o) = output.get_mut((oy * layer.out_w + ox) * spec.out_c + oc) {
+                    *o = requant_channel(layer, p, oc, acc);
+                }
             }
         }
     }
