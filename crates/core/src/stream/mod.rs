@@ -105,110 +105,144 @@ impl<'m, 'a> StreamEngine<'m, 'a> {
         }
         let (model, plan) = (self.model, &self.plan);
         let mut parts = carve(self.arena, plan);
-        let n_layers = model.layer_count();
-        let head = model.head();
-        let quant = head_quant(model);
-        let probe = HeadMaps {
-            data: &[],
-            rows: 1,
-            height: head.out_h,
-            width: head.out_w,
-            maps: head.spec.out_c,
-            quant,
-            representation: model.representation(),
-        };
-        let scratch = &mut *parts.scratch;
         let pass = Pass { model, plan, pixels };
-        let n = match plan.sink {
-            Sink::Rows => {
-                let mut decoder = RowDecoder::new(&probe, opts, out, parts.ranks);
-                let mut on_rows = |layer: usize, rows: (usize, usize), rings: &Rings<'_>| {
-                    if layer + 1 == n_layers {
-                        decoder.rows(&ring_maps(rings, plan, &probe), decoded_rows(rows.1, head.out_h));
-                    }
-                };
-                run_view(pass, (&mut parts.rings, scratch), View::Original, &mut on_rows, &mut observe);
-                decoder.finish()
-            }
-            Sink::Whole => {
-                run_view(pass, (&mut parts.rings, scratch), View::Original, &mut |_, _, _| {}, &mut observe);
-                decode_any(&ring_maps(&parts.rings, plan, &probe), opts, linker, out)
-            }
-            Sink::Tta => {
-                let shape = (head.out_h, head.out_w, head.spec.out_c);
-                let sums = bytemuck::try_cast_slice_mut(&mut *parts.tta).unwrap_or(&mut []);
-                // The plan sized the accumulator; a mismatch is an error, not an empty result.
-                let (need, have) = (TtaAccumulator::len_for(shape.0, shape.1, shape.2), sums.len());
-                let Some(mut acc) = TtaAccumulator::with_shape(sums, shape, quant, model.representation())
-                else {
-                    return Err(EngineError::TtaBufferTooSmall { need, have });
-                };
-                for view in View::ALL {
-                    let mut on_rows = |layer: usize, rows: (usize, usize), rings: &Rings<'_>| {
-                        if layer + 1 != n_layers {
-                            return;
-                        }
-                        let maps = ring_maps(rings, plan, &probe);
-                        let len = maps.width * maps.maps;
-                        for y in rows.0..rows.1 {
-                            let at = (y % maps.rows) * len;
-                            if let Some(row) = maps.data.get(at..at + len) {
-                                acc.add_row(view, y, row);
-                            }
-                        }
-                    };
-                    run_view(pass, (&mut parts.rings, scratch), view, &mut on_rows, &mut observe);
-                    acc.end_view();
-                }
-                decode_any(&acc, opts, linker, out)
-            }
-        };
+        let n = decode_pass(pass, &mut parts, opts, linker, out, &mut observe)?;
         observe(Stage::Decode);
-        let Some(v) = model.verifier().filter(|_| opts.verify && plan.config().verify) else {
+        if !(opts.verify && plan.config().verify) {
             return Ok(n);
-        };
-        // Second pass over the original view: pool the candidates' features as the
-        // feature map's and the head's rows go by, then run the MLP on each.
-        let k = n.min(v.candidates).min(out.len());
-        let (pooled, work) = loi_parts(parts.tta, parts.loi, plan);
-        let per = v.features - GEOMETRY;
-        pooled.fill(POOL_START);
-        let sampling = Sampling::of(model, v);
-        let scales = v.feature_scales(model);
-        let Some(src) = model.layer(v.source_layer) else {
-            return Ok(n);
-        };
-        let cands = out.get(..k).unwrap_or_default();
-        let mut on_rows = |layer: usize, rows: (usize, usize), rings: &Rings<'_>| {
-            // Only the rows this piece of work added count: of the feature map (grid 0)
-            // or of the head (grid 1).
-            let ranges = match layer {
-                l if l == v.source_layer => [rows.0..rows.1, 0..0],
-                l if l + 1 == n_layers => [0..0, rows.0..rows.1],
-                _ => return,
-            };
-            let (Some(feature), Some(head)) = (rings.get(v.source_layer + 1), rings.get(n_layers)) else {
-                return;
-            };
-            let bytes = (bytemuck::cast_slice(feature), bytemuck::cast_slice(head));
-            let ring_rows = [plan.ring_rows(v.source_layer + 1), plan.ring_rows(n_layers)];
-            let [feature, maps] = loi_grids(model, src, bytes, ring_rows);
-            for (seg, p) in cands.iter().zip(pooled.chunks_exact_mut(per.max(1))) {
-                pool_int8(sampling, seg, [&feature, &maps], [&ranges[0], &ranges[1]], &|j| scales.get(j), p);
-            }
-        };
-        run_view(pass, (&mut parts.rings, scratch), View::Original, &mut on_rows, &mut observe);
-        let top = out.get_mut(..k).unwrap_or_default();
-        for (seg, p) in top.iter_mut().zip(pooled.chunks_exact(per.max(1))) {
-            if let Some(w) = work.get_mut(..p.len()) {
-                w.copy_from_slice(p);
-            }
-            seg.score *= score(model, v, seg, work, scratch);
         }
-        sort_best_first(top);
+        let k = verify_pass(pass, &mut parts, out, n, &mut observe);
         observe(Stage::Decode);
         Ok(k)
     }
+}
+
+/// The head's shape and quantization, without data: what the decoders are set up with.
+fn head_probe(model: &Model<'_>) -> HeadMaps<'static> {
+    let head = model.head();
+    HeadMaps {
+        data: &[],
+        rows: 1,
+        height: head.out_h,
+        width: head.out_w,
+        maps: head.spec.out_c,
+        quant: head_quant(model),
+        representation: model.representation(),
+    }
+}
+
+/// The first pass: the network over the frame (four views under TTA) with the plan's
+/// sink consuming the head rows: decoded as they come, kept whole (v1), or accumulated
+/// over the views. Returns the count of segments in `out`, best first.
+fn decode_pass(
+    pass: Pass<'_>,
+    parts: &mut Parts<'_>,
+    opts: &DecodeOptions,
+    linker: &mut [u16],
+    out: &mut [Segment],
+    observe: &mut dyn FnMut(Stage),
+) -> Result<usize, EngineError> {
+    let Pass { model, plan, .. } = pass;
+    let (n_layers, head) = (model.layer_count(), model.head());
+    let probe = head_probe(model);
+    let scratch = &mut *parts.scratch;
+    Ok(match plan.sink {
+        Sink::Rows => {
+            let mut decoder = RowDecoder::new(&probe, opts, out, parts.ranks);
+            let mut on_rows = |layer: usize, rows: (usize, usize), rings: &Rings<'_>| {
+                if layer + 1 == n_layers {
+                    decoder.rows(&ring_maps(rings, plan, &probe), decoded_rows(rows.1, head.out_h));
+                }
+            };
+            run_view(pass, (&mut parts.rings, scratch), View::Original, &mut on_rows, observe);
+            decoder.finish()
+        }
+        Sink::Whole => {
+            run_view(pass, (&mut parts.rings, scratch), View::Original, &mut |_, _, _| {}, observe);
+            decode_any(&ring_maps(&parts.rings, plan, &probe), opts, linker, out)
+        }
+        Sink::Tta => {
+            let shape = (head.out_h, head.out_w, head.spec.out_c);
+            let sums = bytemuck::try_cast_slice_mut(&mut *parts.tta).unwrap_or(&mut []);
+            // The plan sized the accumulator; a mismatch is an error, not an empty result.
+            let (need, have) = (TtaAccumulator::len_for(shape.0, shape.1, shape.2), sums.len());
+            let Some(mut acc) = TtaAccumulator::with_shape(sums, shape, probe.quant, model.representation())
+            else {
+                return Err(EngineError::TtaBufferTooSmall { need, have });
+            };
+            for view in View::ALL {
+                let mut on_rows = |layer: usize, rows: (usize, usize), rings: &Rings<'_>| {
+                    if layer + 1 != n_layers {
+                        return;
+                    }
+                    let maps = ring_maps(rings, plan, &probe);
+                    let len = maps.width * maps.maps;
+                    for y in rows.0..rows.1 {
+                        let at = (y % maps.rows) * len;
+                        if let Some(row) = maps.data.get(at..at + len) {
+                            acc.add_row(view, y, row);
+                        }
+                    }
+                };
+                run_view(pass, (&mut parts.rings, &mut *scratch), view, &mut on_rows, observe);
+                acc.end_view();
+            }
+            decode_any(&acc, opts, linker, out)
+        }
+    })
+}
+
+/// The verifier's second pass over the original view: the candidates `out[..n]` pool
+/// the feature map's and the head's rows as they go by, then the MLP re-scores each.
+/// Returns how many remain (at most the verifier's candidates), best first.
+fn verify_pass(
+    pass: Pass<'_>,
+    parts: &mut Parts<'_>,
+    out: &mut [Segment],
+    n: usize,
+    observe: &mut dyn FnMut(Stage),
+) -> usize {
+    let Pass { model, plan, .. } = pass;
+    let n_layers = model.layer_count();
+    let (Some(v), Some(src)) = (model.verifier(), model.verifier().and_then(|v| model.layer(v.source_layer)))
+    else {
+        return n;
+    };
+    let k = n.min(v.candidates).min(out.len());
+    let (pooled, work) = loi_parts(parts.tta, parts.loi, plan);
+    let per = v.features - GEOMETRY;
+    pooled.fill(POOL_START);
+    let sampling = Sampling::of(model, v);
+    let scales = v.feature_scales(model);
+    let cands = out.get(..k).unwrap_or_default();
+    let mut on_rows = |layer: usize, rows: (usize, usize), rings: &Rings<'_>| {
+        // Only the rows this piece of work added count: of the feature map (grid 0)
+        // or of the head (grid 1).
+        let ranges = match layer {
+            l if l == v.source_layer => [rows.0..rows.1, 0..0],
+            l if l + 1 == n_layers => [0..0, rows.0..rows.1],
+            _ => return,
+        };
+        let (Some(feature), Some(head)) = (rings.get(v.source_layer + 1), rings.get(n_layers)) else {
+            return;
+        };
+        let bytes = (bytemuck::cast_slice(feature), bytemuck::cast_slice(head));
+        let ring_rows = [plan.ring_rows(v.source_layer + 1), plan.ring_rows(n_layers)];
+        let [feature, maps] = loi_grids(model, src, bytes, ring_rows);
+        for (seg, p) in cands.iter().zip(pooled.chunks_exact_mut(per.max(1))) {
+            pool_int8(sampling, seg, [&feature, &maps], [&ranges[0], &ranges[1]], &|j| scales.get(j), p);
+        }
+    };
+    run_view(pass, (&mut parts.rings, &mut *parts.scratch), View::Original, &mut on_rows, observe);
+    let top = out.get_mut(..k).unwrap_or_default();
+    for (seg, p) in top.iter_mut().zip(pooled.chunks_exact(per.max(1))) {
+        if let Some(w) = work.get_mut(..p.len()) {
+            w.copy_from_slice(p);
+        }
+        seg.score *= score(model, v, seg, work, &mut *parts.scratch);
+    }
+    sort_best_first(top);
+    k
 }
 
 /// The head rows in `rings`, shaped like `probe`.
