@@ -18,6 +18,10 @@ pub struct LcnnEntry {
     pub width: u32,
     /// Image height in pixels.
     pub height: u32,
+    /// A score per segment, when the labels carry them (pseudo-labels: the teachers'
+    /// agreement; predictions).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scores: Option<Vec<f64>>,
 }
 
 /// A labelled image ready for training or evaluation.
@@ -126,9 +130,30 @@ pub fn load_lcnn(
     images: &Path,
     subset: Option<&[String]>,
 ) -> Result<(Vec<Sample>, Vec<Skipped>), DataError> {
+    load_lcnn_scored(labels, images, subset, None)
+}
+
+/// [`load_lcnn`] keeping, with `min_score`, only the segments scored at least that
+/// (a pseudo-labelled set's lines of high agreement); a file without scores is then an
+/// error.
+pub fn load_lcnn_scored(
+    labels: &Path,
+    images: &Path,
+    subset: Option<&[String]>,
+    min_score: Option<f64>,
+) -> Result<(Vec<Sample>, Vec<Skipped>), DataError> {
     let mut samples = Vec::new();
     let mut skipped = Vec::new();
-    for e in read_lcnn(labels)? {
+    for mut e in read_lcnn(labels)? {
+        if let Some(min) = min_score {
+            let Some(scores) = e.scores.as_ref().filter(|s| s.len() == e.lines.len()) else {
+                return Err(DataError::BadLabels {
+                    path: labels.display().to_string(),
+                    what: format!("{}: no score per segment to keep those of at least {min}", e.filename),
+                });
+            };
+            e.lines = e.lines.iter().zip(scores).filter(|&(_, &s)| s >= min).map(|(l, _)| *l).collect();
+        }
         let name = basename(&e.filename).to_string();
         if subset.is_some_and(|s| !s.iter().any(|k| basename(k) == name)) {
             continue;
@@ -275,6 +300,24 @@ mod tests {
         assert!(read_lcnn(&bad).unwrap_err().to_string().contains("no images"));
         let err = load_folder(&dir).unwrap_err().to_string();
         assert!(err.contains("no labelled images"), "{err}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn scored_labels_keep_the_lines_of_at_least_the_minimum_score() {
+        let dir = std::env::temp_dir().join(format!("milsd-scored-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        image::GrayImage::new(64, 48).save(dir.join("a.png")).unwrap();
+        let labels = dir.join("train.json");
+        let lines = "[[1, 1, 30, 1], [2, 5, 2, 40], [10, 10, 50, 40]]";
+        let entry = |scores: &str| format!(r#"[{{"filename": "a.png", "width": 64, "height": 48, "lines": {lines}{scores}}}]"#);
+        std::fs::write(&labels, entry(r#", "scores": [0.9, 0.3, 0.6]"#)).unwrap();
+        let kept = |min| load_lcnn_scored(&labels, &dir, None, min).unwrap().0[0].lines.len();
+        assert_eq!((kept(None), kept(Some(0.6)), kept(Some(0.95))), (3, 2, 0));
+        std::fs::write(&labels, entry("")).unwrap();
+        let err = load_lcnn_scored(&labels, &dir, None, Some(0.5)).unwrap_err().to_string();
+        assert!(err.contains("train.json") && err.contains("no score per segment"), "{err}");
+        assert_eq!(load_lcnn(&labels, &dir, None).unwrap().0[0].lines.len(), 3);
         std::fs::remove_dir_all(&dir).ok();
     }
 

@@ -96,6 +96,7 @@ pub fn run(a: Args) -> Result<()> {
             lines: sc.lines.iter().map(|l| l.map(|v| v as f64)).collect(),
             width: a.size as u32,
             height: a.size as u32,
+            scores: None,
         });
         bar.inc(1);
     }

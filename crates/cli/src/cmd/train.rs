@@ -1,7 +1,7 @@
 //! `milsd train`.
 
 use anyhow::{Context, Result, bail};
-use milsd_data::labels::{Sample, Skipped, load_folder, load_lcnn, load_york};
+use milsd_data::labels::{Sample, Skipped, load_folder, load_lcnn, load_lcnn_scored, load_york};
 use milsd_data::synth::textures::PATCHES_PER_PHOTO;
 use milsd_export::network::Arch;
 use milsd_train::data::{TrainSet, load_real, render_synth, render_textured};
@@ -133,6 +133,10 @@ pub struct DataArgs {
     #[arg(long)]
     #[serde(default)]
     pseudo: Option<PathBuf>,
+    /// Keep only the --pseudo lines scored (the teachers' agreement) at least this.
+    #[arg(long, requires = "pseudo")]
+    #[serde(default)]
+    pseudo_min_score: Option<f64>,
 }
 
 impl DataArgs {
@@ -144,7 +148,7 @@ impl DataArgs {
     /// The pseudo-labelled photos given, and those left out (with the reason).
     pub fn pseudo_samples(&self) -> Result<(Vec<Sample>, Vec<Skipped>)> {
         match &self.pseudo {
-            Some(d) => Ok(load_lcnn(&d.join("train.json"), &d.join("images"), None)?),
+            Some(d) => Ok(load_lcnn_scored(&d.join("train.json"), &d.join("images"), None, self.pseudo_min_score)?),
             None => Ok((Vec::new(), Vec::new())),
         }
     }
