@@ -242,13 +242,20 @@ fn plain(
     let mut last = t2;
     let maps = if single {
         // One view: time each layer.
-        Maps::Single(engine.run_observed(|i| {
+        let run = engine.run_observed(|i| {
             let now = instructions();
             if let Some(slot) = per_layer.get_mut(i) {
                 *slot = now - last;
             }
             last = now;
-        }))
+        });
+        match run {
+            Ok(m) => Maps::Single(m),
+            Err(e) => {
+                hprintln!("run: {}", e);
+                return None;
+            }
+        }
     } else {
         match infer(&mut engine, frame, tta) {
             Ok(m) => m,
@@ -362,7 +369,10 @@ fn conformance() -> bool {
             if engine.load_frame(&pixels[..h * w]).is_err() {
                 return false;
             }
-            *hash = fnv1a(engine.run().data);
+            match engine.run() {
+                Ok(maps) => *hash = fnv1a(maps.data),
+                Err(_) => return false,
+            }
         }
         ok &= hashes[0] == hashes[1];
         networks += 1;

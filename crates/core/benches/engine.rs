@@ -39,7 +39,7 @@ fn bench(c: &mut Criterion) {
             let mut engine =
                 Engine::new(&model, bytemuck::cast_slice_mut(&mut arena)).unwrap().with_kernels(set);
             engine.load_frame(&pixels).unwrap();
-            std::hint::black_box(engine.run().data[0]);
+            std::hint::black_box(engine.run().unwrap().data[0]);
         };
         let mut group = c.benchmark_group(format!("engine_w{width}_256"));
         group.sample_size(10);

@@ -115,13 +115,13 @@ impl<'m, 'a> Engine<'m, 'a> {
     }
 
     /// Run every layer on the loaded frame and return the head maps.
-    pub fn run(&mut self) -> HeadMaps<'_> {
+    pub fn run(&mut self) -> Result<HeadMaps<'_>, EngineError> {
         self.run_observed(|_| {})
     }
 
     /// [`Engine::run`], calling `after_layer(i)` when layer `i` is done (for per-layer
     /// instruction counts on the target).
-    pub fn run_observed(&mut self, mut after_layer: impl FnMut(usize)) -> HeadMaps<'_> {
+    pub fn run_observed(&mut self, mut after_layer: impl FnMut(usize)) -> Result<HeadMaps<'_>, EngineError> {
         let scratch_span = self.plan.scratch();
         let (acts, rest) = self.arena.split_at_mut(self.plan.activation_bytes().min(self.arena.len()));
         let pad = scratch_span.offset.saturating_sub(self.plan.activation_bytes());
@@ -140,10 +140,10 @@ impl<'m, 'a> Engine<'m, 'a> {
                 bytemuck::cast_slice(input),
                 bytemuck::cast_slice_mut(output),
                 scratch,
-            );
+            )?;
             after_layer(i);
         }
-        self.head_maps()
+        Ok(self.head_maps())
     }
 
     /// Re-score the best `n` segments of `out` (decoded from this engine's last run)

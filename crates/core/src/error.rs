@@ -118,6 +118,9 @@ pub enum EngineError {
     InputSize { expected: usize, found: usize },
     /// A TTA accumulator buffer was given but is smaller than the four views need.
     TtaBufferTooSmall { need: usize, have: usize },
+    /// A layer's input, output or scratch buffer is smaller than the layer needs (the
+    /// plans size them, so this is a bug reported rather than a wrong result).
+    LayerBuffer { what: &'static str, need: usize, have: usize },
 }
 
 impl fmt::Display for EngineError {
@@ -136,6 +139,9 @@ impl fmt::Display for EngineError {
             }
             EngineError::TtaBufferTooSmall { need, have } => {
                 write!(f, "TTA accumulator of {have} elements, the four views need {need}")
+            }
+            EngineError::LayerBuffer { what, need, have } => {
+                write!(f, "layer {what} buffer of {have} elements, the layer needs {need}")
             }
         }
     }

@@ -24,7 +24,7 @@ pub fn infer<'a>(
     let like = engine.head_maps();
     if tta.is_empty() {
         engine.load_frame(pixels)?;
-        return Ok(Maps::Single(engine.run()));
+        return Ok(Maps::Single(engine.run()?));
     }
     let need = TtaAccumulator::len_for(like.height, like.width, like.maps);
     let have = tta.len();
@@ -33,7 +33,7 @@ pub fn infer<'a>(
     // LoI verifier samples; the sums do not depend on the order.
     for view in [View::FlipH, View::FlipV, View::FlipHV, View::Original] {
         engine.load_frame_view(pixels, view)?;
-        acc.add(view, &engine.run());
+        acc.add(view, &engine.run()?);
     }
     Ok(Maps::Tta(acc))
 }

@@ -18,7 +18,7 @@ fn run(bytes: &[u8], pixels: &[u8], set: KernelSet) -> Vec<i8> {
     let mut engine =
         Engine::new(&model, bytemuck::cast_slice_mut(&mut arena)).expect("engine").with_kernels(set);
     engine.load_frame(pixels).expect("frame");
-    engine.run().data.to_vec()
+    engine.run().unwrap().data.to_vec()
 }
 
 #[test]

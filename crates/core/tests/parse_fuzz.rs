@@ -63,7 +63,7 @@ fn parse_and_maybe_run(bytes: &[u8]) {
         let (h, w) = model.input_size();
         let pixels: Vec<u8> = (0..h * w).map(|i| (i * 13 % 251) as u8).collect();
         engine.load_frame(&pixels).unwrap();
-        let maps = engine.run();
+        let maps = engine.run().unwrap();
         assert_eq!(maps.data.len(), maps.height * maps.width * maps.maps);
         let opts = DecodeOptions { threshold: 0.0, top_k: 30, verify: true, ..Default::default() };
         let mut out = vec![Segment::default(); 30];

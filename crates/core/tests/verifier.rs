@@ -137,7 +137,7 @@ fn int8_verifier_tracks_its_float_twin() {
     let mut arena = vec![0u32; Plan::plain(&model).arena_bytes() / 4];
     let mut engine = Engine::new(&model, bytemuck::cast_slice_mut(&mut arena)).unwrap();
     engine.load_frame(&pixels).unwrap();
-    engine.run();
+    engine.run().unwrap();
     let grids = engine.loi_grids().unwrap();
     let v = model.verifier().unwrap();
     let scales = v.feature_scales(&model);

@@ -148,7 +148,7 @@ impl<'m> Detector<'m> {
             let mut output = vec![0i8; layer.output_bytes()];
             let mut scratch = vec![0i16; scratch_len(layer)];
             let params = self.model.params(layer);
-            run_layer(KernelSet::Optimized, layer, &params, &input, &mut output, &mut scratch);
+            run_layer(KernelSet::Optimized, layer, &params, &input, &mut output, &mut scratch)?;
             input = output.clone();
             outputs.push(output);
         }

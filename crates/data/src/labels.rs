@@ -310,7 +310,9 @@ mod tests {
         image::GrayImage::new(64, 48).save(dir.join("a.png")).unwrap();
         let labels = dir.join("train.json");
         let lines = "[[1, 1, 30, 1], [2, 5, 2, 40], [10, 10, 50, 40]]";
-        let entry = |scores: &str| format!(r#"[{{"filename": "a.png", "width": 64, "height": 48, "lines": {lines}{scores}}}]"#);
+        let entry = |scores: &str| {
+            format!(r#"[{{"filename": "a.png", "width": 64, "height": 48, "lines": {lines}{scores}}}]"#)
+        };
         std::fs::write(&labels, entry(r#", "scores": [0.9, 0.3, 0.6]"#)).unwrap();
         let kept = |min| load_lcnn_scored(&labels, &dir, None, min).unwrap().0[0].lines.len();
         assert_eq!((kept(None), kept(Some(0.6)), kept(Some(0.95))), (3, 2, 0));

@@ -205,7 +205,7 @@ fn exported_int8_model_matches_the_fake_quant_model() {
     for (f, fmaps) in test.iter().zip(&fake) {
         let mut engine = Engine::new(&parsed, bytemuck::cast_slice_mut(&mut arena)).unwrap();
         engine.load_frame(&f.pixels).unwrap();
-        let q = engine.run();
+        let q = engine.run().unwrap();
         // Maps: the fake-quant value on the int8 grid of each map vs the engine's int8.
         for m in 0..4 {
             let (s, zp) = (head.out_scale(m), head.out_zp(m));

@@ -148,7 +148,9 @@ impl DataArgs {
     /// The pseudo-labelled photos given, and those left out (with the reason).
     pub fn pseudo_samples(&self) -> Result<(Vec<Sample>, Vec<Skipped>)> {
         match &self.pseudo {
-            Some(d) => Ok(load_lcnn_scored(&d.join("train.json"), &d.join("images"), None, self.pseudo_min_score)?),
+            Some(d) => {
+                Ok(load_lcnn_scored(&d.join("train.json"), &d.join("images"), None, self.pseudo_min_score)?)
+            }
             None => Ok((Vec::new(), Vec::new())),
         }
     }

@@ -3,6 +3,7 @@
 //! ones included) and values.
 
 use super::{KernelSet, reference, run_layer, scratch_len};
+use crate::error::EngineError;
 use crate::format::testing::OwnedLayer;
 use crate::format::{LayerKind, LayerSpec};
 use proptest::prelude::*;
@@ -71,7 +72,7 @@ fn owned(c: &Case, upsample: bool, (h, w, _): (usize, usize, usize)) -> OwnedLay
 fn run(set: KernelSet, l: &OwnedLayer, input: &[i8]) -> Vec<i8> {
     let mut out = vec![0i8; l.layer.output_bytes()];
     let mut scratch = vec![0i16; scratch_len(&l.layer)];
-    run_layer(set, &l.layer, &l.params(), input, &mut out, &mut scratch);
+    run_layer(set, &l.layer, &l.params(), input, &mut out, &mut scratch).unwrap();
     out
 }
 
@@ -137,4 +138,35 @@ fn dilated_conv3x3_golden_by_hand() {
     // Rows 0 and 1 see rows y and y + 2 only (y − 2 is padding).
     assert_eq!(&out[0..5], &[4, 6, 8, 0, 0]);
     assert_eq!(run(KernelSet::Optimized, &l, &input), out);
+}
+
+/// A buffer smaller than the layer needs is refused with the buffer named, for either
+/// kernel set, before anything is written.
+#[test]
+fn run_layer_refuses_buffers_smaller_than_the_layer() {
+    let spec = LayerSpec::conv3x3(3, 4, 1, true);
+    let c = Case {
+        spec,
+        shape: (5, 6, 3),
+        in_zp: 0,
+        input: vec![],
+        weights: vec![1; 4 * 27],
+        bias: vec![0; 4],
+        mult: vec![1 << 30; 4],
+        shift: vec![0; 4],
+        out_zp: vec![0; 4],
+    };
+    let l = owned(&c, false, c.shape);
+    let (input, mut out, mut scratch) =
+        (vec![1i8; 5 * 6 * 3], vec![7i8; 5 * 6 * 4], vec![0i16; scratch_len(&l.layer)]);
+    for set in [KernelSet::Reference, KernelSet::Optimized] {
+        let short = run_layer(set, &l.layer, &l.params(), &input[1..], &mut out, &mut scratch);
+        assert_eq!(short, Err(EngineError::LayerBuffer { what: "input", need: 90, have: 89 }));
+        let short = run_layer(set, &l.layer, &l.params(), &input, &mut out[..10], &mut scratch);
+        assert_eq!(short, Err(EngineError::LayerBuffer { what: "output", need: 120, have: 10 }));
+        assert!(out.iter().all(|&v| v == 7));
+    }
+    let short = run_layer(KernelSet::Optimized, &l.layer, &l.params(), &input, &mut out, &mut scratch[..3]);
+    assert_eq!(short, Err(EngineError::LayerBuffer { what: "scratch", need: 27, have: 3 }));
+    assert!(run_layer(KernelSet::Optimized, &l.layer, &l.params(), &input, &mut out, &mut scratch).is_ok());
 }

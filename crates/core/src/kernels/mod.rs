@@ -11,6 +11,7 @@ pub mod reference;
 #[cfg(test)]
 mod conformance;
 
+use crate::error::EngineError;
 use crate::format::{Layer, LayerKind, LayerParams, LayerSpec};
 use crate::quant::requantize;
 
@@ -34,8 +35,10 @@ pub const fn scratch_len_of(spec: &LayerSpec) -> usize {
     spec.weights_per_channel()
 }
 
-/// Run one layer: `input` is `[in_h, in_w, in_c]`, `output` is `[out_h, out_w, out_c]`.
-/// Shapes were validated when the model was parsed; the engine sizes the slices.
+/// Run one layer: `input` is `[in_h, in_w, in_c]`, `output` is `[out_h, out_w, out_c]`,
+/// `scratch` at least [`scratch_len`] for the optimised kernels. Shapes were validated
+/// when the model was parsed and the engine sizes the slices; a slice too small is
+/// refused here, once, rather than computed wrong.
 pub fn run_layer(
     set: KernelSet,
     layer: &Layer,
@@ -43,7 +46,17 @@ pub fn run_layer(
     input: &[i8],
     output: &mut [i8],
     scratch: &mut [i16],
-) {
+) -> Result<(), EngineError> {
+    let scratch_need = if set == KernelSet::Optimized { scratch_len(layer) } else { 0 };
+    for (what, need, have) in [
+        ("input", layer.input_bytes(), input.len()),
+        ("output", layer.output_bytes(), output.len()),
+        ("scratch", scratch_need, scratch.len()),
+    ] {
+        if have < need {
+            return Err(EngineError::LayerBuffer { what, need, have });
+        }
+    }
     match (set, layer.spec.kind) {
         (KernelSet::Reference, LayerKind::Conv3x3) => reference::conv2d_3x3_s8(layer, params, input, output),
         (KernelSet::Reference, LayerKind::Conv1x1) => reference::conv2d_1x1_s8(layer, params, input, output),
@@ -54,6 +67,7 @@ pub fn run_layer(
             optimized::conv2d_1x1_s8(layer, params, input, output, scratch)
         }
     }
+    Ok(())
 }
 
 /// The stored input rows that kernel rows `ky = 0, 1, 2` of output row `oy` read
