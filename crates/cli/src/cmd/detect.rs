@@ -183,21 +183,8 @@ fn write_svg(img_path: &Path, w: u32, h: u32, segs: &[Seg], path: &Path) -> Resu
 /// Run `milsd detect`: every image is processed; one that cannot be read is reported
 /// on stderr, the others go on, and the run fails at the end naming how many failed.
 pub fn run(a: Args) -> Result<()> {
-    let threshold = a.threshold.unwrap_or(match a.format {
-        Format::Lcnn => 0.01,
-        Format::Html => 0.05,
-        _ => 0.25,
-    });
-    if a.gt.is_some() && a.format != Format::Html {
-        bail!("--gt draws ground truth in the html report: it needs --format html");
-    }
+    let threshold = checked_threshold(&a)?;
     let gt = a.gt.as_deref().map(super::report::read_gt).transpose()?;
-    if !(0.0..=1.0).contains(&threshold) {
-        bail!("--threshold must be a probability in [0, 1]");
-    }
-    if a.dedup.is_some_and(|d| !(d.is_finite() && d >= 0.0)) {
-        bail!("--dedup must be a squared distance, finite and at least 0");
-    }
     let images = collect_images(&a.inputs)?;
     let outputs = output_paths(&a, &images)?;
     let bytes = model_bytes(a.model.as_deref())?;
@@ -213,90 +200,146 @@ pub fn run(a: Args) -> Result<()> {
     } else {
         indicatif::ProgressBar::hidden()
     };
-    let mut lcnn = Vec::new();
-    let mut pages = Vec::new();
-    let mut json_out: Box<dyn Write> = match (a.format, &a.out) {
-        (Format::Json, Some(p)) => {
-            Box::new(std::fs::File::create(p).with_context(|| format!("{}: cannot create", p.display()))?)
-        }
-        _ => Box::new(std::io::stdout().lock()),
-    };
+    let mut sink = Sink::new(&a, model_name, gt)?;
     let mut failed = 0usize;
     for (path, out) in images.iter().zip(&outputs) {
-        let found = match detect_image(&a, &mut detector, path, threshold) {
-            Ok(found) => found,
+        match detect_image(&a, &mut detector, path, threshold) {
+            Ok(found) => {
+                if found.partial {
+                    bar.suspend(|| {
+                        eprintln!(
+                            "warning: {}: truncated JPEG, detected on its partial decode",
+                            path.display()
+                        )
+                    });
+                }
+                if !sink.add(path, out.as_deref(), found)? {
+                    return Ok(());
+                }
+            }
             // One image: its error is the run's.
             Err(e) if images.len() == 1 => return Err(e),
             Err(e) => {
                 bar.suspend(|| eprintln!("error: {}", format!("{e:#}").replace('\n', " ")));
                 failed += 1;
-                bar.inc(1);
-                continue;
             }
-        };
-        if found.partial {
-            bar.suspend(|| {
-                eprintln!("warning: {}: truncated JPEG, detected on its partial decode", path.display())
-            });
         }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    sink.finish(threshold)?;
+    if failed > 0 {
+        bail!("{failed} of {} images could not be read (each named above)", images.len());
+    }
+    Ok(())
+}
+
+/// The final score threshold (the format's default unless given), with the options
+/// that depend on it checked before any work.
+fn checked_threshold(a: &Args) -> Result<f32> {
+    let threshold = a.threshold.unwrap_or(match a.format {
+        Format::Lcnn => 0.01,
+        Format::Html => 0.05,
+        _ => 0.25,
+    });
+    if a.gt.is_some() && a.format != Format::Html {
+        bail!("--gt draws ground truth in the html report: it needs --format html");
+    }
+    if !(0.0..=1.0).contains(&threshold) {
+        bail!("--threshold must be a probability in [0, 1]");
+    }
+    if a.dedup.is_some_and(|d| !(d.is_finite() && d >= 0.0)) {
+        bail!("--dedup must be a squared distance, finite and at least 0");
+    }
+    Ok(threshold)
+}
+
+/// Where the detections of a run go, by `--format`: a JSON line per image as it is
+/// done, a drawn image per input, or one L-CNN file or HTML page at the end.
+struct Sink<'a> {
+    args: &'a Args,
+    model_name: String,
+    gt: Option<Vec<milsd_eval::GtEntry>>,
+    json: Box<dyn Write>,
+    lcnn: Vec<milsd_eval::PredEntry>,
+    pages: Vec<super::report::Page>,
+}
+
+impl<'a> Sink<'a> {
+    fn new(args: &'a Args, model_name: String, gt: Option<Vec<milsd_eval::GtEntry>>) -> Result<Self> {
+        let json: Box<dyn Write> = match (args.format, &args.out) {
+            (Format::Json, Some(p)) => {
+                Box::new(std::fs::File::create(p).with_context(|| format!("{}: cannot create", p.display()))?)
+            }
+            _ => Box::new(std::io::stdout().lock()),
+        };
+        Ok(Sink { args, model_name, gt, json, lcnn: Vec::new(), pages: Vec::new() })
+    }
+
+    /// One image's detections; `out` is its drawn image's path (png/svg). `false` when
+    /// the JSON stream's reader has gone (a closed pipe: the run ends quietly).
+    fn add(&mut self, path: &Path, out: Option<&Path>, found: Found) -> Result<bool> {
         let (w, h) = (found.image.width(), found.image.height());
-        match a.format {
+        match self.args.format {
             Format::Json => {
                 let rec = Record {
                     image: path.display().to_string(),
                     width: w,
                     height: h,
-                    model: model_name.clone(),
+                    model: self.model_name.clone(),
                     partial: found.partial,
                     segments: found.segments,
                     ms: found.ms,
                 };
-                if let Err(e) = writeln!(json_out, "{}", serde_json::to_string(&rec)?) {
-                    return super::quiet_on_closed_pipe(e);
+                if let Err(e) = writeln!(self.json, "{}", serde_json::to_string(&rec)?) {
+                    return super::quiet_on_closed_pipe(e).map(|()| false);
                 }
             }
-            Format::Lcnn => lcnn.push(milsd_eval::PredEntry {
+            Format::Lcnn => self.lcnn.push(milsd_eval::PredEntry {
                 filename: path.file_name().and_then(|n| n.to_str()).unwrap_or_default().to_string(),
                 lines: found.segments.iter().map(|s| [s.x1, s.y1, s.x2, s.y2].map(|v| v as f64)).collect(),
                 scores: found.segments.iter().map(|s| s.score as f64).collect(),
                 width: w,
                 height: h,
             }),
-            Format::Html => pages.push(super::report::Page {
-                gt: gt.as_ref().and_then(|g| super::report::gt_for(g, path, (w, h))),
-                path: path.clone(),
+            Format::Html => self.pages.push(super::report::Page {
+                gt: self.gt.as_ref().and_then(|g| super::report::gt_for(g, path, (w, h))),
+                path: path.to_path_buf(),
                 size: (w, h),
                 segments: found.segments,
             }),
             Format::Png | Format::Svg => {
-                // Every svg/png input was given an output path above.
-                let out = out.as_deref().context("no output path for a drawn image")?;
-                if a.format == Format::Png {
+                // Every svg/png input was given an output path.
+                let out = out.context("no output path for a drawn image")?;
+                if self.args.format == Format::Png {
                     draw_png(&found.image, &found.segments, out)?
                 } else {
                     write_svg(path, w, h, &found.segments, out)?
                 }
             }
         }
-        bar.inc(1);
+        Ok(true)
     }
-    bar.finish_and_clear();
-    if let Err(e) = json_out.flush() {
-        return super::quiet_on_closed_pipe(e);
+
+    /// Flush the JSON stream; write the L-CNN file or the HTML page.
+    fn finish(mut self, threshold: f32) -> Result<()> {
+        if let Err(e) = self.json.flush() {
+            return super::quiet_on_closed_pipe(e);
+        }
+        match (self.args.format, &self.args.out) {
+            (Format::Html, Some(p)) => {
+                let start = threshold.max(0.25);
+                std::fs::write(p, super::report::html(&self.model_name, &self.pages, start)?)
+                    .with_context(|| format!("{}: cannot write", p.display()))?;
+            }
+            (Format::Lcnn, Some(p)) => {
+                std::fs::write(p, serde_json::to_vec(&self.lcnn)?)
+                    .with_context(|| format!("{}: cannot write", p.display()))?;
+            }
+            _ => {}
+        }
+        Ok(())
     }
-    if let (Format::Html, Some(p)) = (a.format, &a.out) {
-        let start = threshold.max(0.25);
-        std::fs::write(p, super::report::html(&model_name, &pages, start)?)
-            .with_context(|| format!("{}: cannot write", p.display()))?;
-    }
-    if let (Format::Lcnn, Some(p)) = (a.format, &a.out) {
-        std::fs::write(p, serde_json::to_vec(&lcnn)?)
-            .with_context(|| format!("{}: cannot write", p.display()))?;
-    }
-    if failed > 0 {
-        bail!("{failed} of {} images could not be read (each named above)", images.len());
-    }
-    Ok(())
 }
 
 /// The output file of every input (`None`: stdout), decided before anything is written.
