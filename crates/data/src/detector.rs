@@ -155,6 +155,22 @@ impl<'m> Detector<'m> {
         Ok(outputs)
     }
 
+    /// The head's maps on `frame` as real values, `[maps][height][width]`: what a QDQ
+    /// export's `maps` output holds when it computes exactly as the engine.
+    pub fn head_maps_real(&self, frame: &[u8]) -> Result<Vec<f32>, EngineError> {
+        let layers = self.layer_outputs(frame)?;
+        let head = self.model.head();
+        let (m, cells) = (head.spec.out_c, head.out_h * head.out_w);
+        let p = self.model.params(head);
+        let q = layers.last().map(Vec::as_slice).unwrap_or_default();
+        Ok((0..m)
+            .flat_map(|c| (0..cells).map(move |i| (c, i)))
+            .map(|(c, i)| {
+                p.out_scale(c) * (q.get(i * m + c).copied().unwrap_or_default() as i32 - p.out_zp(c)) as f32
+            })
+            .collect())
+    }
+
     /// Segments (grid coordinates) of head maps computed elsewhere (an ONNX runtime, say):
     /// `[maps][height][width]` real values, quantized with the model's own head scales
     /// (so the dequantized int8 maps of a QDQ export decode exactly as the engine's),

@@ -15,17 +15,6 @@ fn photo_frame() -> Vec<u8> {
     load_frame(std::path::Path::new(path)).unwrap().0
 }
 
-/// The real values of int8 head maps `[y][x][m]` as `[m][y][x]`, as a QDQ graph gives them.
-fn dequantized(model: &Model<'_>, head: &[i8]) -> Vec<f32> {
-    let layer = model.head();
-    let (m, cells) = (layer.spec.out_c, layer.out_h * layer.out_w);
-    let p = model.params(layer);
-    (0..m)
-        .flat_map(|c| (0..cells).map(move |i| (c, i)))
-        .map(|(c, i)| p.out_scale(c) * (head[i * m + c] as i32 - p.out_zp(c)) as f32)
-        .collect()
-}
-
 #[test]
 fn layer_outputs_end_in_the_engines_maps_and_decode_to_its_segments() {
     let frame = photo_frame();
@@ -41,7 +30,7 @@ fn layer_outputs_end_in_the_engines_maps_and_decode_to_its_segments() {
         }
         let want = det.run(&frame).unwrap().segments;
         assert!(want.len() > 50, "{} segments", want.len());
-        let got = det.decode_real(&dequantized(&model, layers.last().unwrap())).unwrap();
+        let got = det.decode_real(&det.head_maps_real(&frame).unwrap()).unwrap();
         assert_eq!(got, want);
     }
 }

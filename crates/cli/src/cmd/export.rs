@@ -112,18 +112,8 @@ type RefMaps = (Vec<f32>, [usize; 4]);
 /// The int8 engine's head maps for `frame`, dequantized, `[maps][h][w]`.
 fn engine_maps(model: &milsd_core::Model<'_>, frame: &[u8]) -> Result<RefMaps> {
     let det = Detector::new(model.clone(), false, milsd_core::DecodeOptions::for_model(model));
-    let layers = det.layer_outputs(frame)?;
     let head = model.head();
-    let (m, cells) = (head.spec.out_c, head.out_h * head.out_w);
-    let p = model.params(head);
-    let q = layers.last().map(Vec::as_slice).unwrap_or_default();
-    let maps = (0..m)
-        .flat_map(|c| (0..cells).map(move |i| (c, i)))
-        .map(|(c, i)| {
-            p.out_scale(c) * (q.get(i * m + c).copied().unwrap_or_default() as i32 - p.out_zp(c)) as f32
-        })
-        .collect();
-    Ok((maps, [1, m, head.out_h, head.out_w]))
+    Ok((det.head_maps_real(frame)?, [1, head.spec.out_c, head.out_h, head.out_w]))
 }
 
 /// `values` as a NumPy `.npy` file (format 1.0, little-endian f32, C order).
