@@ -4,7 +4,7 @@
 
 use milsd_core::{DecodeOptions, Model};
 use milsd_data::detector::{Detector as HostDetector, decode_options};
-use milsd_data::preprocess::{GRID, to_frame, to_gray};
+use milsd_data::preprocess::{to_frame, to_gray};
 use numpy::ndarray::{Array2, ArrayView2, ArrayViewD, Axis};
 use numpy::{IntoPyArray, PyArray2, PyArray3, PyReadonlyArray2, PyReadonlyArrayDyn};
 use pyo3::exceptions::{PyOSError, PyValueError};
@@ -220,7 +220,7 @@ impl Detector {
         }
         let found = py.detach(|| self.loaded.with_dependent_mut(|_, d| d.decode_real(&values)));
         let found = found.map_err(|e| PyValueError::new_err(e.to_string()))?;
-        let (sx, sy) = (w as f32 / GRID, h as f32 / GRID);
+        let (sx, sy) = self.loaded.borrow_dependent().grid_to_image((w as u32, h as u32));
         let rows: Vec<f32> =
             found.iter().flat_map(|s| [s.x1 * sx, s.y1 * sy, s.x2 * sx, s.y2 * sy, s.score]).collect();
         let array = Array2::from_shape_vec((found.len(), 5), rows)

@@ -3,7 +3,7 @@
 //! `milsd detect`, the pseudo-labeller's model teacher and the Python package all run
 //! this one path.
 
-use crate::preprocess::{GRID, to_frame};
+use crate::preprocess::to_frame_sized;
 use image::GrayImage;
 use milsd_core::decode::TtaAccumulator;
 use milsd_core::kernels::{KernelSet, run_layer, scratch_len};
@@ -209,14 +209,26 @@ impl<'m> Detector<'m> {
         Ok(out)
     }
 
+    /// The frame of the model's input size for a grayscale image (the one conversion).
+    pub fn frame(&self, gray: &GrayImage) -> Vec<u8> {
+        to_frame_sized(gray, self.model.input_size())
+    }
+
+    /// The factors `(x, y)` from the head's grid to the pixels of a `width × height` image.
+    pub fn grid_to_image(&self, (width, height): (u32, u32)) -> (f32, f32) {
+        let head = self.model.head();
+        (width as f32 / head.out_w.max(1) as f32, height as f32 / head.out_h.max(1) as f32)
+    }
+
     /// Segments of a grayscale image of any size, in its pixels: the one frame
-    /// conversion, [`Detector::run`], and the grid scaled back to the image.
+    /// conversion (to the model's input size), [`Detector::run`], and the grid scaled
+    /// back to the image.
     pub fn detect_gray(&mut self, gray: &GrayImage) -> Result<ImageDetection, EngineError> {
         let t0 = Instant::now();
-        let frame = to_frame(gray);
+        let frame = self.frame(gray);
         let preprocess_ms = t0.elapsed().as_secs_f64() * 1e3;
         let found = self.run(&frame)?;
-        let (sx, sy) = (gray.width() as f32 / GRID, gray.height() as f32 / GRID);
+        let (sx, sy) = self.grid_to_image((gray.width(), gray.height()));
         Ok(ImageDetection {
             segments: found
                 .segments

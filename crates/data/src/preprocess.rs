@@ -67,10 +67,17 @@ pub fn to_gray(img: &DynamicImage) -> GrayImage {
 
 /// Resize a grayscale image to the network input: 256x256 u8, row-major.
 pub fn to_frame(gray: &GrayImage) -> Vec<u8> {
-    if gray.width() == INPUT_SIZE && gray.height() == INPUT_SIZE {
+    to_frame_sized(gray, (INPUT_SIZE as usize, INPUT_SIZE as usize))
+}
+
+/// Resize a grayscale image to a model's input of `(height, width)`, u8 row-major (the
+/// format takes the input size from the model; the shipped models take 256x256).
+pub fn to_frame_sized(gray: &GrayImage, (h, w): (usize, usize)) -> Vec<u8> {
+    let (w, h) = (w as u32, h as u32);
+    if gray.width() == w && gray.height() == h {
         return gray.as_raw().clone();
     }
-    crate::resize::resize_gray(gray.as_raw(), gray.width(), gray.height(), INPUT_SIZE, INPUT_SIZE)
+    crate::resize::resize_gray(gray.as_raw(), gray.width(), gray.height(), w, h)
 }
 
 /// Load an image file straight to a frame; also returns the original `(width, height)`.

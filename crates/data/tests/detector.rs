@@ -51,3 +51,31 @@ fn maps_of_the_wrong_size_or_with_nan_are_refused() {
     let mut verifying = Detector::new(model, false, opts);
     assert_eq!(verifying.decode_real(&vec![0.0; 4 * 128 * 128]).unwrap_err(), MapsError::Verifier);
 }
+
+/// A model of another input size (160 rows, 192 columns): the host detector makes its
+/// frame at that size and scales its head's grid (80x96) back to the image's pixels.
+#[test]
+fn a_model_of_another_input_size_detects_in_image_pixels() {
+    use milsd_export::network::Arch;
+    use milsd_export::{FloatNetwork, quantize, write_model};
+    let mut net = FloatNetwork::milsd_random(1, milsd_core::Representation::FClip, Arch::Paper, 5);
+    net.input = (160, 192);
+    let calibration: Vec<u8> = (0..160 * 192).map(|i| (i * 7 % 251) as u8).collect();
+    let bytes = write_model(&quantize(&net, &[calibration], "160x192").unwrap()).unwrap();
+    let model = Model::parse(&bytes).unwrap();
+    assert_eq!((model.head().out_h, model.head().out_w), (80, 96));
+    let opts = DecodeOptions { threshold: 0.0, ..DecodeOptions::for_model(&model) };
+    let mut det = Detector::new(model, false, opts).keep(0.0, 100);
+    let gray = image::GrayImage::from_fn(400, 300, |x, y| image::Luma([((x / 31 + y / 23) % 2 * 200) as u8]));
+    let frame = det.frame(&gray);
+    assert_eq!(frame.len(), 160 * 192);
+    let on_grid = det.run(&frame).unwrap().segments;
+    let found = det.detect_gray(&gray).unwrap().segments;
+    assert!(!found.is_empty());
+    assert_eq!(found.len(), on_grid.len());
+    let (sx, sy) = (400.0f32 / 96.0, 300.0f32 / 80.0);
+    for (f, g) in found.iter().zip(&on_grid) {
+        assert_eq!(*f, [g.x1 * sx, g.y1 * sy, g.x2 * sx, g.y2 * sy, g.score]);
+        assert!(f[..4].iter().all(|v| (-1.0..=401.0).contains(v)), "{f:?}");
+    }
+}
