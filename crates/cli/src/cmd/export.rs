@@ -3,7 +3,7 @@
 use super::{check_writable, model_bytes, parse_model};
 use anyhow::{Context, Result, bail};
 use milsd_data::detector::Detector;
-use milsd_data::preprocess::load_frame;
+use milsd_data::preprocess::{load_image, to_frame, to_gray};
 use std::path::{Path, PathBuf};
 
 /// Export a trained run to .milsd, a .milsd model to a C header for firmware, or either
@@ -32,8 +32,9 @@ pub struct Args {
     #[arg(long)]
     c_header: Option<PathBuf>,
     /// Write an ONNX file here (opset 13): the .milsd model as a QDQ int8 graph, or with
-    /// --run the trained float network (BN folded). Input `image` [1, 1, 256, 256]:
-    /// the frame's pixels / 255; output `maps` [1, maps, 128, 128].
+    /// --run the trained float network (BN folded). Input `image` [1, 1, H, W]: the
+    /// frame's pixels / 255 (256x256 for the shipped models); output `maps`
+    /// [1, maps, H/2, W/2].
     #[arg(long)]
     onnx: Option<PathBuf>,
     /// Also compute the head maps the exported model gives for this image's frame (the
@@ -41,7 +42,7 @@ pub struct Args {
     /// runtime against.
     #[arg(long, requires_all = ["reference_out", "onnx"])]
     reference: Option<PathBuf>,
-    /// Where --reference writes its maps: a .npy array, f32 [1, maps, 128, 128].
+    /// Where --reference writes its maps: a .npy array, f32 [1, maps, H/2, W/2].
     #[arg(long, requires = "reference")]
     reference_out: Option<PathBuf>,
     /// C symbol of the array.
@@ -60,7 +61,7 @@ pub fn run(a: Args) -> Result<()> {
     for p in a.out.iter().chain(&a.c_header).chain(&a.onnx).chain(&a.reference_out) {
         check_writable(p, a.force)?;
     }
-    let frame = a.reference.as_deref().map(|p| load_frame(p).map(|(f, _, _)| f)).transpose()?;
+    let gray = a.reference.as_deref().map(|p| load_image(p).map(|img| to_gray(&img))).transpose()?;
     // The .milsd bytes: a run's export, or the model to convert.
     let bytes = match &a.run {
         Some(dir) if a.out.is_some() || a.c_header.is_some() => Some(export_run(dir)?),
@@ -73,10 +74,10 @@ pub fn run(a: Args) -> Result<()> {
     // The ONNX graph and the reference maps: a run's float network, or the model as QDQ.
     let onnx = match (&a.onnx, &a.run, &bytes) {
         (None, _, _) => None,
-        (Some(_), Some(dir), _) => Some(float_onnx(dir, frame.as_deref())?),
+        (Some(_), Some(dir), _) => Some(float_onnx(dir, gray.as_ref().map(to_frame).as_deref())?),
         (Some(_), None, Some(bytes)) => {
             let model = parse_model(bytes, a.model.as_deref())?;
-            let maps = frame.as_deref().map(|f| engine_maps(&model, f)).transpose()?;
+            let maps = gray.as_ref().map(|g| engine_maps(&model, g)).transpose()?;
             Some((milsd_export::onnx::qdq(&model)?, maps))
         }
         (Some(_), None, None) => None,
@@ -109,11 +110,12 @@ pub fn run(a: Args) -> Result<()> {
 /// Head maps with their `[1, maps, h, w]` shape.
 type RefMaps = (Vec<f32>, [usize; 4]);
 
-/// The int8 engine's head maps for `frame`, dequantized, `[maps][h][w]`.
-fn engine_maps(model: &milsd_core::Model<'_>, frame: &[u8]) -> Result<RefMaps> {
+/// The int8 engine's head maps for the frame of `gray` (the model's input size),
+/// dequantized, `[maps][h][w]`.
+fn engine_maps(model: &milsd_core::Model<'_>, gray: &image::GrayImage) -> Result<RefMaps> {
     let det = Detector::new(model.clone(), false, milsd_core::DecodeOptions::for_model(model));
     let head = model.head();
-    Ok((det.head_maps_real(frame)?, [1, head.spec.out_c, head.out_h, head.out_w]))
+    Ok((det.head_maps_real(&det.frame(gray))?, [1, head.spec.out_c, head.out_h, head.out_w]))
 }
 
 /// `values` as a NumPy `.npy` file (format 1.0, little-endian f32, C order).
