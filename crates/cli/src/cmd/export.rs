@@ -68,18 +68,15 @@ pub fn run(a: Args) -> Result<()> {
         Some(_) => None,
         None => Some(model_bytes(a.model.as_deref())?),
     };
-    if let Some(bytes) = &bytes {
-        parse_model(bytes, a.model.as_deref())?;
-    }
+    let model = bytes.as_deref().map(|b| parse_model(b, a.model.as_deref())).transpose()?;
     // The ONNX graph and the reference maps: a run's float network, or the model as QDQ.
-    let onnx = match (&a.onnx, &a.run, &bytes) {
+    let onnx = match (&a.onnx, &a.run, &model) {
         (None, _, _) => None,
         (Some(_), Some(dir), _) => Some(float_onnx(dir, gray.as_ref().map(to_frame).as_deref())?),
-        (Some(_), None, Some(bytes)) => {
-            let model = parse_model(bytes, a.model.as_deref())?;
-            let maps = gray.as_ref().map(|g| engine_maps(&model, g)).transpose()?;
-            Some((milsd_export::onnx::qdq(&model)?, maps))
+        (Some(_), None, Some(m)) => {
+            Some((milsd_export::onnx::qdq(m)?, gray.as_ref().map(|g| engine_maps(m, g)).transpose()?))
         }
+        // Without --run the model is always read above.
         (Some(_), None, None) => None,
     };
     if let (Some(p), Some(bytes)) = (&a.out, &bytes) {
@@ -137,23 +134,15 @@ fn write_npy(path: &Path, values: &[f32], shape: &[usize]) -> Result<()> {
 /// The `.milsd` bytes of a training run's last checkpoint.
 #[cfg(feature = "train")]
 fn export_run(dir: &Path) -> Result<Vec<u8>> {
-    let p = dir.join("config.json");
-    let text = std::fs::read_to_string(&p).with_context(|| format!("{}: not a training run", p.display()))?;
-    let config: milsd_train::training::TrainConfig =
-        serde_json::from_str(&text).with_context(|| format!("{}: invalid", p.display()))?;
-    Ok(milsd_train::training::export_checkpoint(dir, &config)?)
+    Ok(milsd_train::training::export_checkpoint(dir, &super::run_config(dir)?)?)
 }
 
 /// The float ONNX graph of a training run's last checkpoint, and the float model's head
 /// maps for `frame`.
 #[cfg(feature = "train")]
 fn float_onnx(dir: &Path, frame: Option<&[u8]>) -> Result<(Vec<u8>, Option<RefMaps>)> {
-    use milsd_train::training::{TrainConfig, load_checkpoint};
-    let p = dir.join("config.json");
-    let text = std::fs::read_to_string(&p).with_context(|| format!("{}: not a training run", p.display()))?;
-    let config: TrainConfig =
-        serde_json::from_str(&text).with_context(|| format!("{}: invalid", p.display()))?;
-    let (model, _) = load_checkpoint(dir, &config)?;
+    let config = super::run_config(dir)?;
+    let (model, _) = milsd_train::training::load_checkpoint(dir, &config)?;
     let net = milsd_train::export::to_float_network(&model, &config.net);
     let graph = milsd_export::onnx::float(&net)?;
     let maps = frame.map(|f| {

@@ -40,6 +40,14 @@ pub fn model_bytes(path: Option<&Path>) -> Result<Vec<u8>> {
     }
 }
 
+/// The config of the training run in `dir` (its `config.json`).
+#[cfg(feature = "train")]
+pub fn run_config(dir: &Path) -> Result<milsd_train::training::TrainConfig> {
+    let p = dir.join("config.json");
+    let text = std::fs::read_to_string(&p).with_context(|| format!("{}: not a training run", p.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: invalid", p.display()))
+}
+
 /// Parse model bytes, naming the file on error.
 pub fn parse_model<'a>(bytes: &'a [u8], path: Option<&Path>) -> Result<milsd_core::Model<'a>> {
     let name = path.map_or("embedded default model".to_string(), |p| p.display().to_string());

@@ -1,12 +1,12 @@
 //! `milsd score-run`.
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use milsd_core::DecodeOptions;
 use milsd_data::labels::{load_lcnn, read_subset};
 use milsd_train::data::{load_real, real_frame};
 use milsd_train::evaluate::evaluate;
 use milsd_train::quant::QuantScheme;
-use milsd_train::training::{TrainConfig, load_checkpoint};
+use milsd_train::training::load_checkpoint;
 use std::path::PathBuf;
 
 /// sAP of a training run's float model (and its fake-quant twin) on labelled images,
@@ -37,10 +37,7 @@ pub struct Args {
 
 /// Run `milsd score-run`.
 pub fn run(a: Args) -> Result<()> {
-    let p = a.run.join("config.json");
-    let text = std::fs::read_to_string(&p).with_context(|| format!("{}: not a training run", p.display()))?;
-    let config: TrainConfig =
-        serde_json::from_str(&text).with_context(|| format!("{}: invalid", p.display()))?;
+    let config = super::run_config(&a.run)?;
     let (model, quant) = load_checkpoint(&a.run, &config)?;
     let subset = a.subset.as_deref().map(read_subset).transpose()?;
     let (samples, mut skipped) = load_lcnn(&a.gt, &a.images, subset.as_deref())?;
