@@ -125,9 +125,7 @@ impl<'m> Detector<'m> {
         if self.opts.verify {
             n = engine.verify(&mut out, n);
         }
-        out.truncate(n);
-        out.retain(|s| s.score >= self.keep.0);
-        out.truncate(self.keep.1);
+        self.keep_best(&mut out, n);
         let t2 = Instant::now();
         let ms = |d: std::time::Duration| d.as_secs_f64() * 1e3;
         Ok(Detection { segments: out, inference_ms: ms(t1 - t0), decode_ms: ms(t2 - t1) })
@@ -142,14 +140,20 @@ impl<'m> Detector<'m> {
             return Err(EngineError::InputSize { expected: h * w, found: frame.len() });
         }
         // p − 128, as the engine loads a frame.
-        let mut input: Vec<i8> = frame.iter().map(|&p| (p ^ 0x80) as i8).collect();
-        let mut outputs = Vec::with_capacity(self.model.layer_count());
+        let frame: Vec<i8> = frame.iter().map(|&p| (p ^ 0x80) as i8).collect();
+        let mut outputs: Vec<Vec<i8>> = Vec::with_capacity(self.model.layer_count());
         for layer in self.model.layers() {
             let mut output = vec![0i8; layer.output_bytes()];
             let mut scratch = vec![0i16; scratch_len(layer)];
-            let params = self.model.params(layer);
-            run_layer(KernelSet::Optimized, layer, &params, &input, &mut output, &mut scratch)?;
-            input = output.clone();
+            let input = outputs.last().unwrap_or(&frame);
+            run_layer(
+                KernelSet::Optimized,
+                layer,
+                &self.model.params(layer),
+                input,
+                &mut output,
+                &mut scratch,
+            )?;
             outputs.push(output);
         }
         Ok(outputs)
@@ -203,10 +207,15 @@ impl<'m> Detector<'m> {
         let maps = HeadMaps { data: &data, rows: height, height, width, maps: m, quant, representation };
         let mut out = vec![Segment::default(); self.opts.top_k];
         let n = decode_maps(&Maps::Single(maps), &self.opts, &mut self.linker, &mut out);
+        self.keep_best(&mut out, n);
+        Ok(out)
+    }
+
+    /// Of the `n` decoded segments in `out` (best first), what [`Detector::keep`] keeps.
+    fn keep_best(&self, out: &mut Vec<Segment>, n: usize) {
         out.truncate(n);
         out.retain(|s| s.score >= self.keep.0);
         out.truncate(self.keep.1);
-        Ok(out)
     }
 
     /// The frame of the model's input size for a grayscale image (the one conversion).
