@@ -46,6 +46,23 @@ pub struct HeadMaps<'a> {
     pub representation: Representation,
 }
 
+impl HeadMaps<'static> {
+    /// The shape and per-map quantization of `model`'s head, without data (one row): what
+    /// the decoders are set up with, and how maps computed elsewhere are quantized.
+    pub fn of_head(model: &Model<'_>) -> Self {
+        let head = model.head();
+        HeadMaps {
+            data: &[],
+            rows: 1,
+            height: head.out_h,
+            width: head.out_w,
+            maps: head.spec.out_c,
+            quant: head_quant(model),
+            representation: model.representation(),
+        }
+    }
+}
+
 impl HeadMaps<'_> {
     /// Map `m` at cell `(y, x)` as stored (int8).
     #[inline(always)]
@@ -213,16 +230,10 @@ impl<'m, 'a> Engine<'m, 'a> {
     /// The head maps of the last run.
     pub fn head_maps(&self) -> HeadMaps<'_> {
         let span = self.plan.buffer(self.plan.buffer_count().saturating_sub(1));
-        let head = self.model.head();
-        let quant = head_quant(self.model);
         HeadMaps {
             data: bytemuck::cast_slice(self.arena.get(span.offset..span.end()).unwrap_or_default()),
-            rows: head.out_h,
-            height: head.out_h,
-            width: head.out_w,
-            maps: head.spec.out_c,
-            quant,
-            representation: self.model.representation(),
+            rows: self.model.head().out_h,
+            ..HeadMaps::of_head(self.model)
         }
     }
 }

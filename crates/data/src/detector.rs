@@ -163,15 +163,15 @@ impl<'m> Detector<'m> {
     /// export's `maps` output holds when it computes exactly as the engine.
     pub fn head_maps_real(&self, frame: &[u8]) -> Result<Vec<f32>, EngineError> {
         let layers = self.layer_outputs(frame)?;
-        let head = self.model.head();
-        let (m, cells) = (head.spec.out_c, head.out_h * head.out_w);
-        let p = self.model.params(head);
-        let q = layers.last().map(Vec::as_slice).unwrap_or_default();
-        Ok((0..m)
-            .flat_map(|c| (0..cells).map(move |i| (c, i)))
-            .map(|(c, i)| {
-                p.out_scale(c) * (q.get(i * m + c).copied().unwrap_or_default() as i32 - p.out_zp(c)) as f32
-            })
+        let probe = HeadMaps::of_head(&self.model);
+        let maps = HeadMaps {
+            data: layers.last().map(Vec::as_slice).unwrap_or_default(),
+            rows: probe.height,
+            ..probe
+        };
+        Ok((0..maps.maps)
+            .flat_map(|c| (0..maps.height).flat_map(move |y| (0..maps.width).map(move |x| (c, y, x))))
+            .map(|(c, y, x)| maps.real(y, x, c))
             .collect())
     }
 
@@ -184,17 +184,14 @@ impl<'m> Detector<'m> {
         if self.opts.verify {
             return Err(MapsError::Verifier);
         }
-        let head = *self.model.head();
-        let (m, height, width) = (head.spec.out_c, head.out_h, head.out_w);
+        let probe = HeadMaps::of_head(&self.model);
+        let (m, height, width) = (probe.maps, probe.height, probe.width);
         let expected = m * height * width;
         if maps.len() != expected {
             return Err(MapsError::Size { expected, found: maps.len(), maps: m, height, width });
         }
-        let params = self.model.params(&head);
-        let mut quant = [(0.0, 0); 8];
         let mut data = vec![0i8; expected];
-        for (c, q) in quant.iter_mut().enumerate().take(m) {
-            *q = (params.out_scale(c), params.out_zp(c));
+        for (c, q) in probe.quant.iter().enumerate().take(m) {
             for (at, &v) in maps[c * height * width..(c + 1) * height * width].iter().enumerate() {
                 if !v.is_finite() {
                     return Err(MapsError::NonFinite { map: c, y: at / width, x: at % width });
@@ -203,8 +200,7 @@ impl<'m> Detector<'m> {
                 data[at * m + c] = v.clamp(-128, 127) as i8;
             }
         }
-        let representation = self.model.representation();
-        let maps = HeadMaps { data: &data, rows: height, height, width, maps: m, quant, representation };
+        let maps = HeadMaps { data: &data, rows: height, ..probe };
         let mut out = vec![Segment::default(); self.opts.top_k];
         let n = decode_maps(&Maps::Single(maps), &self.opts, &mut self.linker, &mut out);
         self.keep_best(&mut out, n);

@@ -11,7 +11,7 @@ mod schedule;
 pub use plan::{StreamConfig, StreamPlan};
 
 use crate::decode::{DecodeOptions, RowDecoder, Segment, TtaAccumulator, View, decode_any};
-use crate::engine::{HeadMaps, head_quant, load_row, loi_grids};
+use crate::engine::{HeadMaps, load_row, loi_grids};
 use crate::error::EngineError;
 use crate::format::{LayerKind, MAX_LAYERS, Model};
 use crate::kernels::{optimized, source_rows};
@@ -117,20 +117,6 @@ impl<'m, 'a> StreamEngine<'m, 'a> {
     }
 }
 
-/// The head's shape and quantization, without data: what the decoders are set up with.
-fn head_probe(model: &Model<'_>) -> HeadMaps<'static> {
-    let head = model.head();
-    HeadMaps {
-        data: &[],
-        rows: 1,
-        height: head.out_h,
-        width: head.out_w,
-        maps: head.spec.out_c,
-        quant: head_quant(model),
-        representation: model.representation(),
-    }
-}
-
 /// The first pass: the network over the frame (four views under TTA) with the plan's
 /// sink consuming the head rows: decoded as they come, kept whole (v1), or accumulated
 /// over the views. Returns the count of segments in `out`, best first.
@@ -144,7 +130,7 @@ fn decode_pass(
 ) -> Result<usize, EngineError> {
     let Pass { model, plan, .. } = pass;
     let (n_layers, head) = (model.layer_count(), model.head());
-    let probe = head_probe(model);
+    let probe = HeadMaps::of_head(model);
     let scratch = &mut *parts.scratch;
     Ok(match plan.sink {
         Sink::Rows => {
@@ -204,10 +190,8 @@ fn verify_pass(
 ) -> usize {
     let Pass { model, plan, .. } = pass;
     let n_layers = model.layer_count();
-    let (Some(v), Some(src)) = (model.verifier(), model.verifier().and_then(|v| model.layer(v.source_layer)))
-    else {
-        return n;
-    };
+    let Some(v) = model.verifier() else { return n };
+    let Some(src) = model.layer(v.source_layer) else { return n };
     let k = n.min(v.candidates).min(out.len());
     let (pooled, work) = loi_parts(parts.tta, parts.loi, plan);
     let per = v.features - GEOMETRY;

@@ -122,8 +122,8 @@ fn each_pixel<T: Copy + Default>(
                         // The middle column again, at the free end (dst is 3c long).
                         let (lo, hi) = dst.split_at_mut(c.min(dst.len()));
                         let (middle, last) = hi.split_at_mut(c.min(hi.len()));
-                        let (to, from) = if dup == 0 { (lo, &*middle) } else { (last, &*middle) };
-                        to.iter_mut().zip(from).for_each(|(t, &f)| *t = f);
+                        let to = if dup == 0 { lo } else { last };
+                        to.iter_mut().zip(&*middle).for_each(|(t, &f)| *t = f);
                     }
                     None => dst.fill(T::default()),
                 }
