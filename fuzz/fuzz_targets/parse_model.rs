@@ -16,8 +16,9 @@ use milsd_core::{DecodeOptions, Engine, Model, Plan, Segment};
 use std::sync::atomic::{AtomicU64, Ordering};
 
 /// Models of more multiply-accumulates are only parsed: running them would make each
-/// input slow (the seeds have 0.4 to 0.8 M).
-const MAX_MACS: u64 = 2_000_000;
+/// input slow (the seeds have 0.01 to 0.8 M; the W=1 seeds of 16x16 and more are
+/// only parsed, their narrow twins run).
+const MAX_MACS: u64 = 300_000;
 const TOP_K: usize = 30;
 
 static INPUTS: AtomicU64 = AtomicU64::new(0);

@@ -14,7 +14,7 @@ use std::process::ExitCode;
     version,
     about,
     long_about = None,
-    after_help = "Training (train, train-verifier, score-run, export --run) is in the build with \
+    after_help = "Training (train, train-verifier, score-run, study, export --run) is in the build with \
                   `--features train`."
 )]
 struct Cli {
@@ -33,6 +33,8 @@ enum Command {
     TrainVerifier(cmd::train_verifier::Args),
     #[cfg(feature = "train")]
     ScoreRun(cmd::score::Args),
+    #[cfg(feature = "train")]
+    Study(cmd::study::Args),
     /// A subcommand this build does not have (the training commands without `--features train`).
     #[cfg(not(feature = "train"))]
     #[command(external_subcommand)]
@@ -59,7 +61,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     // Training frees and re-allocates ~100 MB per step: keep it in the process.
     #[cfg(feature = "train")]
-    if matches!(cli.command, Command::Train(_) | Command::TrainVerifier(_)) {
+    if matches!(cli.command, Command::Train(_) | Command::TrainVerifier(_) | Command::Study(_)) {
         milsd_train::keep_freed_memory();
     }
     let result = match cli.command {
@@ -71,6 +73,8 @@ fn main() -> ExitCode {
         Command::TrainVerifier(a) => cmd::train_verifier::run(a),
         #[cfg(feature = "train")]
         Command::ScoreRun(a) => cmd::score::run(a),
+        #[cfg(feature = "train")]
+        Command::Study(a) => cmd::study::run(a),
         #[cfg(not(feature = "train"))]
         Command::Other(args) => unknown_command(&args),
         Command::PseudoLabel(a) => cmd::pseudo_label::run(a),

@@ -3,29 +3,27 @@
 //! offline); the CSV files hold the numbers.
 
 use anyhow::{Context, Result};
-use image::{Rgb, RgbImage};
-use milsd_data::draw::{Pen, line};
+use image::RgbImage;
+use milsd_data::draw::{Pen, Series, plot};
 use milsd_eval::Curve;
 use std::path::Path;
 
 /// Draw the curves to a PNG.
 pub fn pr_plot(path: &Path, curves: &[Curve]) -> Result<()> {
-    let (w, h, m) = (640u32, 640u32, 20.0f32);
-    let mut img = RgbImage::from_pixel(w, h, Rgb([255, 255, 255]));
-    let px = |r: f64| m + r as f32 * (w as f32 - 2.0 * m);
-    let py = |p: f64| h as f32 - m - p as f32 * (h as f32 - 2.0 * m);
-    for k in 0..=10 {
-        let t = k as f64 / 10.0;
-        let grid = Pen::solid([225, 225, 225]);
-        line(&mut img, (px(t), py(0.0)), (px(t), py(1.0)), grid);
-        line(&mut img, (px(0.0), py(t)), (px(1.0), py(t)), grid);
-    }
     let colours = [[30, 80, 220], [20, 160, 60], [220, 40, 40]];
-    for (c, colour) in curves.iter().zip(colours) {
-        let pts: Vec<(f32, f32)> = c.recall.iter().zip(&c.precision).map(|(&r, &p)| (px(r), py(p))).collect();
-        for seg in pts.windows(2) {
-            line(&mut img, seg[0], seg[1], Pen::solid(colour));
-        }
-    }
+    let series: Vec<Series> = curves
+        .iter()
+        .zip(colours)
+        .map(|(c, colour)| Series {
+            points: c.recall.iter().copied().zip(c.precision.iter().copied()).collect(),
+            pen: Pen::solid(colour),
+            dots: false,
+        })
+        .collect();
+    save(path, &plot((640, 640), (0.0, 1.0), (0.0, 1.0), &[], &series))
+}
+
+/// Write a plot, naming the file on failure.
+pub fn save(path: &Path, img: &RgbImage) -> Result<()> {
     img.save(path).with_context(|| format!("{}: cannot write", path.display()))
 }

@@ -133,7 +133,7 @@ fn bad_inputs_give_one_line_errors() {
 #[cfg(not(feature = "train"))]
 #[test]
 fn a_build_without_the_training_stack_says_how_to_get_it() {
-    for sub in ["train", "train-verifier", "score-run"] {
+    for sub in ["train", "train-verifier", "score-run", "study"] {
         let mut c = milsd();
         c.args([sub, "--out", "x"]);
         assert_one_line_error(c, "needs the training stack");
@@ -240,6 +240,13 @@ fn eval_json_is_one_object_and_bad_predictions_are_named() {
     };
     assert!((run(&[]) - 50.0).abs() < 1e-9);
     assert_eq!(run(&["--oracle"]), 100.0);
+    // Q1/Q2 count only predictions scored at least 0.25: here the false one alone.
+    let out =
+        milsd().args(["eval", "--json", "--coverage", "--gt"]).arg(&gt).arg("--pred").arg(&pred).output();
+    let v: serde_json::Value = serde_json::from_slice(&out.unwrap().stdout).unwrap();
+    let c = &v["coverage"];
+    assert_eq!((c["Q1"].as_f64(), c["Q2"].as_f64()), (Some(0.0), Some(0.0)));
+    assert_eq!((c["gt_cells"].as_u64(), c["pred_cells"].as_u64()), (Some(101), Some(101)));
     std::fs::write(&pred, r#"[{"filename":"b.png","lines":[],"scores":[],"width":128,"height":128}]"#)
         .unwrap();
     let mut c = milsd();
@@ -278,7 +285,7 @@ fn memory_json_reports_plain_and_streamed_peaks() {
 #[test]
 fn every_subcommand_has_help_with_examples() {
     let training: &[&str] =
-        if cfg!(feature = "train") { &["train", "train-verifier", "score-run"] } else { &[] };
+        if cfg!(feature = "train") { &["train", "train-verifier", "score-run", "study"] } else { &[] };
     for &sub in ["detect", "eval", "pseudo-label", "synth", "export", "frame", "memory", "bench"]
         .iter()
         .chain(training)
@@ -585,4 +592,85 @@ fn the_html_report_holds_every_segment_and_the_ground_truth() {
     let mut no_out = milsd();
     no_out.arg("detect").arg(&image).args(["--format", "html"]);
     assert_one_line_error(no_out, "needs --out FILE");
+}
+
+/// A tiny labelled dataset (`milsd synth`) for the studies' end-to-end runs.
+#[cfg(feature = "train")]
+fn tiny_scenes(d: &Path) -> PathBuf {
+    let s = d.join("scenes");
+    assert!(milsd().args(["synth", "--count", "10", "--out"]).arg(&s).output().unwrap().status.success());
+    s
+}
+
+/// `milsd study NAME` on the tiny dataset: one 2-sample epoch per model, 2 images held out.
+#[cfg(feature = "train")]
+fn study(name: &str, scenes: &Path, out: &Path, seed: &str, extra: &[&str]) -> std::process::Output {
+    milsd()
+        .args(["study", name, "--synth", "2", "--samples", "2", "--batch", "2", "--heldout", "2"])
+        .args(["--seed", seed])
+        .args(extra)
+        .arg("--lcnn")
+        .arg(scenes.join("train.json"))
+        .arg("--images")
+        .arg(scenes.join("images"))
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap()
+}
+
+#[cfg(feature = "train")]
+fn csv_rows(path: &Path) -> Vec<Vec<String>> {
+    let text = std::fs::read_to_string(path).unwrap();
+    text.lines().map(|l| l.split(',').map(str::to_string).collect()).collect()
+}
+
+#[cfg(feature = "train")]
+#[test]
+fn study_quant_writes_its_tables_and_reuses_its_models() {
+    let d = tmp("study-quant");
+    let scenes = tiny_scenes(&d);
+    let out = d.join("study");
+    let first = study("quant", &scenes, &out, "1", &[]);
+    assert!(first.status.success(), "{}", String::from_utf8_lossy(&first.stderr));
+    let err = String::from_utf8_lossy(&first.stderr);
+    // 3 float models and 3 x 2 schemes x 2 bit widths of QAT.
+    assert_eq!(err.matches("training ").count(), 15, "{err}");
+    let wide = csv_rows(&out.join("quant.csv"));
+    assert_eq!(wide.len(), 1 + 3 * 2, "{wide:?}");
+    assert_eq!(wide[0], ["representation", "scheme", "fp32", "int8 PTQ", "int8 QAT", "int4 PTQ", "int4 QAT"]);
+    // Every map of every representation, in both schemes: 1 + 5 + 4 maps.
+    let maps = csv_rows(&out.join("quant-maps.csv"));
+    assert_eq!(maps.len(), 1 + 2 * 10);
+    let long = std::fs::read_to_string(out.join("quant-long.csv")).unwrap();
+    assert_eq!(long.lines().filter(|l| l.contains("per-channel") && l.contains(",8,")).count(), 6);
+    assert!(std::fs::read_to_string(out.join("quant.md")).unwrap().contains("| v6 | per-tensor"));
+    // A rerun reuses every model (same recipes) and gives the same tables.
+    let again = study("quant", &scenes, &out, "1", &[]);
+    assert!(again.status.success());
+    assert!(!String::from_utf8_lossy(&again.stderr).contains("training "));
+    assert_eq!(csv_rows(&out.join("quant-maps.csv")), maps);
+}
+
+#[cfg(feature = "train")]
+#[test]
+fn study_capacity_tables_follow_the_models() {
+    let d = tmp("study-capacity");
+    let scenes = tiny_scenes(&d);
+    let out = d.join("study");
+    let run = study("capacity", &scenes, &out, "1", &["--widths", "1,2"]);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let rows = csv_rows(&out.join("capacity.csv"));
+    assert_eq!(rows.len(), 3);
+    // The shipped W=1 network's parameter count, then W=2's.
+    let params: Vec<u64> = rows[1..].iter().map(|r| r[1].parse().unwrap()).collect();
+    assert_eq!(params, [24_940, 98_772]);
+    assert!(image::open(out.join("capacity-loss.png")).is_ok());
+    assert!(std::fs::read_to_string(out.join("capacity.md")).unwrap().contains("| 2 | 98772 |"));
+    // Another seed trains other models: the loss columns change, the sizes do not.
+    let other = study("capacity", &scenes, &d.join("other"), "2", &["--widths", "1"]);
+    assert!(other.status.success(), "{}", String::from_utf8_lossy(&other.stderr));
+    let theirs = csv_rows(&d.join("other/capacity.csv"));
+    assert_eq!(theirs[1][..3], rows[1][..3]);
+    assert_ne!(theirs[1][5..7], rows[1][5..7]);
 }

@@ -15,9 +15,11 @@
 //!    recall padded by 0 and 1 and precision by 0 and 0; reported ×100.
 
 pub mod by_length;
+pub mod coverage;
 mod files;
 
 pub use by_length::{Bucket, by_length};
+pub use coverage::{Coverage, coverage};
 pub use files::{EvalError, GtEntry, PredEntry, match_files, read_gt, read_pred};
 
 /// A segment `[x1, y1, x2, y2]`.

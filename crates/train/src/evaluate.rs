@@ -53,18 +53,38 @@ pub fn evaluate(
     quant: Option<(&FakeQuant, QuantScheme)>,
     opts: &DecodeOptions,
 ) -> Summary {
-    let maps = predict(model, frames, repr, device, quant);
-    let images: Vec<ImageEval> = frames
+    score_maps(&predict(model, frames, repr, device, quant), frames, repr, opts)
+}
+
+/// The decoded segments of each frame's maps (from [`predict`]) against its labels.
+pub fn image_evals(
+    maps: &[Vec<f32>],
+    frames: &[Frame],
+    repr: Representation,
+    opts: &DecodeOptions,
+) -> Vec<ImageEval> {
+    frames
         .iter()
-        .zip(&maps)
-        .map(|(f, m)| {
-            let segs = decode_maps(&FloatMaps { data: m, size: 128, repr }, opts);
-            ImageEval {
-                gt: f.lines.iter().map(|l| l.map(|v| v as f64)).collect(),
-                pred: segs.iter().map(|s| [s.x1, s.y1, s.x2, s.y2].map(|v| v as f64)).collect(),
-                scores: segs.iter().map(|s| s.score as f64).collect(),
-            }
-        })
-        .collect();
-    summary(&images)
+        .zip(maps)
+        .map(|(f, m)| image_eval(f, &decode_maps(&FloatMaps { data: m, size: 128, repr }, opts)))
+        .collect()
+}
+
+/// A frame's labels and segments decoded on it, for scoring.
+pub fn image_eval(frame: &Frame, segs: &[Segment]) -> ImageEval {
+    ImageEval {
+        gt: frame.lines.iter().map(|l| l.map(|v| v as f64)).collect(),
+        pred: segs.iter().map(|s| [s.x1, s.y1, s.x2, s.y2].map(|v| v as f64)).collect(),
+        scores: segs.iter().map(|s| s.score as f64).collect(),
+    }
+}
+
+/// sAP of each frame's maps (from [`predict`]) against its labels.
+pub fn score_maps(
+    maps: &[Vec<f32>],
+    frames: &[Frame],
+    repr: Representation,
+    opts: &DecodeOptions,
+) -> Summary {
+    summary(&image_evals(maps, frames, repr, opts))
 }

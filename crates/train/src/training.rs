@@ -111,10 +111,10 @@ pub struct Run {
     pub dir: PathBuf,
     /// Settings.
     pub config: TrainConfig,
-    /// Training data.
-    pub train: TrainSet,
+    /// Training data (shared by the runs of a study).
+    pub train: Arc<TrainSet>,
     /// Held-out frames (never trained on) for the held-out loss.
-    pub heldout: Vec<Frame>,
+    pub heldout: Arc<[Frame]>,
 }
 
 /// Saved alongside the weights.
@@ -124,6 +124,17 @@ struct State {
     seconds: f64,
     quant: Option<FakeQuant>,
     history: Vec<(usize, f64, f64)>,
+}
+
+/// A run's state as its checkpoint records it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Progress {
+    /// Optimizer steps done.
+    pub step: u64,
+    /// Seconds spent training, over all sessions.
+    pub seconds: f64,
+    /// Per epoch: `(epoch, mean train loss, held-out loss)`.
+    pub history: Vec<(usize, f64, f64)>,
 }
 
 fn ck_err(path: &Path, what: impl ToString) -> TrainError {
@@ -166,6 +177,13 @@ impl Run {
             std::fs::rename(dir.join(format!("{f}.tmp")), dir.join(f)).map_err(|e| ck_err(&dir, e))?;
         }
         Ok(())
+    }
+
+    /// What the checkpoint records of the run so far (`None` without a checkpoint).
+    pub fn progress(&self) -> Option<Progress> {
+        let text = std::fs::read_to_string(self.ckpt().join("state.json")).ok()?;
+        let s: State = serde_json::from_str(&text).ok()?;
+        Some(Progress { step: s.step, seconds: s.seconds, history: s.history })
     }
 
     /// Whether the directory holds a checkpoint to resume.

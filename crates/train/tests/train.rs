@@ -107,15 +107,15 @@ fn tiny_run(dir: &std::path::Path) -> Run {
     };
     Run {
         dir: dir.to_path_buf(),
-        train: TrainSet {
+        train: std::sync::Arc::new(TrainSet {
             real: vec![],
             pseudo: vec![],
             synth: render_synth(5, 6),
             real_fraction: 0.0,
             pseudo_fraction: 0.0,
             ignore_doubtful: false,
-        },
-        heldout: render_synth(6, 2),
+        }),
+        heldout: render_synth(6, 2).into(),
         config,
     }
 }

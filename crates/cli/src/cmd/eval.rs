@@ -3,7 +3,8 @@
 use super::{emit, outln};
 use anyhow::{Context, Result, bail};
 use milsd_data::labels::read_subset;
-use milsd_eval::by_length::{Bucket, DEFAULT_EDGES, by_length};
+use milsd_eval::by_length::{Bucket, DEFAULT_EDGES, DEFAULT_SCORE, by_length};
+use milsd_eval::coverage::coverage;
 use milsd_eval::{match_files, match_image, oracle_summary, read_gt, read_pred, sap, summary};
 use std::path::PathBuf;
 
@@ -15,6 +16,7 @@ use std::path::PathBuf;
 ///   milsd eval --gt gt.json --pred pred.json --report report/   PR curves + per-image counts
 ///   milsd eval --gt gt.json --pred pred.json --oracle    the ceiling of the candidate set
 ///   milsd eval --gt gt.json --pred pred.json --by-length  recall and sAP per GT length
+///   milsd eval --gt gt.json --pred pred.json --coverage   Q1 (coverage), Q2 (noise suppression)
 #[derive(clap::Args)]
 #[command(verbatim_doc_comment)]
 pub struct Args {
@@ -44,6 +46,12 @@ pub struct Args {
     /// holds "by_length": [...].
     #[arg(long)]
     by_length: bool,
+    /// Also report Q1, the share of GT line cells within 1 cell of a predicted line, and
+    /// Q2, the share of predicted line cells within 1 cell of a GT line (predictions
+    /// scored at least 0.25, both rasterised in the 128² grid, pooled over the images).
+    /// With --json the object holds "coverage": {"Q1", "Q2", "gt_cells", "pred_cells"}.
+    #[arg(long)]
+    coverage: bool,
     /// Bucket edges for --by-length, ascending, comma-separated.
     #[arg(long, value_delimiter = ',', default_values_t = DEFAULT_EDGES)]
     length_edges: Vec<f64>,
@@ -91,11 +99,15 @@ pub fn run(a: Args) -> Result<()> {
         bail!("--length-edges must be positive and ascending, e.g. 8,17,32");
     }
     let buckets = a.by_length.then(|| by_length(&images, edges));
+    let cover = a.coverage.then(|| coverage(&images, DEFAULT_SCORE));
     let mut text = String::new();
     if a.json {
         let mut v = serde_json::to_value(o.unwrap_or(s))?;
         if let Some(b) = &buckets {
             v["by_length"] = serde_json::to_value(b)?;
+        }
+        if let Some(c) = &cover {
+            v["coverage"] = serde_json::to_value(c)?;
         }
         outln!(text, "{v}");
     } else {
@@ -106,6 +118,17 @@ pub fn run(a: Args) -> Result<()> {
         }
         if let Some(b) = &buckets {
             bucket_table(&mut text, b);
+        }
+        if let Some(c) = &cover {
+            let pct = |q: Option<f64>| q.map_or("-".into(), |q| format!("{:.1} %", 100.0 * q));
+            outln!(
+                text,
+                "Q1 (coverage) {}  Q2 (noise suppression) {}  ({} GT cells, {} predicted cells, score >= {DEFAULT_SCORE})",
+                pct(c.q1),
+                pct(c.q2),
+                c.gt_cells,
+                c.pred_cells
+            );
         }
     }
     emit(&text)

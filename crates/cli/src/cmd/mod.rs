@@ -10,6 +10,8 @@ pub mod pseudo_label;
 pub mod report;
 #[cfg(feature = "train")]
 pub mod score;
+#[cfg(feature = "train")]
+pub mod study;
 pub mod synth;
 #[cfg(feature = "train")]
 pub mod train;
@@ -24,7 +26,7 @@ pub const TRAIN_BUILD: &str = "build milsd with `--features train` \
 
 /// The subcommands only a build with the training stack has.
 #[cfg(not(feature = "train"))]
-pub const TRAIN_COMMANDS: [&str; 3] = ["train", "train-verifier", "score-run"];
+pub const TRAIN_COMMANDS: [&str; 4] = ["train", "train-verifier", "score-run", "study"];
 
 use anyhow::{Context, Result, bail};
 use std::path::{Path, PathBuf};

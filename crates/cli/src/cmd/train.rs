@@ -293,15 +293,15 @@ pub fn run(a: Args) -> Result<()> {
     let heldout = heldout_frames(&held_real, config.seed ^ 0x5EED, 32);
     let run = Run {
         dir: a.out.clone(),
-        train: TrainSet {
+        train: Arc::new(TrainSet {
             real,
             pseudo,
             synth,
             real_fraction: config.real_fraction,
             pseudo_fraction: config.pseudo_fraction,
             ignore_doubtful: config.ignore_doubtful,
-        },
-        heldout,
+        }),
+        heldout: heldout.into(),
         config,
     };
     let stop = Arc::new(AtomicBool::new(false));

@@ -1,0 +1,90 @@
+//! `milsd study capacity`: how accuracy and the held-out loss floor grow with the width
+//! multiplier (W = 1, 2, 3, 4: about 25k, 98k, 220k and 390k parameters), each model
+//! trained on the same samples with the shipped recipe (the last tenth QAT, int8
+//! per-channel), scored by the int8 engine.
+
+use super::table::{Table, saps};
+use super::{Study, write};
+use crate::plot::save;
+use anyhow::Result;
+use milsd_data::draw::{Pen, Series, plot};
+use milsd_train::export::to_float_network;
+use milsd_train::model::{NetConfig, ReprName};
+
+/// The widths compared.
+pub const WIDTHS: [usize; 4] = [1, 2, 3, 4];
+/// One colour per width, in the loss plot (in the order given, repeating after four).
+const COLOURS: [[u8; 3]; 4] = [[30, 80, 220], [20, 160, 60], [230, 140, 20], [200, 30, 30]];
+
+/// Parameters of a network: every weight and bias.
+pub fn parameters(net: &NetConfig) -> usize {
+    net.layers().iter().map(|l| l.out_c * (l.in_c * l.kernel() * l.kernel() + 1)).sum()
+}
+
+/// Run the study.
+pub fn run(study: &Study, widths: &[usize]) -> Result<()> {
+    let mut table = Table::new(&[
+        "width",
+        "parameters",
+        "MACs",
+        "samples",
+        "training minutes",
+        "held-out loss floor (epoch)",
+        "final train / held-out loss",
+        "sAP5 / 10 / 15 (int8 engine)",
+    ]);
+    let mut curves = Vec::new();
+    let mut epochs = 1.0f64;
+    for (i, &width) in widths.iter().enumerate() {
+        let colour = COLOURS[i % COLOURS.len()];
+        let net = NetConfig::paper(width, ReprName::V6);
+        let mut config = study.recipe(net);
+        config.qat_epochs = (config.epochs / 10).max(1).min(config.epochs);
+        let t = study.model(&format!("width{width}"), config)?;
+        let history = &t.progress.history;
+        let floor = history.iter().filter(|h| h.2.is_finite()).min_by(|a, b| a.2.total_cmp(&b.2));
+        let last = history.last();
+        let fq = match &t.quant {
+            Some(fq) => fq.clone(),
+            None => study.calibrate(&t)?,
+        };
+        let s = study.engine_summary(&t, &fq)?;
+        table.row(vec![
+            width.to_string(),
+            parameters(&net).to_string(),
+            to_float_network(&t.model, &net).macs().to_string(),
+            t.samples().to_string(),
+            format!("{:.1}", t.progress.seconds / 60.0),
+            floor.map_or("-".into(), |h| format!("{:.4} ({})", h.2, h.0)),
+            last.map_or("-".into(), |h| format!("{:.4} / {:.4}", h.1, h.2)),
+            saps(&s),
+        ]);
+        epochs = epochs.max(history.len() as f64);
+        let points =
+            |pick: fn(&(usize, f64, f64)) -> f64| history.iter().map(|h| (h.0 as f64, pick(h))).collect();
+        curves.push(Series {
+            points: points(|h| h.1),
+            pen: Pen { alpha: 0.45, ..Pen::solid(colour) },
+            dots: false,
+        });
+        curves.push(Series { points: points(|h| h.2), pen: Pen::solid(colour), dots: false });
+    }
+    let values = curves.iter().flat_map(|c| c.points.iter().map(|p| p.1)).filter(|v| v.is_finite());
+    let (lo, hi) = values.fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(v), b.max(v)));
+    let (lo, hi) = if lo <= hi { (lo, hi) } else { (0.0, 1.0) };
+    save(&study.path("capacity-loss.png"), &plot((800, 480), (0.0, epochs), (lo, hi), &[], &curves))?;
+    let md = format!(
+        "# Capacity study\n\n\
+         Width multiplier W of the paper's network (v6 head), every model trained on the same \
+         samples with the shipped recipe (the last tenth with int8 QAT) and scored by the int8 \
+         engine on {} held-out images. The held-out loss is the training loss on the held-out \
+         images and up to 32 synthetic scenes, after every epoch; its floor is its lowest value.\n\n{}\n\
+         `capacity-loss.png`: loss per epoch, one colour per width in the table's order (blue, \
+         green, orange, red), train loss pale, held-out loss solid.\n",
+        study.eval.len(),
+        table.save_csv(&study.path(""), "capacity")?,
+    );
+    write(&study.path("capacity.md"), &md)?;
+    eprintln!("wrote {}", study.path("capacity.md").display());
+    Ok(())
+}

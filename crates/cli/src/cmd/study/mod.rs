@@ -1,0 +1,252 @@
+//! `milsd study`: the paper's trade-off studies rerun on the user's data, one command each.
+//!
+//! Every model of a study trains on the same number of samples, in a directory of its
+//! own under `OUT/models/` named by its recipe and the recipe's hash: a rerun of the
+//! command resumes an interrupted model and reuses a finished one whose recipe (network,
+//! schedule, data, seed) is unchanged, so only the scoring is repeated. Scores are on the
+//! images held out of the training data (`--heldout`, the last of the labelled images),
+//! never on a test split.
+
+mod capacity;
+mod quant;
+mod table;
+
+use super::train::{DataArgs, report_skipped, split_heldout};
+use anyhow::{Context, Result, bail};
+use milsd_core::{DecodeOptions, Model};
+use milsd_data::detector::Detector;
+use milsd_eval::{Summary, summary};
+use milsd_train::data::{Frame, TrainSet, load_real, real_frame, render_synth};
+use milsd_train::evaluate::image_eval;
+use milsd_train::model::{MilsdNet, NetConfig, ReprName};
+use milsd_train::quant::{FakeQuant, QuantScheme};
+use milsd_train::training::{Progress, Run, TrainConfig, heldout_frames, load_checkpoint};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// Rerun one of the paper's studies on your data: trains what it needs (resumable),
+/// scores it on held-out images and writes Markdown and CSV tables and PNG plots.
+///
+/// Studies:
+///   quant      v1, v2, v6 x {fp32, int8 PTQ, int8 QAT, int4 PTQ, int4 QAT} x {the paper's
+///              per-tensor symmetric scheme, the deployed per-channel one}, and which
+///              head map loses most at 4 bits
+///   capacity   widths 1, 2, 3, 4 (about 25k, 98k, 220k and 390k parameters; --widths):
+///              held-out loss floor, sAP, the loss curves
+///
+/// Examples:
+///   milsd study quant --york ../shared/data/york-urban --out runs/study
+///   milsd study capacity --york ../shared/data/york-urban --out runs/study --samples 102400
+#[derive(clap::Args)]
+#[command(verbatim_doc_comment)]
+pub struct Args {
+    /// Which study.
+    #[arg(value_parser = ["quant", "capacity"])]
+    name: String,
+    /// Study directory: tables, plots, and the trained models under models/.
+    #[arg(long)]
+    out: PathBuf,
+    #[command(flatten)]
+    data: DataArgs,
+    /// Training samples per model (every model of the study sees as many).
+    #[arg(long, default_value_t = 51_200)]
+    samples: usize,
+    /// Samples per epoch: the checkpoint interval and a point of the loss curves.
+    #[arg(long, default_value_t = 1024)]
+    epoch_samples: usize,
+    /// Labelled images held out of training for scoring, taken from the end.
+    #[arg(long, default_value_t = 10)]
+    heldout: usize,
+    /// Synthetic scenes in the training mix.
+    #[arg(long, default_value_t = 2000)]
+    synth: usize,
+    /// Batch size.
+    #[arg(long, default_value_t = 16)]
+    batch: usize,
+    /// Seed of every model's initialisation and batches.
+    #[arg(long, default_value_t = 42)]
+    seed: u64,
+    /// Widths the capacity study trains.
+    #[arg(long, value_delimiter = ',', default_values_t = capacity::WIDTHS)]
+    widths: Vec<usize>,
+}
+
+/// A model trained (or reused) for a study.
+pub struct Trained {
+    /// Its run directory.
+    pub dir: PathBuf,
+    /// Its recipe.
+    pub config: TrainConfig,
+    /// The network in inference mode.
+    pub model: MilsdNet,
+    /// Its QAT ranges, when it was trained with fake quantization.
+    pub quant: Option<FakeQuant>,
+    /// What its checkpoint records (steps, seconds, loss history).
+    pub progress: Progress,
+}
+
+impl Trained {
+    /// Training samples seen.
+    pub fn samples(&self) -> u64 {
+        self.progress.step * self.config.batch as u64
+    }
+}
+
+/// The data every model of a study shares, and where its models live.
+pub struct Study {
+    out: PathBuf,
+    base: TrainConfig,
+    train: Arc<TrainSet>,
+    heldout: Arc<[Frame]>,
+    /// The held-out labelled images, whole, as frames: what every table scores.
+    pub eval: Vec<Frame>,
+    data_key: String,
+    stop: Arc<AtomicBool>,
+}
+
+/// FNV-1a, 64 bits: a hash that stays the same across builds, for directory names.
+fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
+}
+
+impl Study {
+    fn new(a: &Args) -> Result<Study> {
+        if a.samples == 0 || a.epoch_samples == 0 || a.batch == 0 {
+            bail!("--samples, --epoch-samples and --batch must be positive");
+        }
+        if a.widths.iter().any(|&w| w == 0 || w > 16) {
+            bail!("--widths must lie in 1..=16");
+        }
+        let (mut samples, mut skipped) = a.data.samples()?;
+        let (pseudo, pseudo_skipped) = a.data.pseudo_samples()?;
+        skipped.extend(pseudo_skipped);
+        let held = split_heldout(&mut samples, a.heldout);
+        if held.is_empty() {
+            bail!("no labelled images to hold out for scoring: give --york, --lcnn/--images or --folder");
+        }
+        let real = load_real(&samples, &mut skipped);
+        let held_real = load_real(&held, &mut skipped);
+        let pseudo = load_real(&pseudo, &mut skipped);
+        report_skipped(&skipped);
+        let epoch_samples = a.epoch_samples.min(a.samples);
+        let base = TrainConfig {
+            net: NetConfig::paper(1, ReprName::V6),
+            batch: a.batch.min(epoch_samples),
+            epochs: a.samples.div_ceil(epoch_samples),
+            epoch_samples,
+            seed: a.seed,
+            real_fraction: if real.is_empty() && pseudo.is_empty() { 0.0 } else { 0.7 },
+            pseudo_fraction: if pseudo.is_empty() { 0.0 } else { 0.5 },
+            synth_count: a.synth,
+            qat_epochs: 0,
+            ..TrainConfig::default()
+        };
+        eprintln!(
+            "study {}: {} labelled images for training, {} held out for scoring, {} pseudo-labelled, {} synthetic scenes; {} samples per model",
+            a.name,
+            real.len(),
+            held_real.len(),
+            pseudo.len(),
+            a.synth,
+            base.epochs * base.epoch_samples
+        );
+        let train = TrainSet {
+            real,
+            pseudo,
+            synth: render_synth(a.seed, a.synth),
+            real_fraction: base.real_fraction,
+            pseudo_fraction: base.pseudo_fraction,
+            ignore_doubtful: false,
+        };
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = stop.clone();
+        ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))
+            .context("cannot install the Ctrl-C handler")?;
+        let names = |s: &[milsd_data::labels::Sample]| s.iter().map(|s| s.image.clone()).collect::<Vec<_>>();
+        let data_key = serde_json::to_string(&(names(&samples), names(&held), &a.data, a.synth))?;
+        Ok(Study {
+            out: a.out.clone(),
+            heldout: heldout_frames(&held_real, a.seed ^ 0x5EED, a.synth.min(32)).into(),
+            eval: held_real.iter().map(real_frame).collect(),
+            train: Arc::new(train),
+            base,
+            data_key,
+            stop,
+        })
+    }
+
+    /// The study's recipe for a float model of `net`, before any change.
+    pub fn recipe(&self, net: NetConfig) -> TrainConfig {
+        TrainConfig { net, ..self.base.clone() }
+    }
+
+    /// The model of `config`, named `name`: trained, resumed or reused (same recipe hash).
+    pub fn model(&self, name: &str, config: TrainConfig) -> Result<Trained> {
+        let key = serde_json::to_string(&(&config, &self.data_key))?;
+        let dir = self.out.join("models").join(format!("{name}-{:016x}", fnv1a(key.as_bytes())));
+        let run = Run { dir: dir.clone(), config, train: self.train.clone(), heldout: self.heldout.clone() };
+        let total = run.steps_per_epoch() * run.config.epochs as u64;
+        if run.progress().is_none_or(|p| p.step < total) {
+            eprintln!("training {name} in {}", dir.display());
+        }
+        let device = milsd_train::cpu_device();
+        let (_, _, complete) = run.train(&device, true, None, self.stop.clone(), true)?;
+        if !complete {
+            bail!("interrupted while training {name}; run the same command again to continue");
+        }
+        let (model, quant) = load_checkpoint(&dir, &run.config)?;
+        let progress = run.progress().context("the finished run has no checkpoint")?;
+        Ok(Trained { dir, config: run.config, model, quant, progress })
+    }
+
+    /// PTQ calibration ranges of a float model, on 32 training samples of the study's seed.
+    pub fn calibrate(&self, t: &Trained) -> Result<FakeQuant> {
+        let frames: Vec<Vec<u8>> =
+            self.train.batch(self.base.seed ^ 0xCA11B, 0, 32).into_iter().map(|f| f.pixels).collect();
+        Ok(milsd_train::export::calibrate_model(&t.model, &t.config.net, &frames)?)
+    }
+
+    /// sAP of a model's int8 per-channel export (activation ranges `fq`) run by the int8
+    /// engine on the held-out frames.
+    pub fn engine_summary(&self, t: &Trained, fq: &FakeQuant) -> Result<Summary> {
+        let bytes = milsd_train::export::export_model(&t.model, &t.config.net, fq, "study")?;
+        let mut det = Detector::new(Model::parse(&bytes)?, false, score_options(&t.config.net));
+        let mut images = Vec::with_capacity(self.eval.len());
+        for f in &self.eval {
+            images.push(image_eval(f, &det.run(&f.pixels)?.segments));
+        }
+        Ok(summary(&images))
+    }
+
+    /// A file of the study's output directory.
+    pub fn path(&self, file: &str) -> PathBuf {
+        self.out.join(file)
+    }
+}
+
+/// The decoder settings every study scores with: sAP's candidate count and threshold.
+pub fn score_options(net: &NetConfig) -> DecodeOptions {
+    DecodeOptions { threshold: 0.01, top_k: 300, link: net.pieces, ..Default::default() }
+}
+
+/// The fake-quant scheme of `bits` in the paper's per-tensor or the deployed scheme.
+pub fn scheme(bits: u32, per_tensor: bool) -> QuantScheme {
+    QuantScheme { bits, deployed: !per_tensor }
+}
+
+/// Write `text` to `path`, naming the file on failure.
+pub fn write(path: &Path, text: &str) -> Result<()> {
+    std::fs::write(path, text).with_context(|| format!("{}: cannot write", path.display()))
+}
+
+/// Run `milsd study`.
+pub fn run(a: Args) -> Result<()> {
+    std::fs::create_dir_all(&a.out).with_context(|| format!("{}: cannot create", a.out.display()))?;
+    let study = Study::new(&a)?;
+    match a.name.as_str() {
+        "quant" => quant::run(&study),
+        "capacity" => capacity::run(&study, &a.widths),
+        other => bail!("unknown study {other:?}"),
+    }
+}
