@@ -8,8 +8,11 @@
 //!   (symmetric per-channel weights, asymmetric per-tensor activations, a separate
 //!   scale per head map);
 //! - [`write_model`]: serialisation to the versioned `.milsd` byte layout;
+//! - [`fake_quant`]: a plain reference of fake quantization at 4 to 8 bits, per-channel
+//!   or per-tensor (what the engine cannot run, scored in float);
 //! - [`onnx`]: a `.milsd` model as a QDQ ONNX graph, a float network as a float one.
 
+pub mod fake_quant;
 pub mod network;
 pub mod onnx;
 mod quantize;

@@ -1,15 +1,17 @@
 //! Training tests: the loss goes down, one image can be overfit to a high sAP10, a
 //! resumed run equals an uninterrupted one, and the exported int8 model agrees with
-//! the fake-quantized burn model it was trained as.
+//! the fake-quantized burn model it was trained as, which at 4 and 8 bits in both schemes
+//! agrees with a plain reference.
 
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams};
 use milsd_core::{DecodeOptions, Engine, Model, Plan, Segment};
+use milsd_export::fake_quant::FakeQuantBits;
 use milsd_export::network::Arch;
 use milsd_train::cpu_device;
 use milsd_train::data::{Frame, TrainSet, render_synth, tensors};
 use milsd_train::evaluate::{FloatMaps, decode_maps, evaluate, predict};
-use milsd_train::export::{calibrate_model, export_model};
+use milsd_train::export::{calibrate_model, export_model, to_float_network};
 use milsd_train::loss::loss;
 use milsd_train::model::{MilsdNet, NetConfig, ReprName};
 use milsd_train::quant::QuantScheme;
@@ -259,4 +261,51 @@ fn exported_int8_model_matches_the_fake_quant_model() {
     assert!(within(2) * 1000 >= cells * 995);
     assert!(worst <= 8);
     assert!(total > 0 && matched * 100 >= total * 75, "{matched}/{total}");
+}
+
+#[test]
+fn fake_quant_at_4_and_8_bits_in_both_schemes_matches_the_plain_reference() {
+    let _serial = serial();
+    let (trained, seen) = overfit();
+    let random = seeded_init(7).valid();
+    let frames: Vec<Frame> = seen.iter().cloned().chain(render_synth(23, 1)).collect();
+    let calib: Vec<Vec<u8>> = render_synth(22, 4).into_iter().map(|f| f.pixels).collect();
+    for (name, model) in [("trained", trained), ("random", &random)] {
+        let fq = calibrate_model(model, &W1, &calib).unwrap();
+        let net = to_float_network(model, &W1);
+        for (bits, per_tensor) in [(8, false), (8, true), (4, false), (4, true)] {
+            let scheme = QuantScheme { bits, deployed: !per_tensor };
+            let tensor = single_threaded(|| {
+                predict(model, &frames, W1.repr.repr(), &burn::tensor::Device::flex(), Some((&fq, scheme)))
+            });
+            let (mut equal, mut cells) = (0usize, 0usize);
+            for (f, maps) in frames.iter().zip(&tensor) {
+                let plain = net.forward_fake_quant(&f.pixels, &fq.ranges, FakeQuantBits { bits, per_tensor });
+                let plain = plain.unwrap();
+                // The reference is [y][x][map], the tensor version [map][y][x].
+                for (k, &v) in maps.iter().enumerate() {
+                    let (m, y, x) = (k / (128 * 128), k / 128 % 128, k % 128);
+                    let r = plain[(y * 128 + x) * 4 + m];
+                    cells += 1;
+                    equal += usize::from((v - r).abs() <= 1e-5 * r.abs().max(1.0));
+                }
+            }
+            eprintln!(
+                "{name}, {bits} bits, per-tensor {per_tensor}: {equal} of {cells} head values on the same grid point"
+            );
+            // Both round a float sum onto the grid, summed in another order: a value
+            // next to a rounding boundary now and then lands on the neighbouring point
+            // (measured: 4 bits all equal; 8 bits 99.49 to 99.99 % equal).
+            assert!(equal * 100 >= cells * 99, "{name}, {bits} bits: {} of {cells} differ", cells - equal);
+        }
+    }
+    // Ranges of another network are refused, not misread.
+    let fq = calibrate_model(trained, &W1, &calib).unwrap();
+    let w2 = NetConfig { width: 2, ..W1 };
+    let other = to_float_network(&w2.init(&burn::tensor::Device::flex()), &w2);
+    assert!(
+        other
+            .forward_fake_quant(&frames[0].pixels, &fq.ranges, FakeQuantBits { bits: 4, per_tensor: false })
+            .is_none()
+    );
 }
