@@ -16,9 +16,9 @@ use milsd_core::{DecodeOptions, Engine, Model, Plan, Segment};
 use std::sync::atomic::{AtomicU64, Ordering};
 
 /// Models of more multiply-accumulates are only parsed: running them would make each
-/// input slow (the seeds have 0.01 to 0.8 M; the W=1 seeds of 16x16 and more are
-/// only parsed, their narrow twins run).
-const MAX_MACS: u64 = 300_000;
+/// input slow. The seeds have 0.01 to 0.8 M: the W=1 seeds of 8x8 input and every
+/// narrow seed run, the larger W=1 seeds are only parsed.
+const MAX_MACS: u64 = 120_000;
 const TOP_K: usize = 30;
 
 static INPUTS: AtomicU64 = AtomicU64::new(0);
