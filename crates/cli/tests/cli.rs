@@ -650,11 +650,21 @@ fn study_quant_writes_its_tables_and_reuses_its_models() {
     assert!(again.status.success());
     assert!(!String::from_utf8_lossy(&again.stderr).contains("training "));
     assert_eq!(csv_rows(&out.join("quant-maps.csv")), maps);
+    // The figures reuse the three float models: ground truth and four columns per row.
+    let photos = shared().join("photos");
+    let figures =
+        study("figures", &scenes, &out, "1", &["--contact", "2", "--photos", photos.to_str().unwrap()]);
+    assert!(figures.status.success(), "{}", String::from_utf8_lossy(&figures.stderr));
+    assert!(!String::from_utf8_lossy(&figures.stderr).contains("training "));
+    let sheet = image::open(out.join("figures.png")).unwrap();
+    assert_eq!((sheet.width(), sheet.height()), (5 * 260 + 4, 2 * 260 + 4));
+    assert!(image::open(out.join("contact.png")).is_ok());
+    assert!(std::fs::read_to_string(out.join("figures.md")).unwrap().contains("v2 int8"));
 }
 
 #[cfg(feature = "train")]
 #[test]
-fn study_capacity_tables_follow_the_models() {
+fn study_capacity_and_frontier_tables_follow_the_models() {
     let d = tmp("study-capacity");
     let scenes = tiny_scenes(&d);
     let out = d.join("study");
@@ -673,4 +683,27 @@ fn study_capacity_tables_follow_the_models() {
     let theirs = csv_rows(&d.join("other/capacity.csv"));
     assert_eq!(theirs[1][..3], rows[1][..3]);
     assert_ne!(theirs[1][5..7], rows[1][5..7]);
+    // The frontier scores both widths, one view and with TTA, with the exact plans: W=1
+    // one view as `milsd memory` gives for the shipped W=1 model (the same network).
+    let frontier = study("frontier", &scenes, &out, "1", &[]);
+    assert!(frontier.status.success(), "{}", String::from_utf8_lossy(&frontier.stderr));
+    let rows = csv_rows(&out.join("frontier.csv"));
+    assert_eq!(rows.len(), 5);
+    let memory: serde_json::Value =
+        serde_json::from_slice(&milsd().args(["memory", "--json"]).output().unwrap().stdout).unwrap();
+    assert_eq!(rows[1][4], "106037248");
+    assert_eq!(rows[2][4], (4 * 106_037_248u64).to_string());
+    assert_eq!(rows[1][6], memory["streamed_peak_bytes"].to_string());
+    assert_eq!(rows[2][6], memory["streamed_peak_tta_bytes"].to_string());
+    assert!(image::open(out.join("frontier-sram.png")).is_ok());
+    // Nothing trained in the directory: an error that says so.
+    let mut empty = milsd();
+    empty
+        .args(["study", "frontier", "--synth", "2", "--heldout", "2", "--lcnn"])
+        .arg(scenes.join("train.json"));
+    empty.arg("--images").arg(scenes.join("images")).arg("--out").arg(d.join("empty"));
+    let out = empty.output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.lines().last().unwrap().contains("no finished int8 per-channel models"), "{err}");
 }

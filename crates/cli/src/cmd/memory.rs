@@ -37,8 +37,9 @@ pub struct Args {
     band: u16,
 }
 
+/// One layer's row of the table.
 #[derive(Serialize)]
-struct LayerRow {
+pub struct LayerRow {
     layer: usize,
     op: String,
     input: [usize; 3],
@@ -52,46 +53,46 @@ struct LayerRow {
     macs: u64,
 }
 
+/// Every figure of a model's plans.
 #[derive(Serialize)]
-struct Report {
-    model: String,
-    parameters: usize,
-    macs: u64,
-    layers: Vec<LayerRow>,
-    arena_bytes: usize,
-    decode_state_bytes: usize,
-    tta_accumulator_bytes: usize,
-    frame_bytes: usize,
-    plain_peak_bytes: usize,
-    plain_peak_tta_bytes: usize,
-    band_rows: usize,
-    streamed_arena_bytes: usize,
-    streamed_peak_bytes: usize,
-    streamed_peak_tta_bytes: usize,
+pub struct Report {
+    pub model: String,
+    pub parameters: usize,
+    pub macs: u64,
+    pub layers: Vec<LayerRow>,
+    pub arena_bytes: usize,
+    pub decode_state_bytes: usize,
+    pub tta_accumulator_bytes: usize,
+    pub frame_bytes: usize,
+    pub plain_peak_bytes: usize,
+    pub plain_peak_tta_bytes: usize,
+    pub band_rows: usize,
+    pub streamed_arena_bytes: usize,
+    pub streamed_peak_bytes: usize,
+    pub streamed_peak_tta_bytes: usize,
     /// With the LoI verifier (when the model has one), without and with TTA.
-    streamed_peak_verify_bytes: Option<usize>,
-    streamed_peak_tta_verify_bytes: Option<usize>,
-    fits_f746: bool,
-    fits_h7: bool,
-    streamed_fits_f746: bool,
+    pub streamed_peak_verify_bytes: Option<usize>,
+    pub streamed_peak_tta_verify_bytes: Option<usize>,
+    pub fits_f746: bool,
+    pub fits_h7: bool,
+    pub streamed_fits_f746: bool,
 }
 
 /// Run `milsd memory`.
 pub fn run(a: Args) -> Result<()> {
     let bytes = model_bytes(a.model.as_deref())?;
     let model = parse_model(&bytes, a.model.as_deref())?;
-    let r = report(&model, &a);
+    let r = report(&model, a.top_k, a.band as usize);
     if a.json {
         return emit(&format!("{}\n", serde_json::to_string(&r)?));
     }
     emit(&table(&r, a.top_k))
 }
 
-/// Every figure of `model`'s plans.
-fn report(model: &Model<'_>, a: &Args) -> Report {
+/// Every figure of `model`'s plans, keeping `top_k` segments, `band` head rows per band.
+pub fn report(model: &Model<'_>, top_k: usize, band: usize) -> Report {
     let plan = Plan::plain(model);
-    let band = a.band as usize;
-    let config = StreamConfig { band_rows: band, tta: false, top_k: a.top_k, verify: false };
+    let config = StreamConfig { band_rows: band, tta: false, top_k, verify: false };
     let streamed = StreamPlan::new(model, config);
     let streamed_tta = StreamPlan::new(model, StreamConfig { tta: true, ..config });
     let verified = |tta: bool| {
@@ -127,7 +128,7 @@ fn report(model: &Model<'_>, a: &Args) -> Report {
         })
         .collect();
     let head = model.head();
-    let segments = a.top_k * std::mem::size_of::<Segment>();
+    let segments = top_k * std::mem::size_of::<Segment>();
     let decode_state = segments
         + if model.representation() == Representation::Heatmap { 4 * head.out_h * head.out_w } else { 0 };
     let tta = TtaAccumulator::len_for(head.out_h, head.out_w, head.spec.out_c) * 2;

@@ -8,6 +8,8 @@
 //! never on a test split.
 
 mod capacity;
+mod figures;
+mod frontier;
 mod quant;
 mod table;
 
@@ -34,15 +36,20 @@ use std::sync::atomic::{AtomicBool, Ordering};
 ///              head map loses most at 4 bits
 ///   capacity   widths 1, 2, 3, 4 (about 25k, 98k, 220k and 390k parameters; --widths):
 ///              held-out loss floor, sAP, the loss curves
+///   frontier   accuracy against peak SRAM and MACs of every int8 model the studies in
+///              --out trained, one view and with TTA (trains nothing)
+///   figures    ground truth beside v1, v2, v6 and v6 + TTA on held-out images, and a
+///              contact sheet of the default model on --photos
 ///
 /// Examples:
 ///   milsd study quant --york ../shared/data/york-urban --out runs/study
 ///   milsd study capacity --york ../shared/data/york-urban --out runs/study --samples 102400
+///   milsd study figures --york ../shared/data/york-urban --out runs/study --photos ../shared/data/photos
 #[derive(clap::Args)]
 #[command(verbatim_doc_comment)]
 pub struct Args {
     /// Which study.
-    #[arg(value_parser = ["quant", "capacity"])]
+    #[arg(value_parser = ["quant", "capacity", "frontier", "figures"])]
     name: String,
     /// Study directory: tables, plots, and the trained models under models/.
     #[arg(long)]
@@ -70,6 +77,12 @@ pub struct Args {
     /// Widths the capacity study trains.
     #[arg(long, value_delimiter = ',', default_values_t = capacity::WIDTHS)]
     widths: Vec<usize>,
+    /// Photos (files or directories) for the contact sheet of `figures`.
+    #[arg(long, num_args = 1..)]
+    photos: Vec<PathBuf>,
+    /// Most photos on the contact sheet (in file-name order).
+    #[arg(long, default_value_t = 16)]
+    contact: usize,
 }
 
 /// A model trained (or reused) for a study.
@@ -181,11 +194,20 @@ impl Study {
         TrainConfig { net, ..self.base.clone() }
     }
 
+    /// The directory of model `name` trained by `config` on this study's data.
+    fn dir_for(&self, name: &str, config: &TrainConfig) -> Result<PathBuf> {
+        let key = serde_json::to_string(&(config, &self.data_key))?;
+        Ok(self.out.join("models").join(format!("{name}-{:016x}", fnv1a(key.as_bytes()))))
+    }
+
+    fn run_for(&self, dir: PathBuf, config: TrainConfig) -> Run {
+        Run { dir, config, train: self.train.clone(), heldout: self.heldout.clone() }
+    }
+
     /// The model of `config`, named `name`: trained, resumed or reused (same recipe hash).
     pub fn model(&self, name: &str, config: TrainConfig) -> Result<Trained> {
-        let key = serde_json::to_string(&(&config, &self.data_key))?;
-        let dir = self.out.join("models").join(format!("{name}-{:016x}", fnv1a(key.as_bytes())));
-        let run = Run { dir: dir.clone(), config, train: self.train.clone(), heldout: self.heldout.clone() };
+        let dir = self.dir_for(name, &config)?;
+        let run = self.run_for(dir.clone(), config);
         let total = run.steps_per_epoch() * run.config.epochs as u64;
         if run.progress().is_none_or(|p| p.step < total) {
             eprintln!("training {name} in {}", dir.display());
@@ -200,6 +222,35 @@ impl Study {
         Ok(Trained { dir, config: run.config, model, quant, progress })
     }
 
+    /// Every finished model under `OUT/models` that this study's data trained (its
+    /// directory's hash matches) and that the int8 engine runs (int8 per-channel), with
+    /// its name, in name order.
+    pub fn finished(&self) -> Result<Vec<(String, Trained)>> {
+        let root = self.out.join("models");
+        let mut dirs: Vec<PathBuf> = match std::fs::read_dir(&root) {
+            Ok(entries) => entries.filter_map(|e| e.ok().map(|e| e.path())).collect(),
+            Err(_) => Vec::new(),
+        };
+        dirs.sort();
+        let mut out = Vec::new();
+        for dir in dirs {
+            let Some(name) = dir.file_name().and_then(|n| n.to_str()).and_then(|n| n.rsplit_once('-')) else {
+                continue;
+            };
+            let name = name.0.to_string();
+            let Ok(config) = super::run_config(&dir) else { continue };
+            if config.scheme != QuantScheme::DEPLOYED || self.dir_for(&name, &config)? != dir {
+                continue;
+            }
+            let run = self.run_for(dir.clone(), config);
+            let total = run.steps_per_epoch() * run.config.epochs as u64;
+            let Some(progress) = run.progress().filter(|p| p.step >= total) else { continue };
+            let (model, quant) = load_checkpoint(&dir, &run.config)?;
+            out.push((name, Trained { dir, config: run.config, model, quant, progress }));
+        }
+        Ok(out)
+    }
+
     /// PTQ calibration ranges of a float model, on 32 training samples of the study's seed.
     pub fn calibrate(&self, t: &Trained) -> Result<FakeQuant> {
         let frames: Vec<Vec<u8>> =
@@ -211,7 +262,15 @@ impl Study {
     /// engine on the held-out frames.
     pub fn engine_summary(&self, t: &Trained, fq: &FakeQuant) -> Result<Summary> {
         let bytes = milsd_train::export::export_model(&t.model, &t.config.net, fq, "study")?;
-        let mut det = Detector::new(Model::parse(&bytes)?, false, score_options(&t.config.net));
+        self.engine_summary_of(&bytes, false)
+    }
+
+    /// sAP of a `.milsd` model run by the int8 engine on the held-out frames, with or
+    /// without four-view TTA.
+    pub fn engine_summary_of(&self, bytes: &[u8], tta: bool) -> Result<Summary> {
+        let model = Model::parse(bytes)?;
+        let opts = score_options(model.links_pieces());
+        let mut det = Detector::new(model, tta, opts);
         let mut images = Vec::with_capacity(self.eval.len());
         for f in &self.eval {
             images.push(image_eval(f, &det.run(&f.pixels)?.segments));
@@ -225,9 +284,10 @@ impl Study {
     }
 }
 
-/// The decoder settings every study scores with: sAP's candidate count and threshold.
-pub fn score_options(net: &NetConfig) -> DecodeOptions {
-    DecodeOptions { threshold: 0.01, top_k: 300, link: net.pieces, ..Default::default() }
+/// The decoder settings every study scores with: sAP's candidate count and threshold;
+/// `link` for a model trained on pieces.
+pub fn score_options(link: bool) -> DecodeOptions {
+    DecodeOptions { threshold: 0.01, top_k: 300, link, ..Default::default() }
 }
 
 /// The fake-quant scheme of `bits` in the paper's per-tensor or the deployed scheme.
@@ -247,6 +307,8 @@ pub fn run(a: Args) -> Result<()> {
     match a.name.as_str() {
         "quant" => quant::run(&study),
         "capacity" => capacity::run(&study, &a.widths),
+        "frontier" => frontier::run(&study),
+        "figures" => figures::run(&study, &a.photos, a.contact),
         other => bail!("unknown study {other:?}"),
     }
 }

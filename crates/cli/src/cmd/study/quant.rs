@@ -19,7 +19,8 @@ use milsd_train::model::{NetConfig, ReprName};
 use milsd_train::quant::QuantScheme;
 use milsd_train::training::TrainConfig;
 
-const REPRS: [ReprName; 3] = [ReprName::V1, ReprName::V2, ReprName::V6];
+/// The representations compared.
+pub const REPRS: [ReprName; 3] = [ReprName::V1, ReprName::V2, ReprName::V6];
 /// `(per_tensor, label)`.
 const SCHEMES: [(bool, &str); 2] =
     [(true, "per-tensor symmetric (paper)"), (false, "per-channel (deployed)")];
@@ -116,7 +117,7 @@ pub fn run(study: &Study) -> Result<()> {
         let r = repr.repr();
         let float = study.model(&format!("float-{}", r.name()), study.recipe(net))?;
         let frames = &study.eval;
-        let opts = score_options(&net);
+        let opts = score_options(net.pieces);
         let fp32_maps = predict(&float.model, frames, r, &device, None);
         let fp32 = score_maps(&fp32_maps, frames, r, &opts);
         long.row(vec![
