@@ -1,9 +1,9 @@
 //! Seed models for the `parse_model` fuzz target: small networks (8x8 to 24x20 input,
 //! every head, the paper's and the dilated backbones, with and without an LoI verifier)
 //! whose files the fuzzer mutates behind their CRC. Half are the W=1 network, half the
-//! same layers with a quarter of its channels, which run about 16 times faster: the
-//! engines' kernels take most of each accepted input's time, so cheap seeds let a run
-//! drive many more mutated files through all the engines.
+//! same layers with a quarter of its channels, a sixteenth of the multiply-accumulates:
+//! the engines' kernels take most of each accepted input's time, so cheap seeds let a
+//! run drive many more mutated files through all the engines.
 //!
 //! `cargo run --release -p milsd-export --example fuzz_seeds -- DIR`
 

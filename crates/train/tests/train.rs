@@ -295,7 +295,7 @@ fn fake_quant_at_4_and_8_bits_in_both_schemes_matches_the_plain_reference() {
             );
             // Both round a float sum onto the grid, summed in another order: a value
             // next to a rounding boundary now and then lands on the neighbouring point
-            // (measured: 4 bits all equal; 8 bits 99.49 to 99.99 % equal).
+            // (the coarser 4-bit grids have fewer boundaries; docs/study.md has the counts).
             assert!(equal * 100 >= cells * 99, "{name}, {bits} bits: {} of {cells} differ", cells - equal);
         }
     }
