@@ -627,7 +627,7 @@ fn csv_rows(path: &Path) -> Vec<Vec<String>> {
 
 #[cfg(feature = "train")]
 #[test]
-fn study_quant_writes_its_tables_and_reuses_its_models() {
+fn study_quant_figures_and_climb_write_their_tables_and_reuse_their_models() {
     let d = tmp("study-quant");
     let scenes = tiny_scenes(&d);
     let out = d.join("study");
@@ -660,6 +660,24 @@ fn study_quant_writes_its_tables_and_reuses_its_models() {
     assert_eq!((sheet.width(), sheet.height()), (5 * 260 + 4, 2 * 260 + 4));
     assert!(image::open(out.join("contact.png")).is_ok());
     assert!(std::fs::read_to_string(out.join("figures.md")).unwrap().contains("v2 int8"));
+    // The climb: the three float models again, then three more models and two verifiers.
+    let climb = study("climb", &scenes, &out, "1", &[]);
+    let err = String::from_utf8_lossy(&climb.stderr);
+    assert!(climb.status.success(), "{err}");
+    assert_eq!(err.matches("training ").count(), 3, "{err}");
+    let steps = csv_rows(&out.join("climb.csv"));
+    assert_eq!(steps.len(), 1 + 9, "{steps:?}");
+    assert_eq!(steps[1][1], "v1 heatmap (int8 PTQ)");
+    // Steps 5 to 8 run one model through more of the pipeline.
+    assert!(steps[5..9].iter().all(|r| r[2] == steps[5][2] && r[2].starts_with("climb-v6-long-")));
+    assert!(steps[9][2].starts_with("climb-long-lines-"));
+    let again = study("climb", &scenes, &out, "1", &[]);
+    let err = String::from_utf8_lossy(&again.stderr);
+    assert!(
+        again.status.success() && !err.contains("training ") && !err.contains("candidates from"),
+        "{err}"
+    );
+    assert_eq!(csv_rows(&out.join("climb.csv")), steps);
 }
 
 #[cfg(feature = "train")]

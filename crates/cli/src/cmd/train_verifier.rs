@@ -3,6 +3,7 @@
 use super::train::{DataArgs, report_skipped, split_heldout};
 use super::{check_writable, model_bytes, parse_model};
 use anyhow::{Context, Result, bail};
+use milsd_core::Model;
 use milsd_train::data::{Frame, load_real, real_frame, render_synth};
 use milsd_train::verifier::{
     VerifierConfig, collect, export_with_verifier, feature_scales, quantized, train_mlp,
@@ -55,6 +56,36 @@ pub struct Args {
     force: bool,
 }
 
+/// `model`'s file with a verifier trained on the backbone's own candidates in `frames`
+/// (progress on stderr).
+pub fn with_verifier(model: &Model<'_>, frames: &[Frame], cfg: &VerifierConfig) -> Result<Vec<u8>> {
+    let t0 = Instant::now();
+    let set = collect(model, frames, cfg).context("collecting candidates")?;
+    eprintln!(
+        "{} candidates from {} frames ({:.1} % true at sAP10), {:.1} s",
+        set.len(),
+        frames.len(),
+        100.0 * set.positive_rate(),
+        t0.elapsed().as_secs_f64()
+    );
+    if set.is_empty() {
+        bail!("the backbone found no candidates on the training images");
+    }
+    let scales = feature_scales(&set);
+    let x = quantized(&set, &scales);
+    let device = milsd_train::cpu_device();
+    let t1 = Instant::now();
+    let (mlp, losses) = train_mlp(&x, &set.y, set.features, cfg, &device);
+    eprintln!(
+        "trained {} epochs in {:.1} s: loss {:.4} -> {:.4}",
+        cfg.epochs,
+        t1.elapsed().as_secs_f64(),
+        losses.first().copied().unwrap_or(0.0),
+        losses.last().copied().unwrap_or(0.0)
+    );
+    Ok(export_with_verifier(model, &mlp, &scales, &x, cfg)?)
+}
+
 /// Run `milsd train-verifier`.
 pub fn run(a: Args) -> Result<()> {
     check_writable(&a.out, a.force)?;
@@ -77,31 +108,7 @@ pub fn run(a: Args) -> Result<()> {
         frames.extend(milsd_train::data::flips(&f));
     }
     frames.extend(render_synth(a.seed, a.synth));
-    let t0 = Instant::now();
-    let set = collect(&model, &frames, &cfg).context("collecting candidates")?;
-    eprintln!(
-        "{} candidates from {} frames ({:.1} % true at sAP10), {:.1} s",
-        set.len(),
-        frames.len(),
-        100.0 * set.positive_rate(),
-        t0.elapsed().as_secs_f64()
-    );
-    if set.is_empty() {
-        bail!("the backbone found no candidates on the training images");
-    }
-    let scales = feature_scales(&set);
-    let x = quantized(&set, &scales);
-    let device = milsd_train::cpu_device();
-    let t1 = Instant::now();
-    let (mlp, losses) = train_mlp(&x, &set.y, set.features, &cfg, &device);
-    eprintln!(
-        "trained {} epochs in {:.1} s: loss {:.4} -> {:.4}",
-        cfg.epochs,
-        t1.elapsed().as_secs_f64(),
-        losses.first().copied().unwrap_or(0.0),
-        losses.last().copied().unwrap_or(0.0)
-    );
-    let out = export_with_verifier(&model, &mlp, &scales, &x, &cfg)?;
+    let out = with_verifier(&model, &frames, &cfg)?;
     std::fs::write(&a.out, &out).with_context(|| format!("{}: cannot write", a.out.display()))?;
     println!("wrote {} ({} bytes)", a.out.display(), out.len());
     Ok(())

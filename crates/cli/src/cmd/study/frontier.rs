@@ -39,7 +39,7 @@ pub fn run(study: &Study) -> Result<()> {
         let model = Model::parse(&bytes)?;
         let r = report(&model, 300, 1);
         for (k, tta) in [false, true].into_iter().enumerate() {
-            let s = study.engine_summary_of(&bytes, tta)?;
+            let s = study.engine_summary_of(&bytes, super::Pipeline { tta, ..Default::default() })?;
             let macs = model.macs() * if tta { 4 } else { 1 };
             let (plain, streamed) = if tta {
                 (r.plain_peak_tta_bytes, r.streamed_peak_tta_bytes)

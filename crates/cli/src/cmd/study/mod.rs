@@ -8,6 +8,7 @@
 //! never on a test split.
 
 mod capacity;
+mod climb;
 mod figures;
 mod frontier;
 mod quant;
@@ -16,7 +17,7 @@ mod table;
 use super::train::{DataArgs, report_skipped, split_heldout};
 use anyhow::{Context, Result, bail};
 use milsd_core::{DecodeOptions, Model};
-use milsd_data::detector::Detector;
+use milsd_data::detector::{Detector, decode_options};
 use milsd_eval::{Summary, summary};
 use milsd_train::data::{Frame, TrainSet, load_real, real_frame, render_synth};
 use milsd_train::evaluate::image_eval;
@@ -31,6 +32,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 /// scores it on held-out images and writes Markdown and CSV tables and PNG plots.
 ///
 /// Studies:
+///   climb      the paper's climb at W=1 (v1, v2, v6, QAT, long schedule) and ours after
+///              it (sub-pixel, TTA, LoI verifier, the long-lines model)
 ///   quant      v1, v2, v6 x {fp32, int8 PTQ, int8 QAT, int4 PTQ, int4 QAT} x {the paper's
 ///              per-tensor symmetric scheme, the deployed per-channel one}, and which
 ///              head map loses most at 4 bits
@@ -49,7 +52,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 #[command(verbatim_doc_comment)]
 pub struct Args {
     /// Which study.
-    #[arg(value_parser = ["quant", "capacity", "frontier", "figures"])]
+    #[arg(value_parser = ["climb", "quant", "capacity", "frontier", "figures"])]
     name: String,
     /// Study directory: tables, plots, and the trained models under models/.
     #[arg(long)]
@@ -262,15 +265,17 @@ impl Study {
     /// engine on the held-out frames.
     pub fn engine_summary(&self, t: &Trained, fq: &FakeQuant) -> Result<Summary> {
         let bytes = milsd_train::export::export_model(&t.model, &t.config.net, fq, "study")?;
-        self.engine_summary_of(&bytes, false)
+        self.engine_summary_of(&bytes, Pipeline::default())
     }
 
-    /// sAP of a `.milsd` model run by the int8 engine on the held-out frames, with or
-    /// without four-view TTA.
-    pub fn engine_summary_of(&self, bytes: &[u8], tta: bool) -> Result<Summary> {
+    /// sAP of a `.milsd` model run by the int8 engine on the held-out frames through
+    /// pipeline `p`.
+    pub fn engine_summary_of(&self, bytes: &[u8], p: Pipeline) -> Result<Summary> {
         let model = Model::parse(bytes)?;
-        let opts = score_options(model.links_pieces());
-        let mut det = Detector::new(model, tta, opts);
+        let base = DecodeOptions { subpixel: !p.centre_cell, ..score_options(model.links_pieces()) };
+        let opts = decode_options(&model, base, p.verify, base.threshold, base.top_k)
+            .context("the model has no LoI verifier")?;
+        let mut det = Detector::new(model, p.tta, opts).keep(base.threshold, base.top_k);
         let mut images = Vec::with_capacity(self.eval.len());
         for f in &self.eval {
             images.push(image_eval(f, &det.run(&f.pixels)?.segments));
@@ -282,6 +287,32 @@ impl Study {
     pub fn path(&self, file: &str) -> PathBuf {
         self.out.join(file)
     }
+}
+
+/// How the engine runs a model for scoring: one view with sub-pixel decoding unless
+/// asked otherwise.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Pipeline {
+    /// Four-view flip TTA.
+    pub tta: bool,
+    /// Re-score with the model's LoI verifier.
+    pub verify: bool,
+    /// Decode at the peak cell's centre (no sub-pixel refinement).
+    pub centre_cell: bool,
+}
+
+/// The frames a study's LoI verifiers train on: the training images whole, with their
+/// three flips, and the first 500 of the study's synthetic scenes.
+pub fn train_verifier_frames(study: &Study) -> Vec<Frame> {
+    let mut frames: Vec<Frame> =
+        study.train.real.iter().flat_map(|r| milsd_train::data::flips(&real_frame(r))).collect();
+    frames.extend(study.train.synth.iter().take(500).cloned());
+    frames
+}
+
+/// Write `bytes` to `path`, naming the file on failure.
+pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<()> {
+    std::fs::write(path, bytes).with_context(|| format!("{}: cannot write", path.display()))
 }
 
 /// The decoder settings every study scores with: sAP's candidate count and threshold;
@@ -305,6 +336,7 @@ pub fn run(a: Args) -> Result<()> {
     std::fs::create_dir_all(&a.out).with_context(|| format!("{}: cannot create", a.out.display()))?;
     let study = Study::new(&a)?;
     match a.name.as_str() {
+        "climb" => climb::run(&study),
         "quant" => quant::run(&study),
         "capacity" => capacity::run(&study, &a.widths),
         "frontier" => frontier::run(&study),
