@@ -682,7 +682,7 @@ fn study_quant_figures_and_climb_write_their_tables_and_reuse_their_models() {
 
 #[cfg(feature = "train")]
 #[test]
-fn study_capacity_and_frontier_tables_follow_the_models() {
+fn study_capacity_frontier_and_resolution_tables_follow_the_models() {
     let d = tmp("study-capacity");
     let scenes = tiny_scenes(&d);
     let out = d.join("study");
@@ -714,6 +714,18 @@ fn study_capacity_and_frontier_tables_follow_the_models() {
     assert_eq!(rows[1][6], memory["streamed_peak_bytes"].to_string());
     assert_eq!(rows[2][6], memory["streamed_peak_tta_bytes"].to_string());
     assert!(image::open(out.join("frontier-sram.png")).is_ok());
+    // Resolution: models trained at 128² and 192² (64² and 96² grids), a quarter and
+    // nine sixteenths of W=1's MACs at 256², their plans growing with the input.
+    let res = study("resolution", &scenes, &out, "1", &["--sides", "128,192"]);
+    assert!(res.status.success(), "{}", String::from_utf8_lossy(&res.stderr));
+    let sizes = csv_rows(&out.join("resolution.csv"));
+    assert_eq!(sizes.len(), 3);
+    assert_eq!((sizes[1][1].as_str(), sizes[2][1].as_str()), ("64", "96"));
+    assert_eq!((sizes[1][2].as_str(), sizes[2][2].as_str()), ("26509312", "59645952"));
+    let peak = |r: &Vec<String>, c: usize| r[c].parse::<u64>().unwrap();
+    assert!(peak(&sizes[1], 5) < peak(&sizes[2], 5) && peak(&sizes[1], 6) < peak(&sizes[2], 6));
+    assert!(peak(&sizes[2], 6) < memory["streamed_peak_bytes"].as_u64().unwrap());
+    assert!(image::open(out.join("resolution.png")).is_ok());
     // Nothing trained in the directory: an error that says so.
     let mut empty = milsd();
     empty

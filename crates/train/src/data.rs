@@ -9,7 +9,7 @@ use image::GrayImage;
 use milsd_core::decode::link::PIECE_LEN;
 use milsd_data::augment::{flip_frame_h, flip_frame_v, flip_lines_h, flip_lines_v, random_crop};
 use milsd_data::labels::{Sample, Skipped, to_grid};
-use milsd_data::preprocess::{GRID, INPUT_SIZE, load_image, to_frame, to_gray};
+use milsd_data::preprocess::{GRID, INPUT_SIZE, load_image, to_frame_sized, to_gray};
 use milsd_data::pseudo::lsd_lines;
 use milsd_data::synth::textures::Textures;
 use milsd_data::targets::{encode, ignore_doubtful, pieces};
@@ -18,6 +18,7 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
 /// A decoded real image and its labels in pixels.
+#[derive(Clone)]
 pub struct RealImage {
     /// Grayscale image.
     pub gray: GrayImage,
@@ -28,9 +29,9 @@ pub struct RealImage {
 /// A ready frame and its labels on the grid.
 #[derive(Clone)]
 pub struct Frame {
-    /// 256² pixels.
+    /// The network's input, square (256² for the paper's network).
     pub pixels: Vec<u8>,
-    /// Segments on the 128 grid.
+    /// Segments in the 128² space of the metric, whatever the frame's size.
     pub lines: Vec<Line>,
     /// Segments on the grid that may be lines the labels left out: no center loss near
     /// them ([`milsd_data::targets::ignore_doubtful`]). Empty for complete labels.
@@ -52,6 +53,9 @@ pub struct TrainSet {
     /// Treat the pseudo-labels as incomplete: what LSD finds in a pseudo-labelled
     /// sample's frame, one view, becomes its [`Frame::doubtful`] segments.
     pub ignore_doubtful: bool,
+    /// Side of the frames the real samples are made at (the synthetic scenes must be
+    /// rendered at it too): the network's input size.
+    pub side: usize,
 }
 
 /// Decode samples; unreadable images are reported (path and reason) and skipped.
@@ -74,21 +78,26 @@ pub fn load_real(samples: &[Sample], skipped: &mut Vec<Skipped>) -> Vec<RealImag
         .collect()
 }
 
-/// Render `count` synthetic scenes of `seed` (in parallel, deterministic).
+/// Render `count` synthetic scenes of `seed` (in parallel, deterministic), 256².
 pub fn render_synth(seed: u64, count: usize) -> Vec<Frame> {
-    render(count, |i| synth::scene(seed, i, INPUT_SIZE as usize))
+    render_synth_sized(seed, count, INPUT_SIZE as usize)
+}
+
+/// Render `count` synthetic scenes of `seed` at `side`².
+pub fn render_synth_sized(seed: u64, count: usize, side: usize) -> Vec<Frame> {
+    render(count, side, |i| synth::scene(seed, i, side))
 }
 
 /// Render `count` textured scenes of `seed` (in parallel, deterministic for the seed
 /// and the textures).
 pub fn render_textured(seed: u64, count: usize, textures: &Textures) -> Vec<Frame> {
-    render(count, |i| synth::textured_scene(seed, i, INPUT_SIZE as usize, textures))
+    render(count, INPUT_SIZE as usize, |i| synth::textured_scene(seed, i, INPUT_SIZE as usize, textures))
 }
 
-/// Scenes `0..count` as frames, labels scaled to the grid.
-fn render(count: usize, scene: impl Fn(u64) -> synth::Scene + Sync) -> Vec<Frame> {
+/// Scenes `0..count` of `side`² as frames, labels scaled to the 128² space.
+fn render(count: usize, side: usize, scene: impl Fn(u64) -> synth::Scene + Sync) -> Vec<Frame> {
     use rayon::prelude::*;
-    let s = GRID / INPUT_SIZE as f32;
+    let s = GRID / side as f32;
     (0..count as u64)
         .into_par_iter()
         .map(|i| {
@@ -102,18 +111,28 @@ fn render(count: usize, scene: impl Fn(u64) -> synth::Scene + Sync) -> Vec<Frame
         .collect()
 }
 
-/// A real image as a full frame (no crop): for evaluation and calibration.
+/// A real image as a full 256² frame (no crop): for evaluation and calibration.
 pub fn real_frame(r: &RealImage) -> Frame {
+    real_frame_sized(r, INPUT_SIZE as usize)
+}
+
+/// A real image as a full `side`² frame (no crop).
+pub fn real_frame_sized(r: &RealImage, side: usize) -> Frame {
     Frame {
-        pixels: to_frame(&r.gray),
+        pixels: to_frame_sized(&r.gray, (side, side)),
         lines: to_grid(&r.lines, r.gray.width(), r.gray.height()),
         doubtful: Vec::new(),
     }
 }
 
+/// Side of a square frame.
+fn side_of(f: &Frame) -> usize {
+    (f.pixels.len() as f64).sqrt().round() as usize
+}
+
 /// A frame and its three flips (h, v, both), labels moved with the pixels.
 pub fn flips(f: &Frame) -> [Frame; 4] {
-    let side = INPUT_SIZE as usize;
+    let side = side_of(f);
     let h = |f: &Frame| {
         let mut g = f.clone();
         flip_frame_h(&mut g.pixels, side);
@@ -144,9 +163,9 @@ impl TrainSet {
             let pool = if pseudo { &self.pseudo } else { &self.real };
             let r = &pool[rng.random_range(0..pool.len())];
             let (crop, lines) = random_crop(&r.gray, &r.lines, 0.5, rng);
-            let pixels = to_frame(&crop);
+            let pixels = to_frame_sized(&crop, (self.side, self.side));
             let doubtful = if pseudo && self.ignore_doubtful {
-                let (side, s) = (INPUT_SIZE as usize, GRID / INPUT_SIZE as f32);
+                let (side, s) = (self.side, GRID / self.side as f32);
                 lsd_lines(&pixels, side, side).iter().map(|l| l.map(|v| v * s)).collect()
             } else {
                 Vec::new()
@@ -155,7 +174,7 @@ impl TrainSet {
         } else {
             self.synth[rng.random_range(0..self.synth.len())].clone()
         };
-        let side = INPUT_SIZE as usize;
+        let side = side_of(&f);
         if rng.random_bool(0.5) {
             flip_frame_h(&mut f.pixels, side);
             flip_lines_h(&mut f.lines, GRID);
@@ -176,22 +195,29 @@ impl TrainSet {
     }
 }
 
-/// Input `[B, 1, 256, 256]` (pixel / 255) and targets `[B, maps, 128, 128]` of `net`'s
-/// head (long lines cut into pieces when it is trained on them).
+/// Input `[B, 1, S, S]` (pixel / 255, `S` = `net.input`) and targets `[B, maps, S/2, S/2]`
+/// of `net`'s head (long lines cut into pieces when it is trained on them).
 pub fn tensors(frames: &[Frame], net: &NetConfig, device: &Device) -> (Tensor<4>, Tensor<4>) {
     let b = frames.len();
-    let side = INPUT_SIZE as usize;
-    let grid = GRID as usize;
+    let side = net.input;
+    let grid = side / 2;
     let repr = net.repr.repr();
     let x: Vec<f32> = frames.iter().flat_map(|f| f.pixels.iter().map(|&p| p as f32 / 255.0)).collect();
-    let lines = |f: &Frame| if net.pieces { pieces(&f.lines, PIECE_LEN) } else { f.lines.clone() };
+    // Labels live in the 128² space; the head's grid is half the input. Pieces are cut
+    // in the head's own cells, which is what its receptive field spans at any size.
+    let k = grid as f32 / GRID;
+    let lines = |f: &Frame| {
+        let l: Vec<Line> = f.lines.iter().map(|l| l.map(|v| v * k)).collect();
+        if net.pieces { pieces(&l, PIECE_LEN) } else { l }
+    };
     let t: Vec<f32> = frames
         .iter()
         .flat_map(|f| {
             let labels = lines(f);
             let mut t = encode(repr, &labels, grid);
             if !f.doubtful.is_empty() {
-                ignore_doubtful(&mut t.maps[..grid * grid], grid, &labels, &f.doubtful);
+                let doubtful: Vec<Line> = f.doubtful.iter().map(|l| l.map(|v| v * k)).collect();
+                ignore_doubtful(&mut t.maps[..grid * grid], grid, &labels, &doubtful);
             }
             t.maps
         })
@@ -224,6 +250,7 @@ mod tests {
             real_fraction: 1.0,
             pseudo_fraction,
             ignore_doubtful: false,
+            side: 256,
         };
         assert_eq!(share_of_pseudo(&set(0.0)), 0.0);
         assert_eq!(share_of_pseudo(&set(1.0)), 1.0);
@@ -250,6 +277,7 @@ mod tests {
             real_fraction: 1.0,
             pseudo_fraction: 1.0,
             ignore_doubtful,
+            side: 256,
         };
         let frames = set(true).batch(3, 0, 8);
         let mut with_edge = 0;

@@ -19,8 +19,9 @@ pub fn decode_maps(maps: &FloatMaps<'_>, opts: &DecodeOptions) -> Vec<Segment> {
     out
 }
 
-/// Run the model (inference mode) on frames, `batch` at a time; returns `[maps][128][128]`
-/// per frame. With `quant`, the fake-quantized forward is used.
+/// Run the model (inference mode) on frames (square, of the network's input side), 8 at
+/// a time; returns `[maps][S/2][S/2]` per frame. With `quant`, the fake-quantized forward
+/// is used.
 pub fn predict(
     model: &MilsdNet,
     frames: &[Frame],
@@ -31,14 +32,15 @@ pub fn predict(
     let mut out = Vec::with_capacity(frames.len());
     for chunk in frames.chunks(8) {
         let b = chunk.len();
+        let side = chunk.first().map_or(0, |f| (f.pixels.len() as f64).sqrt().round() as usize);
         let x: Vec<f32> = chunk.iter().flat_map(|f| f.pixels.iter().map(|&p| p as f32 / 255.0)).collect();
-        let x = Tensor::<4>::from_data(TensorData::new(x, [b, 1, 256, 256]), device);
+        let x = Tensor::<4>::from_data(TensorData::new(x, [b, 1, side, side]), device);
         let y = match quant {
             Some((fq, scheme)) => model.forward_quant(x, scheme, fq),
             None => model.forward(x),
         };
         let v = y.into_data().convert::<f32>().try_to_vec::<f32>().unwrap_or_default();
-        let per = repr.maps() * 128 * 128;
+        let per = repr.maps() * (side / 2) * (side / 2);
         out.extend(v.chunks(per).map(|c| c.to_vec()));
     }
     out
@@ -56,7 +58,8 @@ pub fn evaluate(
     score_maps(&predict(model, frames, repr, device, quant), frames, repr, opts)
 }
 
-/// The decoded segments of each frame's maps (from [`predict`]) against its labels.
+/// The decoded segments of each frame's maps (from [`predict`]) against its labels, in
+/// the 128² space of the metric whatever the head's grid.
 pub fn image_evals(
     maps: &[Vec<f32>],
     frames: &[Frame],
@@ -66,8 +69,18 @@ pub fn image_evals(
     frames
         .iter()
         .zip(maps)
-        .map(|(f, m)| image_eval(f, &decode_maps(&FloatMaps { data: m, size: 128, repr }, opts)))
+        .map(|(f, m)| {
+            let size = ((m.len() / repr.maps().max(1)) as f64).sqrt().round() as usize;
+            let segs = decode_maps(&FloatMaps { data: m, size, repr }, opts);
+            image_eval(f, &to_metric_space(&segs, size))
+        })
         .collect()
+}
+
+/// Segments on a `grid`² head grid scaled to the 128² space of the metric.
+pub fn to_metric_space(segs: &[Segment], grid: usize) -> Vec<Segment> {
+    let k = 128.0 / grid.max(1) as f32;
+    segs.iter().map(|s| Segment { x1: s.x1 * k, y1: s.y1 * k, x2: s.x2 * k, y2: s.y2 * k, ..*s }).collect()
 }
 
 /// A frame's labels and segments decoded on it, for scoring.

@@ -46,7 +46,8 @@ pub fn to_float_network(model: &MilsdNet, cfg: &NetConfig) -> FloatNetwork {
         .zip(specs)
         .map(|((weights, bias), spec)| FloatLayer { spec, weights, bias })
         .collect();
-    FloatNetwork { input: (256, 256), width: cfg.width as u8, representation: cfg.repr.repr(), layers }
+    let input = (cfg.input, cfg.input);
+    FloatNetwork { input, width: cfg.width as u8, representation: cfg.repr.repr(), layers }
 }
 
 /// Calibrate activation ranges of the BN-folded model on frames (PTQ, and the start of QAT).

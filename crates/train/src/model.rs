@@ -1,8 +1,8 @@
 //! The MiLSD network in burn.
 //!
-//! `[B, 1, 256, 256]` → five 3x3 conv+BN+ReLU (strides 2, 2, 1, 1, 1; channels 8W, 16W,
-//! 32W, 32W, 32W) → 1x1 conv+BN+ReLU to max(8, 8W) → nearest x2 → 3x3 head (no BN,
-//! no activation) → `[B, maps, 128, 128]`.
+//! `[B, 1, S, S]` (S = 256 in the paper) → five 3x3 conv+BN+ReLU (strides 2, 2, 1, 1, 1;
+//! channels 8W, 16W, 32W, 32W, 32W) → 1x1 conv+BN+ReLU to max(8, 8W) → nearest x2 → 3x3
+//! head (no BN, no activation) → `[B, maps, S/2, S/2]`.
 
 use crate::ops::{bn_relu_train, conv2d, upsample2x};
 use crate::quant::{FakeQuant, QuantScheme, fake_quant_bias, fake_quant_weights, weight_scale};
@@ -47,6 +47,20 @@ pub struct NetConfig {
     /// cells are cut into overlapping pieces, which decoding links back.
     #[serde(default)]
     pub pieces: bool,
+    /// Side of the square input frame (a multiple of 4; the head's grid is half of it).
+    /// Left out of configs at the paper's 256, so configs (and the study's recipe
+    /// hashes) written before it existed stay the same.
+    #[serde(default = "paper_input", skip_serializing_if = "is_paper_input")]
+    pub input: usize,
+}
+
+/// The paper's input side.
+fn paper_input() -> usize {
+    256
+}
+
+fn is_paper_input(side: &usize) -> bool {
+    *side == paper_input()
 }
 
 /// Representation as stored in configs.
@@ -86,7 +100,7 @@ impl ReprName {
 impl NetConfig {
     /// The paper's network of width `width` with `repr`'s head.
     pub fn paper(width: usize, repr: ReprName) -> Self {
-        NetConfig { width, repr, arch: Arch::Paper, pieces: false }
+        NetConfig { width, repr, arch: Arch::Paper, pieces: false, input: paper_input() }
     }
 
     /// The layers, head included, in order.
@@ -120,14 +134,14 @@ impl MilsdNet {
     /// Float forward. BN uses batch statistics on an autodiff device in training mode.
     ///
     /// # Shapes
-    /// - `x`: `[B, 1, 256, 256]`, pixel / 255
-    /// - output: `[B, maps, 128, 128]` (center as a logit)
+    /// - `x`: `[B, 1, S, S]`, pixel / 255
+    /// - output: `[B, maps, S/2, S/2]` (center as a logit)
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let mut x = x;
         for l in &self.layers {
             x = bn_relu(&l.bn, conv(&l.conv, x));
         }
-        conv(&self.head, upsample2x(x)) // [B, maps, 128, 128]
+        conv(&self.head, upsample2x(x)) // [B, maps, S/2, S/2]
     }
 
     /// Fake-quantized forward: every layer's BN folded into its convolution with the

@@ -4,7 +4,7 @@
 //! statistics, activation ranges calibrated once when QAT starts), so the exported int8
 //! model is the trained one.
 
-use crate::data::{Frame, TrainSet, real_frame, tensors};
+use crate::data::{Frame, TrainSet, tensors};
 use crate::export::{calibrate_model, export_model};
 use crate::loss::loss;
 use crate::model::{MilsdNet, NetConfig};
@@ -342,10 +342,10 @@ impl Run {
     }
 }
 
-/// Held-out frames: full real images and synthetic scenes of a separate seed.
-pub fn heldout_frames(real: &[data::RealImage], synth_seed: u64, synth: usize) -> Vec<Frame> {
-    let mut v: Vec<Frame> = real.iter().map(real_frame).collect();
-    v.extend(data::render_synth(synth_seed, synth));
+/// Held-out frames of `side`²: full real images and synthetic scenes of a separate seed.
+pub fn heldout_frames(real: &[data::RealImage], synth_seed: u64, synth: usize, side: usize) -> Vec<Frame> {
+    let mut v: Vec<Frame> = real.iter().map(|r| data::real_frame_sized(r, side)).collect();
+    v.extend(data::render_synth_sized(synth_seed, synth, side));
     v
 }
 
@@ -373,8 +373,10 @@ pub fn export_checkpoint(dir: &Path, config: &TrainConfig) -> Result<Vec<u8>, Tr
     let fq = match quant {
         Some(fq) => fq,
         None => {
-            let frames: Vec<Vec<u8>> =
-                data::render_synth(config.seed ^ 0xCA11B, 32).into_iter().map(|f| f.pixels).collect();
+            let frames: Vec<Vec<u8>> = data::render_synth_sized(config.seed ^ 0xCA11B, 32, config.net.input)
+                .into_iter()
+                .map(|f| f.pixels)
+                .collect();
             calibrate_model(&model, &config.net, &frames)?
         }
     };

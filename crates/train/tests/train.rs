@@ -19,7 +19,8 @@ use milsd_train::training::{Run, TrainConfig};
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
-const W1: NetConfig = NetConfig { width: 1, repr: ReprName::V6, arch: Arch::Paper, pieces: false };
+const W1: NetConfig =
+    NetConfig { width: 1, repr: ReprName::V6, arch: Arch::Paper, pieces: false, input: 256 };
 
 /// The tests of this file run one at a time: burn's initialisation draws from one global
 /// generator and parallel float reductions split by load, so concurrent tests would make
@@ -116,6 +117,7 @@ fn tiny_run(dir: &std::path::Path) -> Run {
             real_fraction: 0.0,
             pseudo_fraction: 0.0,
             ignore_doubtful: false,
+            side: 256,
         }),
         heldout: render_synth(6, 2).into(),
         config,
@@ -308,4 +310,34 @@ fn fake_quant_at_4_and_8_bits_in_both_schemes_matches_the_plain_reference() {
             .forward_fake_quant(&frames[0].pixels, &fq.ranges, FakeQuantBits { bits: 4, per_tensor: false })
             .is_none()
     );
+}
+
+#[test]
+fn targets_at_another_input_size_decode_back_in_the_metric_space() {
+    // A 128² input has a 64² head: targets encoded there, read back as the network's
+    // maps (the center as a logit), decode to segments scored in the 128² space.
+    let net = NetConfig { input: 128, ..W1 };
+    let frames = milsd_train::data::render_synth_sized(31, 4, 128);
+    let (x, t) = tensors(&frames, &net, &burn::tensor::Device::flex());
+    assert_eq!((x.dims(), t.dims()), ([4, 1, 128, 128], [4, 4, 64, 64]));
+    let t = t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
+    let cells = 64 * 64;
+    let maps: Vec<Vec<f32>> = t
+        .chunks(4 * cells)
+        .map(|m| {
+            let mut m = m.to_vec();
+            for v in &mut m[..cells] {
+                let p = v.clamp(1e-4, 1.0 - 1e-4);
+                *v = (p / (1.0 - p)).ln();
+            }
+            m
+        })
+        .collect();
+    let opts = DecodeOptions { threshold: 0.01, top_k: 300, ..Default::default() };
+    let s = milsd_train::evaluate::score_maps(&maps, &frames, W1.repr.repr(), &opts);
+    eprintln!(
+        "64² targets against 128² labels: sAP5 {:.1} sAP10 {:.1} sAP15 {:.1}",
+        s.sap5, s.sap10, s.sap15
+    );
+    assert!(s.sap10 > 80.0, "sAP10 {:.1}", s.sap10);
 }

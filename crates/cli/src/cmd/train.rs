@@ -4,7 +4,7 @@ use anyhow::{Context, Result, bail};
 use milsd_data::labels::{Sample, Skipped, load_folder, load_lcnn, load_lcnn_scored, load_york};
 use milsd_data::synth::textures::PATCHES_PER_PHOTO;
 use milsd_export::network::Arch;
-use milsd_train::data::{TrainSet, load_real, render_synth, render_textured};
+use milsd_train::data::{TrainSet, load_real, render_synth_sized, render_textured};
 use milsd_train::model::{NetConfig, ReprName};
 use milsd_train::quant::QuantScheme;
 use milsd_train::training::{Run, TrainConfig, heldout_frames};
@@ -71,6 +71,10 @@ pub struct Args {
     /// layers dilated 3, 2, 1 or 5, 2, 1: receptive field 59 or 75 px instead of 35).
     #[arg(long, default_value = "paper", value_parser = ["paper", "d321", "d521"])]
     arch: String,
+    /// Side of the square input frame, a multiple of 4 from 64 to 1024 (the paper: 256;
+    /// the output grid is half of it).
+    #[arg(long, default_value_t = 256)]
+    input: usize,
     /// Train on pieces: GT lines longer than 16 cells become overlapping 16-cell pieces
     /// (each piece's midpoint then sees both its ends); the exported model is flagged so
     /// that decoding links its pieces back into whole lines.
@@ -241,12 +245,16 @@ pub fn run(a: Args) -> Result<()> {
         if a.batch == 0 || a.epochs == 0 || a.width == 0 || a.width > 16 {
             bail!("--batch, --epochs and --width must be positive (width at most 16)");
         }
+        if !(64..=1024).contains(&a.input) || !a.input.is_multiple_of(4) {
+            bail!("--input must be a multiple of 4 from 64 to 1024");
+        }
         TrainConfig {
             net: NetConfig {
                 width: a.width,
                 repr,
                 arch: Arch::parse(&a.arch).unwrap_or_default(),
                 pieces: a.pieces,
+                input: a.input,
             },
             batch: a.batch,
             epochs: a.epochs,
@@ -285,12 +293,16 @@ pub fn run(a: Args) -> Result<()> {
         config.synth_count + config.textured_count,
         config.textured_count
     );
-    let mut synth = render_synth(config.seed, config.synth_count);
+    let side = config.net.input;
+    let mut synth = render_synth_sized(config.seed, config.synth_count, side);
+    if config.textured_count > 0 && side != 256 {
+        bail!("textured synthetic scenes are rendered at 256² only: drop --textured or --input");
+    }
     if config.textured_count > 0 {
         let textures = super::synth::load_textures(&config.synth_textures, PATCHES_PER_PHOTO, config.seed)?;
         synth.extend(render_textured(config.seed ^ 0x7E47, config.textured_count, &textures));
     }
-    let heldout = heldout_frames(&held_real, config.seed ^ 0x5EED, 32);
+    let heldout = heldout_frames(&held_real, config.seed ^ 0x5EED, 32, side);
     let run = Run {
         dir: a.out.clone(),
         train: Arc::new(TrainSet {
@@ -300,6 +312,7 @@ pub fn run(a: Args) -> Result<()> {
             real_fraction: config.real_fraction,
             pseudo_fraction: config.pseudo_fraction,
             ignore_doubtful: config.ignore_doubtful,
+            side,
         }),
         heldout: heldout.into(),
         config,

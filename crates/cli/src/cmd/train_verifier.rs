@@ -4,7 +4,7 @@ use super::train::{DataArgs, report_skipped, split_heldout};
 use super::{check_writable, model_bytes, parse_model};
 use anyhow::{Context, Result, bail};
 use milsd_core::Model;
-use milsd_train::data::{Frame, load_real, real_frame, render_synth};
+use milsd_train::data::{Frame, load_real, real_frame_sized, render_synth_sized};
 use milsd_train::verifier::{
     VerifierConfig, collect, export_with_verifier, feature_scales, quantized, train_mlp,
 };
@@ -102,12 +102,14 @@ pub fn run(a: Args) -> Result<()> {
     if real.is_empty() && a.synth == 0 {
         bail!("no training data: give --york, --lcnn/--images, --folder or --synth N");
     }
+    // Frames at the model's input size (square, as the trainer makes them).
+    let side = model.input_size().0;
     let mut frames: Vec<Frame> = Vec::new();
     for r in &real {
-        let f = real_frame(r);
+        let f = real_frame_sized(r, side);
         frames.extend(milsd_train::data::flips(&f));
     }
-    frames.extend(render_synth(a.seed, a.synth));
+    frames.extend(render_synth_sized(a.seed, a.synth, side));
     let out = with_verifier(&model, &frames, &cfg)?;
     std::fs::write(&a.out, &out).with_context(|| format!("{}: cannot write", a.out.display()))?;
     println!("wrote {} ({} bytes)", a.out.display(), out.len());

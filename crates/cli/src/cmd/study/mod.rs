@@ -12,6 +12,7 @@ mod climb;
 mod figures;
 mod frontier;
 mod quant;
+mod resolution;
 mod table;
 
 use super::train::{DataArgs, report_skipped, split_heldout};
@@ -19,8 +20,10 @@ use anyhow::{Context, Result, bail};
 use milsd_core::{DecodeOptions, Model};
 use milsd_data::detector::{Detector, decode_options};
 use milsd_eval::{Summary, summary};
-use milsd_train::data::{Frame, TrainSet, load_real, real_frame, render_synth};
-use milsd_train::evaluate::image_eval;
+use milsd_train::data::{
+    Frame, RealImage, TrainSet, load_real, real_frame, real_frame_sized, render_synth, render_synth_sized,
+};
+use milsd_train::evaluate::{image_eval, to_metric_space};
 use milsd_train::model::{MilsdNet, NetConfig, ReprName};
 use milsd_train::quant::{FakeQuant, QuantScheme};
 use milsd_train::training::{Progress, Run, TrainConfig, heldout_frames, load_checkpoint};
@@ -37,6 +40,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 ///   quant      v1, v2, v6 x {fp32, int8 PTQ, int8 QAT, int4 PTQ, int4 QAT} x {the paper's
 ///              per-tensor symmetric scheme, the deployed per-channel one}, and which
 ///              head map loses most at 4 bits
+///   resolution input 128 to 384 px (--sides): sAP beside the exact plain and streamed
+///              peaks, with the F746's 320 KB
 ///   capacity   widths 1, 2, 3, 4 (about 25k, 98k, 220k and 390k parameters; --widths):
 ///              held-out loss floor, sAP, the loss curves
 ///   frontier   accuracy against peak SRAM and MACs of every int8 model the studies in
@@ -52,7 +57,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 #[command(verbatim_doc_comment)]
 pub struct Args {
     /// Which study.
-    #[arg(value_parser = ["climb", "quant", "capacity", "frontier", "figures"])]
+    #[arg(value_parser = ["climb", "quant", "resolution", "capacity", "frontier", "figures"])]
     name: String,
     /// Study directory: tables, plots, and the trained models under models/.
     #[arg(long)]
@@ -77,6 +82,9 @@ pub struct Args {
     /// Seed of every model's initialisation and batches.
     #[arg(long, default_value_t = 42)]
     seed: u64,
+    /// Input sides the resolution study trains (multiples of 4, 64 to 1024).
+    #[arg(long, value_delimiter = ',', default_values_t = resolution::SIDES)]
+    sides: Vec<usize>,
     /// Widths the capacity study trains.
     #[arg(long, value_delimiter = ',', default_values_t = capacity::WIDTHS)]
     widths: Vec<usize>,
@@ -115,8 +123,10 @@ pub struct Study {
     base: TrainConfig,
     train: Arc<TrainSet>,
     heldout: Arc<[Frame]>,
-    /// The held-out labelled images, whole, as frames: what every table scores.
+    /// The held-out labelled images, whole, as 256² frames: what every table scores.
     pub eval: Vec<Frame>,
+    /// The held-out images themselves, for frames of other sizes.
+    held_real: Vec<RealImage>,
     data_key: String,
     stop: Arc<AtomicBool>,
 }
@@ -133,6 +143,9 @@ impl Study {
         }
         if a.widths.iter().any(|&w| w == 0 || w > 16) {
             bail!("--widths must lie in 1..=16");
+        }
+        if a.sides.iter().any(|&s| !(64..=1024).contains(&s) || !s.is_multiple_of(4)) {
+            bail!("--sides must be multiples of 4 from 64 to 1024");
         }
         let (mut samples, mut skipped) = a.data.samples()?;
         let (pseudo, pseudo_skipped) = a.data.pseudo_samples()?;
@@ -174,6 +187,7 @@ impl Study {
             real_fraction: base.real_fraction,
             pseudo_fraction: base.pseudo_fraction,
             ignore_doubtful: false,
+            side: 256,
         };
         let stop = Arc::new(AtomicBool::new(false));
         let flag = stop.clone();
@@ -183,8 +197,9 @@ impl Study {
         let data_key = serde_json::to_string(&(names(&samples), names(&held), &a.data, a.synth))?;
         Ok(Study {
             out: a.out.clone(),
-            heldout: heldout_frames(&held_real, a.seed ^ 0x5EED, a.synth.min(32)).into(),
+            heldout: heldout_frames(&held_real, a.seed ^ 0x5EED, a.synth.min(32), 256).into(),
             eval: held_real.iter().map(real_frame).collect(),
+            held_real,
             train: Arc::new(train),
             base,
             data_key,
@@ -205,6 +220,30 @@ impl Study {
 
     fn run_for(&self, dir: PathBuf, config: TrainConfig) -> Run {
         Run { dir, config, train: self.train.clone(), heldout: self.heldout.clone() }
+    }
+
+    /// The study's data at `side`² instead of 256²: the same images, synthetic scenes of
+    /// the same seed rendered at that size, held-out frames made at it.
+    pub fn resized(&self, side: usize) -> Study {
+        let t = &self.train;
+        let train = TrainSet {
+            real: t.real.clone(),
+            pseudo: t.pseudo.clone(),
+            synth: render_synth_sized(self.base.seed, t.synth.len(), side),
+            side,
+            ..*t.as_ref()
+        };
+        let synth = self.heldout.len() - self.held_real.len();
+        Study {
+            out: self.out.clone(),
+            base: self.base.clone(),
+            train: Arc::new(train),
+            heldout: heldout_frames(&self.held_real, self.base.seed ^ 0x5EED, synth, side).into(),
+            eval: self.eval.clone(),
+            held_real: self.held_real.clone(),
+            data_key: self.data_key.clone(),
+            stop: self.stop.clone(),
+        }
     }
 
     /// The model of `config`, named `name`: trained, resumed or reused (same recipe hash).
@@ -254,8 +293,12 @@ impl Study {
         Ok(out)
     }
 
-    /// PTQ calibration ranges of a float model, on 32 training samples of the study's seed.
+    /// PTQ calibration ranges of a float model, on 32 training samples of the study's seed
+    /// made at the model's input size.
     pub fn calibrate(&self, t: &Trained) -> Result<FakeQuant> {
+        if t.config.net.input != self.train.side {
+            return self.resized(t.config.net.input).calibrate(t);
+        }
         let frames: Vec<Vec<u8>> =
             self.train.batch(self.base.seed ^ 0xCA11B, 0, 32).into_iter().map(|f| f.pixels).collect();
         Ok(milsd_train::export::calibrate_model(&t.model, &t.config.net, &frames)?)
@@ -272,13 +315,21 @@ impl Study {
     /// pipeline `p`.
     pub fn engine_summary_of(&self, bytes: &[u8], p: Pipeline) -> Result<Summary> {
         let model = Model::parse(bytes)?;
+        let (side, grid) = (model.input_size().0, model.head().out_w);
+        let sized: Vec<Frame>;
+        let frames = if side == 256 {
+            &self.eval
+        } else {
+            sized = self.held_real.iter().map(|r| real_frame_sized(r, side)).collect();
+            &sized
+        };
         let base = DecodeOptions { subpixel: !p.centre_cell, ..score_options(model.links_pieces()) };
         let opts = decode_options(&model, base, p.verify, base.threshold, base.top_k)
             .context("the model has no LoI verifier")?;
         let mut det = Detector::new(model, p.tta, opts).keep(base.threshold, base.top_k);
-        let mut images = Vec::with_capacity(self.eval.len());
-        for f in &self.eval {
-            images.push(image_eval(f, &det.run(&f.pixels)?.segments));
+        let mut images = Vec::with_capacity(frames.len());
+        for f in frames {
+            images.push(image_eval(f, &to_metric_space(&det.run(&f.pixels)?.segments, grid)));
         }
         Ok(summary(&images))
     }
@@ -338,6 +389,7 @@ pub fn run(a: Args) -> Result<()> {
     match a.name.as_str() {
         "climb" => climb::run(&study),
         "quant" => quant::run(&study),
+        "resolution" => resolution::run(&study, &a.sides),
         "capacity" => capacity::run(&study, &a.widths),
         "frontier" => frontier::run(&study),
         "figures" => figures::run(&study, &a.photos, a.contact),
