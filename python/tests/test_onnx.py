@@ -3,7 +3,8 @@
 - QDQ (a .milsd model): each layer alone, given the engine's int8 input, against the
   engine's int8 output (onnxruntime rounds in float, the engine in fixed point as
   TFLite does, so a value may differ by 1); the whole graph's maps decoded on York Urban
-  test against the engine's segments (sAP within 0.3).
+  test against the engine's segments (sAP within 0.3), with onnxruntime running the graph
+  as written.
 - Float (a training run, MILSD_TRAIN_BIN: a build with the training stack): the maps
   against the trained model's own (`--reference`) within float tolerance.
 
@@ -85,23 +86,39 @@ def york_test():
     return [gt[f] for f in json.load(open(os.path.join(YORK, "split.json")))["test"]]
 
 
+def session_at(path, level):
+    options = ort.SessionOptions()
+    options.graph_optimization_level = level
+    return ort.InferenceSession(path, options)
+
+
 def test_qdq_maps_decode_to_the_engines_sap_on_york_test(tmp_path):
-    session = ort.InferenceSession(export(tmp_path))
+    """The graph as written (ORT_ENABLE_BASIC: Q/DQ pairs not fused into onnxruntime's
+    own int8 kernels) against the engine. Its default level (ORT_ENABLE_ALL) fuses them,
+    and on some x86 CPUs those kernels lose accuracy (docs/onnx.md): printed, not asserted."""
+    path = export(tmp_path)
+    sessions = {
+        "as written": session_at(path, ort.GraphOptimizationLevel.ORT_ENABLE_BASIC),
+        "fused (default)": session_at(path, ort.GraphOptimizationLevel.ORT_ENABLE_ALL),
+    }
     det = milsd.Detector(threshold=0.01)
     entries = york_test()
-    gts, engine, runtime, sizes = [], [], [], []
+    gts, engine, sizes = [], [], []
+    runtime = {name: [] for name in sessions}
     for e in entries:
         img = gray(os.path.join(YORK, "images", e["filename"]))
         size = img.shape
         engine.append(det.detect(img))
-        maps = session.run(["maps"], feed(milsd.frame(img)))[0]
-        runtime.append(det.decode(maps, size))
+        for name, session in sessions.items():
+            maps = session.run(["maps"], feed(milsd.frame(img)))[0]
+            runtime[name].append(det.decode(maps, size))
         gts.append(np.asarray(e["lines"], dtype=np.float32))
         sizes.append(size)
-    a, b = milsd.sap(gts, engine, sizes), milsd.sap(gts, runtime, sizes)
+    a = milsd.sap(gts, engine, sizes)
+    b = {name: milsd.sap(gts, r, sizes) for name, r in runtime.items()}
     print(f"York test, Manhattan: engine {a}, onnxruntime QDQ {b}")
     for k in ["sAP5", "sAP10", "sAP15"]:
-        assert abs(a[k] - b[k]) <= 0.3, (k, a[k], b[k])
+        assert abs(a[k] - b["as written"][k]) <= 0.3, (k, a[k], b["as written"][k])
     assert a["sAP10"] > 3.0
 
 
