@@ -1,11 +1,19 @@
-//! v1 heatmap linker: threshold the line map, group cells into 8-connected
-//! components, fit each with its principal axis (PCA) and span its cells.
+//! v1 heatmap linker: the cells the line map calls line (probability at least one
+//! half), grouped into 8-connected components, each fitted with its principal axis
+//! (PCA) and spanning its cells.
+//!
+//! The decoder's `threshold` is a score cut, as for the other representations (there a
+//! peak's center probability): it drops segments whose mean cell probability is below
+//! it. It does not pick the cells, or a low cut (sAP scoring asks for 0.01) would join
+//! a whole frame of background cells into one component.
 
 use super::peaks::insert_at;
 use super::{DecodeOptions, MapSource, Segment, sigmoid};
 
 /// Smallest component (cells) that becomes a segment.
 const MIN_CELLS: usize = 3;
+/// Probability from which a cell is on a line: the classifier's decision boundary.
+const LINE_PROBABILITY: f32 = 0.5;
 
 /// Decode a v1 heatmap. `scratch` must hold `2 · height · width` elements (visited
 /// flags and the flood-fill queue); with less, nothing is decoded. Returns the count
@@ -28,7 +36,7 @@ pub fn decode_heatmap<M: MapSource>(
     visited.fill(0);
     let cap = out.len().min(opts.top_k);
     let mut n = 0;
-    let on = |c: usize| sigmoid(maps.real(c / w, c % w, 0)) >= opts.threshold;
+    let on = |c: usize| sigmoid(maps.real(c / w, c % w, 0)) >= LINE_PROBABILITY;
     for start in 0..cells {
         let Some(seen) = visited.get_mut(start) else { break };
         if *seen != 0 || !on(start) {
@@ -66,6 +74,9 @@ pub fn decode_heatmap<M: MapSource>(
         }
         let Some(members) = queue.get(..len).filter(|_| len >= MIN_CELLS && cap > 0) else { continue };
         let seg = fit(maps, members, w);
+        if seg.score < opts.threshold {
+            continue;
+        }
         let Some(list) = out.get_mut(..cap) else { continue };
         if n >= cap && list.last().is_none_or(|last| seg.score <= last.score) {
             continue;

@@ -153,4 +153,16 @@ fn heatmap_linker_fits_a_line_of_cells() {
     assert!((s.y1 - 5.5).abs() < 1e-4 && (s.y2 - 5.5).abs() < 1e-4);
     // Too little scratch: nothing decoded, no panic.
     assert_eq!(decode_heatmap(&hm, &opts, &mut scratch[..10], &mut out), 0);
+    // Background cells at probability 0.29 are not line cells, whatever the score cut:
+    // at sAP's 0.01 the run is still the one segment, not the whole frame.
+    let mut d = vec![-9i8; H * W];
+    for x in 2..12 {
+        d[5 * W + x] = 50;
+    }
+    let low = DecodeOptions { threshold: 0.01, ..Default::default() };
+    assert_eq!(decode_heatmap(&maps(&d, r), &low, &mut scratch, &mut out), 1);
+    assert_eq!(out[0], s);
+    // The cut drops segments scoring under it (this one scores sigmoid(5.0)).
+    let high = DecodeOptions { threshold: 0.999, ..Default::default() };
+    assert_eq!(decode_heatmap(&maps(&d, r), &high, &mut scratch, &mut out), 0);
 }
