@@ -73,10 +73,10 @@ fn streamed_equals_plain_v6_w1() {
 fn streamed_equals_plain_v2_and_v1() {
     let wide = DecodeOptions { threshold: 0.0, ..Default::default() };
     assert!(check(&random_model(1, Representation::CenterDisplacement, 3), BANDS, false, &wide) > 50);
-    // v1 keeps the whole heatmap (the linker needs it); a threshold that makes a few
-    // components of the random map.
-    let v1 = DecodeOptions { threshold: 0.4, ..Default::default() };
-    assert!(check(&random_model(1, Representation::Heatmap, 4), &[1, 3, 128], false, &v1) > 5);
+    // v1 keeps the whole heatmap (the linker needs it); a random map whose line cells
+    // (probability at least one half) form many components.
+    let v1 = DecodeOptions { threshold: 0.0, ..Default::default() };
+    assert!(check(&random_model(1, Representation::Heatmap, 2), &[1, 3, 128], false, &v1) > 50);
 }
 
 #[test]
