@@ -38,6 +38,13 @@ pub struct Frame {
     pub doubtful: Vec<Line>,
 }
 
+impl Frame {
+    /// Side of the (square) frame.
+    pub fn side(&self) -> usize {
+        (self.pixels.len() as f64).sqrt().round() as usize
+    }
+}
+
 /// Everything a run samples from.
 pub struct TrainSet {
     /// Real images with human labels.
@@ -125,14 +132,9 @@ pub fn real_frame_sized(r: &RealImage, side: usize) -> Frame {
     }
 }
 
-/// Side of a square frame.
-fn side_of(f: &Frame) -> usize {
-    (f.pixels.len() as f64).sqrt().round() as usize
-}
-
 /// A frame and its three flips (h, v, both), labels moved with the pixels.
 pub fn flips(f: &Frame) -> [Frame; 4] {
-    let side = side_of(f);
+    let side = f.side();
     let h = |f: &Frame| {
         let mut g = f.clone();
         flip_frame_h(&mut g.pixels, side);
@@ -174,7 +176,7 @@ impl TrainSet {
         } else {
             self.synth[rng.random_range(0..self.synth.len())].clone()
         };
-        let side = side_of(&f);
+        let side = f.side();
         if rng.random_bool(0.5) {
             flip_frame_h(&mut f.pixels, side);
             flip_lines_h(&mut f.lines, GRID);

@@ -32,7 +32,7 @@ pub fn predict(
     let mut out = Vec::with_capacity(frames.len());
     for chunk in frames.chunks(8) {
         let b = chunk.len();
-        let side = chunk.first().map_or(0, |f| (f.pixels.len() as f64).sqrt().round() as usize);
+        let side = chunk.first().map_or(0, Frame::side);
         let x: Vec<f32> = chunk.iter().flat_map(|f| f.pixels.iter().map(|&p| p as f32 / 255.0)).collect();
         let x = Tensor::<4>::from_data(TensorData::new(x, [b, 1, side, side]), device);
         let y = match quant {

@@ -4,7 +4,7 @@
 //! per-channel), scored by the int8 engine.
 
 use super::table::{Table, saps};
-use super::{Study, write};
+use super::{Pipeline, Study, write};
 use crate::plot::save;
 use anyhow::Result;
 use milsd_data::draw::{Pen, Series, plot};
@@ -38,17 +38,11 @@ pub fn run(study: &Study, widths: &[usize]) -> Result<()> {
     for (i, &width) in widths.iter().enumerate() {
         let colour = COLOURS[i % COLOURS.len()];
         let net = NetConfig::paper(width, ReprName::V6);
-        let mut config = study.recipe(net);
-        config.qat_epochs = (config.epochs / 10).max(1).min(config.epochs);
-        let t = study.model(&format!("width{width}"), config)?;
+        let t = study.model(&format!("width{width}"), study.shipped_recipe(net, 1))?;
         let history = &t.progress.history;
         let floor = history.iter().filter(|h| h.2.is_finite()).min_by(|a, b| a.2.total_cmp(&b.2));
         let last = history.last();
-        let fq = match &t.quant {
-            Some(fq) => fq.clone(),
-            None => study.calibrate(&t)?,
-        };
-        let s = study.engine_summary(&t, &fq)?;
+        let s = study.engine_summary_of(&study.int8(&t)?, Pipeline::default())?;
         table.row(vec![
             width.to_string(),
             parameters(&net).to_string(),
@@ -84,7 +78,7 @@ pub fn run(study: &Study, widths: &[usize]) -> Result<()> {
         study.eval.len(),
         table.save_csv(&study.path(""), "capacity")?,
     );
-    write(&study.path("capacity.md"), &md)?;
+    write(&study.path("capacity.md"), md)?;
     eprintln!("wrote {}", study.path("capacity.md").display());
     Ok(())
 }

@@ -27,15 +27,6 @@ use milsd_export::network::Arch;
 use milsd_train::model::{NetConfig, ReprName};
 use milsd_train::verifier::VerifierConfig;
 
-/// The int8 file of a trained model: its QAT ranges, else PTQ.
-fn int8(study: &Study, t: &Trained, name: &str) -> Result<Vec<u8>> {
-    let fq = match &t.quant {
-        Some(fq) => fq.clone(),
-        None => study.calibrate(t)?,
-    };
-    Ok(milsd_train::export::export_model(&t.model, &t.config.net, &fq, name)?)
-}
-
 /// The model with an LoI verifier, trained once and kept beside the model's run.
 fn verified(study: &Study, t: &Trained, bytes: &[u8]) -> Result<Vec<u8>> {
     let path = t.dir.join("with-verifier.milsd");
@@ -45,17 +36,8 @@ fn verified(study: &Study, t: &Trained, bytes: &[u8]) -> Result<Vec<u8>> {
     let model = milsd_core::Model::parse(bytes)?;
     let out =
         with_verifier(&model, &train_verifier_frames(study), &VerifierConfig::for_width(model.width()))?;
-    super::write_bytes(&path, &out)?;
+    write(&path, &out)?;
     Ok(out)
-}
-
-/// A v6 model trained with the shipped recipe (last tenth QAT) on `scale` times the
-/// study's samples.
-fn shipped_recipe(study: &Study, net: NetConfig, scale: usize) -> milsd_train::training::TrainConfig {
-    let mut c = study.recipe(net);
-    c.epochs *= scale;
-    c.qat_epochs = (c.epochs / 10).max(1);
-    c
 }
 
 /// Run the study.
@@ -79,21 +61,21 @@ pub fn run(study: &Study) -> Result<()> {
             ReprName::V2 => "v2 center + endpoint displacements",
             ReprName::V6 => "v6 F-Clip, centre-cell decode",
         };
-        step(change, &t, &int8(study, &t, &name)?, centre)?;
+        step(change, &t, &study.int8(&t)?, centre)?;
     }
     let v6 = NetConfig::paper(1, ReprName::V6);
-    let qat = study.model("climb-v6-qat", shipped_recipe(study, v6, 1))?;
-    step("int8 QAT over the last tenth", &qat, &int8(study, &qat, "climb")?, centre)?;
-    let long = study.model("climb-v6-long", shipped_recipe(study, v6, 2))?;
-    let bytes = int8(study, &long, "climb")?;
+    let qat = study.model("climb-v6-qat", study.shipped_recipe(v6, 1))?;
+    step("int8 QAT over the last tenth", &qat, &study.int8(&qat)?, centre)?;
+    let long = study.model("climb-v6-long", study.shipped_recipe(v6, 2))?;
+    let bytes = study.int8(&long)?;
     step("long schedule: twice the samples", &long, &bytes, centre)?;
     step("sub-pixel decode", &long, &bytes, Pipeline::default())?;
     step("four-view TTA", &long, &bytes, Pipeline { tta: true, ..Pipeline::default() })?;
     let full = Pipeline { tta: true, verify: true, ..Pipeline::default() };
     step("LoI verifier", &long, &verified(study, &long, &bytes)?, full)?;
     let lines = NetConfig { arch: Arch::D321, pieces: true, ..v6 };
-    let ll = study.model("climb-long-lines", shipped_recipe(study, lines, 2))?;
-    let ll_bytes = int8(study, &ll, "climb")?;
+    let ll = study.model("climb-long-lines", study.shipped_recipe(lines, 2))?;
+    let ll_bytes = study.int8(&ll)?;
     step("long lines: d321 with piece targets and linking", &ll, &verified(study, &ll, &ll_bytes)?, full)?;
     let points: Vec<(f64, f64)> = sap10.iter().enumerate().map(|(i, &v)| ((i + 1) as f64, v)).collect();
     let top = sap10.iter().copied().fold(1.0f64, f64::max);
@@ -113,7 +95,7 @@ pub fn run(study: &Study) -> Result<()> {
         study.eval.len(),
         table.save_csv(&study.path(""), "climb")?,
     );
-    write(&study.path("climb.md"), &md)?;
+    write(&study.path("climb.md"), md)?;
     eprintln!("wrote {}", study.path("climb.md").display());
     Ok(())
 }

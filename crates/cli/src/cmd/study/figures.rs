@@ -71,8 +71,7 @@ pub fn run(study: &Study, photos: &[PathBuf], count: usize) -> Result<()> {
         let net = NetConfig::paper(1, repr);
         let name = format!("float-{}", repr.repr().name());
         let t = study.model(&name, study.recipe(net))?;
-        let fq = study.calibrate(&t)?;
-        let bytes = milsd_train::export::export_model(&t.model, &net, &fq, &name)?;
+        let bytes = study.int8(&t)?;
         columns.push((format!("{} int8", repr.repr().name()), bytes.clone(), false));
         if repr.repr().name() == "v6" {
             columns.push(("v6 int8 + TTA".into(), bytes, true));
@@ -142,7 +141,7 @@ pub fn run(study: &Study, photos: &[PathBuf], count: usize) -> Result<()> {
             )
         }
     );
-    write(&study.path("figures.md"), &md)?;
+    write(&study.path("figures.md"), md)?;
     eprintln!("wrote {}", study.path("figures.md").display());
     Ok(())
 }

@@ -19,6 +19,12 @@ const RED: [u8; 3] = [220, 40, 40];
 /// Run the study.
 pub fn run(study: &Study) -> Result<()> {
     let models = study.finished()?;
+    if models.is_empty() {
+        bail!(
+            "{}: no finished int8 per-channel models here: run `milsd study quant` or `capacity` first",
+            study.path("models").display()
+        );
+    }
     let mut table = Table::new(&[
         "model",
         "parameters",
@@ -31,11 +37,7 @@ pub fn run(study: &Study) -> Result<()> {
     // (sAP10, streamed peak, MACs) per pipeline: one view, TTA.
     let mut points = [Vec::new(), Vec::new()];
     for (name, t) in &models {
-        let fq = match &t.quant {
-            Some(fq) => fq.clone(),
-            None => study.calibrate(t)?,
-        };
-        let bytes = milsd_train::export::export_model(&t.model, &t.config.net, &fq, name)?;
+        let bytes = study.int8(t)?;
         let model = Model::parse(&bytes)?;
         let r = report(&model, 300, 1);
         for (k, tta) in [false, true].into_iter().enumerate() {
@@ -57,12 +59,6 @@ pub fn run(study: &Study) -> Result<()> {
             ]);
             points[k].push((s.sap10, streamed as f64, macs as f64));
         }
-    }
-    if models.is_empty() {
-        bail!(
-            "{}: no finished int8 per-channel models here: run `milsd study quant` or `capacity` first",
-            study.path("models").display()
-        );
     }
     let all = || points.iter().flatten();
     let range = |v: Vec<f64>| v.iter().fold((f64::MAX, f64::MIN), |(a, b), &x| (a.min(x), b.max(x)));
@@ -99,7 +95,7 @@ pub fn run(study: &Study) -> Result<()> {
         study.eval.len(),
         table.save_csv(&study.path(""), "frontier")?,
     );
-    write(&study.path("frontier.md"), &md)?;
+    write(&study.path("frontier.md"), md)?;
     eprintln!("wrote {}", study.path("frontier.md").display());
     Ok(())
 }

@@ -246,6 +246,23 @@ impl Study {
         }
     }
 
+    /// The study's recipe with the shipped schedule (the last tenth, at least one epoch,
+    /// with int8 QAT) on `scale` times the study's samples.
+    pub fn shipped_recipe(&self, net: NetConfig, scale: usize) -> TrainConfig {
+        let mut c = self.recipe(net);
+        c.epochs *= scale;
+        c.qat_epochs = (c.epochs / 10).max(1);
+        c
+    }
+
+    /// The model of `run` when its schedule is complete (`None` otherwise).
+    fn finished_run(run: Run) -> Result<Option<Trained>> {
+        let total = run.steps_per_epoch() * run.config.epochs as u64;
+        let Some(progress) = run.progress().filter(|p| p.step >= total) else { return Ok(None) };
+        let (model, quant) = load_checkpoint(&run.dir, &run.config)?;
+        Ok(Some(Trained { dir: run.dir, config: run.config, model, quant, progress }))
+    }
+
     /// The model of `config`, named `name`: trained, resumed or reused (same recipe hash).
     pub fn model(&self, name: &str, config: TrainConfig) -> Result<Trained> {
         let dir = self.dir_for(name, &config)?;
@@ -259,9 +276,7 @@ impl Study {
         if !complete {
             bail!("interrupted while training {name}; run the same command again to continue");
         }
-        let (model, quant) = load_checkpoint(&dir, &run.config)?;
-        let progress = run.progress().context("the finished run has no checkpoint")?;
-        Ok(Trained { dir, config: run.config, model, quant, progress })
+        Self::finished_run(run)?.context("the finished run has no checkpoint")
     }
 
     /// Every finished model under `OUT/models` that this study's data trained (its
@@ -284,11 +299,9 @@ impl Study {
             if config.scheme != QuantScheme::DEPLOYED || self.dir_for(&name, &config)? != dir {
                 continue;
             }
-            let run = self.run_for(dir.clone(), config);
-            let total = run.steps_per_epoch() * run.config.epochs as u64;
-            let Some(progress) = run.progress().filter(|p| p.step >= total) else { continue };
-            let (model, quant) = load_checkpoint(&dir, &run.config)?;
-            out.push((name, Trained { dir, config: run.config, model, quant, progress }));
+            if let Some(t) = Self::finished_run(self.run_for(dir, config))? {
+                out.push((name, t));
+            }
         }
         Ok(out)
     }
@@ -302,6 +315,17 @@ impl Study {
         let frames: Vec<Vec<u8>> =
             self.train.batch(self.base.seed ^ 0xCA11B, 0, 32).into_iter().map(|f| f.pixels).collect();
         Ok(milsd_train::export::calibrate_model(&t.model, &t.config.net, &frames)?)
+    }
+
+    /// The int8 file of a trained model: with its QAT ranges, else by PTQ
+    /// ([`Study::calibrate`]); named for its run directory.
+    pub fn int8(&self, t: &Trained) -> Result<Vec<u8>> {
+        let fq = match &t.quant {
+            Some(fq) => fq.clone(),
+            None => self.calibrate(t)?,
+        };
+        let name = t.dir.file_name().map_or(String::new(), |n| n.to_string_lossy().into_owned());
+        Ok(milsd_train::export::export_model(&t.model, &t.config.net, &fq, &name)?)
     }
 
     /// sAP of a model's int8 per-channel export (activation ranges `fq`) run by the int8
@@ -361,11 +385,6 @@ pub fn train_verifier_frames(study: &Study) -> Vec<Frame> {
     frames
 }
 
-/// Write `bytes` to `path`, naming the file on failure.
-pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<()> {
-    std::fs::write(path, bytes).with_context(|| format!("{}: cannot write", path.display()))
-}
-
 /// The decoder settings every study scores with: sAP's candidate count and threshold;
 /// `link` for a model trained on pieces.
 pub fn score_options(link: bool) -> DecodeOptions {
@@ -377,9 +396,9 @@ pub fn scheme(bits: u32, per_tensor: bool) -> QuantScheme {
     QuantScheme { bits, deployed: !per_tensor }
 }
 
-/// Write `text` to `path`, naming the file on failure.
-pub fn write(path: &Path, text: &str) -> Result<()> {
-    std::fs::write(path, text).with_context(|| format!("{}: cannot write", path.display()))
+/// Write `bytes` (text or a model file) to `path`, naming the file on failure.
+pub fn write(path: &Path, bytes: impl AsRef<[u8]>) -> Result<()> {
+    std::fs::write(path, bytes).with_context(|| format!("{}: cannot write", path.display()))
 }
 
 /// Run `milsd study`.

@@ -217,7 +217,7 @@ pub fn run(study: &Study) -> Result<()> {
         long.save_csv(&dir, "quant-long")?,
         per_map.save_csv(&dir, "quant-maps")?,
     );
-    write(&study.path("quant.md"), &md)?;
+    write(&study.path("quant.md"), md)?;
     eprintln!("wrote {}", study.path("quant.md").display());
     Ok(())
 }

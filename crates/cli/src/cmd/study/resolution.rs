@@ -37,14 +37,9 @@ pub fn run(study: &Study, sides: &[usize]) -> Result<()> {
     let mut points: Vec<Point> = Vec::new();
     for &side in sides {
         let sized = study.resized(side);
-        let mut config = sized.recipe(NetConfig { input: side, ..NetConfig::paper(1, ReprName::V6) });
-        config.qat_epochs = (config.epochs / 10).max(1);
-        let t = sized.model(&format!("input{side}"), config)?;
-        let fq = match &t.quant {
-            Some(fq) => fq.clone(),
-            None => sized.calibrate(&t)?,
-        };
-        let bytes = milsd_train::export::export_model(&t.model, &t.config.net, &fq, "study")?;
+        let net = NetConfig { input: side, ..NetConfig::paper(1, ReprName::V6) };
+        let t = sized.model(&format!("input{side}"), sized.shipped_recipe(net, 1))?;
+        let bytes = sized.int8(&t)?;
         let model = Model::parse(&bytes)?;
         let r = report(&model, 300, 1);
         let s = sized.engine_summary_of(&bytes, Pipeline::default())?;
@@ -90,7 +85,7 @@ pub fn run(study: &Study, sides: &[usize]) -> Result<()> {
         study.eval.len(),
         table.save_csv(&study.path(""), "resolution")?,
     );
-    write(&study.path("resolution.md"), &md)?;
+    write(&study.path("resolution.md"), md)?;
     eprintln!("wrote {}", study.path("resolution.md").display());
     Ok(())
 }

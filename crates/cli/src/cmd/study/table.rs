@@ -48,7 +48,7 @@ impl Table {
 
     /// Write `DIR/NAME.csv` and return the Markdown.
     pub fn save_csv(&self, dir: &Path, name: &str) -> Result<String> {
-        write(&dir.join(format!("{name}.csv")), &self.csv())?;
+        write(&dir.join(format!("{name}.csv")), self.csv())?;
         Ok(self.markdown())
     }
 }
