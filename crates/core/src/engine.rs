@@ -147,14 +147,16 @@ impl<'m, 'a> Engine<'m, 'a> {
             .and_then(|s| bytemuck::try_cast_slice_mut(s).ok())
             .unwrap_or(&mut []);
         for (i, layer) in self.model.layers().enumerate() {
-            let (inp, out) = (self.plan.buffer(i), self.plan.buffer(i + 1));
-            let (input, output) = split_disjoint(acts, inp.offset, inp.len, out.offset, out.len);
+            let out = self.plan.buffer(i + 1);
+            let inp = self.plan.buffer(layer.spec.input_buffer(i));
+            let ctx = layer.spec.context_buffer().map_or(Span::default(), |b| self.plan.buffer(b));
+            let ([input, context], output) = reads_and_write(acts, [inp, ctx], out);
             let params = self.model.params(layer);
             run_layer(
                 self.kernels,
                 layer,
                 &params,
-                bytemuck::cast_slice(input),
+                (bytemuck::cast_slice(input), bytemuck::cast_slice(context)),
                 bytemuck::cast_slice_mut(output),
                 scratch,
             )?;
@@ -290,20 +292,20 @@ pub(crate) fn load_row(pixels: &[u8], (h, w): (usize, usize), view: View, y: usi
     }
 }
 
-/// Two non-overlapping sub-slices of one buffer (the plan guarantees disjointness).
-fn split_disjoint(
-    buf: &mut [u8],
-    a_off: usize,
-    a_len: usize,
-    b_off: usize,
-    b_len: usize,
-) -> (&[u8], &mut [u8]) {
+/// The spans `reads` of `buf` to read and the span `write` to write (the plan keeps
+/// them disjoint).
+fn reads_and_write(buf: &mut [u8], reads: [Span; 2], write: Span) -> ([&[u8]; 2], &mut [u8]) {
     // Out-of-range spans (a plan bug) give empty slices, which the kernels refuse.
-    if a_off < b_off {
-        let (lo, hi) = buf.split_at_mut(b_off.min(buf.len()));
-        (lo.get(a_off..a_off + a_len).unwrap_or_default(), hi.get_mut(..b_len).unwrap_or_default())
-    } else {
-        let (lo, hi) = buf.split_at_mut(a_off.min(buf.len()));
-        (hi.get(..a_len).unwrap_or_default(), lo.get_mut(b_off..b_off + b_len).unwrap_or_default())
-    }
+    let (lo, hi) = buf.split_at_mut(write.offset.min(buf.len()));
+    let (out, above) = hi.split_at_mut(write.len.min(hi.len()));
+    let (lo, above) = (&*lo, &*above);
+    let read = |s: Span| {
+        if s.end() <= write.offset {
+            lo.get(s.offset..s.end())
+        } else {
+            above.get(s.offset.wrapping_sub(write.end())..s.end().wrapping_sub(write.end()))
+        }
+        .unwrap_or_default()
+    };
+    (reads.map(read), out)
 }

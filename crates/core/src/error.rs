@@ -80,7 +80,7 @@ impl fmt::Display for ModelError {
             UnknownLayerKind { layer, code } => write!(f, "layer {layer}: unknown kind {code}"),
             BadShape { layer } => write!(f, "layer {layer}: invalid shape, stride or dilation"),
             ShapeChain { layer } => {
-                write!(f, "layer {layer}: input shape differs from the previous layer's output")
+                write!(f, "layer {layer}: input shape differs from the output of the layer it reads")
             }
             OutOfBounds { layer, offset, len } => {
                 write!(f, "layer {layer}: data at offset {offset} (+{len} bytes) lies outside the file")

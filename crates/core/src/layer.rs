@@ -24,6 +24,24 @@ impl LayerKind {
 /// Largest dilation a 3x3 layer may have.
 pub const MAX_DILATION: usize = 8;
 
+/// A second input of a 1x1 layer: the output of an earlier layer at a coarser grid,
+/// nearest-upsampled and concatenated after the main input's channels. This is how a
+/// low-resolution context path joins the backbone again while every tensor still
+/// streams by rows (the concatenation exists only inside the 1x1's dot products).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct Context {
+    /// The layer whose output is read.
+    pub layer: usize,
+    /// Nearest upsampling by `2^shift`: output pixel `(y, x)` reads context pixel
+    /// `(y >> shift, x >> shift)`.
+    pub shift: usize,
+    /// Channels of the context (the last `channels` of the layer's `in_c`).
+    pub channels: usize,
+}
+
+/// Largest [`Context::shift`] (upsampling by 8).
+pub const MAX_CONTEXT_SHIFT: usize = 3;
+
 /// What one convolution layer computes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct LayerSpec {
@@ -42,16 +60,41 @@ pub struct LayerSpec {
     pub in_c: usize,
     /// Output channels.
     pub out_c: usize,
+    /// Where the main input comes from: `None` the layer before (the frame for the
+    /// first layer), `Some(k)` the output of an earlier layer `k` (a branch point).
+    pub from: Option<usize>,
+    /// A context input concatenated after the main input (1x1 layers only).
+    pub context: Option<Context>,
 }
 
 impl LayerSpec {
     /// A 3x3 convolution (dilation 1, no upsampling).
     pub const fn conv3x3(in_c: usize, out_c: usize, stride: usize, relu: bool) -> Self {
-        LayerSpec { kind: LayerKind::Conv3x3, stride, dilation: 1, relu, upsample: false, in_c, out_c }
+        LayerSpec {
+            kind: LayerKind::Conv3x3,
+            stride,
+            dilation: 1,
+            relu,
+            upsample: false,
+            in_c,
+            out_c,
+            from: None,
+            context: None,
+        }
     }
     /// A 1x1 convolution, stride 1.
     pub const fn conv1x1(in_c: usize, out_c: usize, relu: bool) -> Self {
-        LayerSpec { kind: LayerKind::Conv1x1, stride: 1, dilation: 1, relu, upsample: false, in_c, out_c }
+        LayerSpec {
+            kind: LayerKind::Conv1x1,
+            stride: 1,
+            dilation: 1,
+            relu,
+            upsample: false,
+            in_c,
+            out_c,
+            from: None,
+            context: None,
+        }
     }
     /// This layer with dilation `d`.
     pub const fn dilated(self, d: usize) -> Self {
@@ -60,6 +103,37 @@ impl LayerSpec {
     /// This layer reading its input nearest-upsampled x2.
     pub const fn upsampled(self) -> Self {
         LayerSpec { upsample: true, ..self }
+    }
+    /// This layer reading the output of layer `k` instead of the layer before it.
+    pub const fn reading(self, k: usize) -> Self {
+        LayerSpec { from: Some(k), ..self }
+    }
+    /// This 1x1 layer with `channels` more input channels: the output of layer `layer`,
+    /// nearest-upsampled by `2^shift`.
+    pub const fn with_context(self, layer: usize, shift: usize, channels: usize) -> Self {
+        LayerSpec { in_c: self.in_c + channels, context: Some(Context { layer, shift, channels }), ..self }
+    }
+    /// Channels of the main input (`in_c` without the context's).
+    pub const fn main_c(&self) -> usize {
+        match self.context {
+            Some(c) => self.in_c.saturating_sub(c.channels),
+            None => self.in_c,
+        }
+    }
+    /// The buffer layer `i` (this one) reads, in the engines' numbering: buffer 0 is the
+    /// frame, buffer `k + 1` the output of layer `k`.
+    pub const fn input_buffer(&self, i: usize) -> usize {
+        match self.from {
+            Some(k) => k + 1,
+            None => i,
+        }
+    }
+    /// The buffer of the context input, in the same numbering.
+    pub const fn context_buffer(&self) -> Option<usize> {
+        match self.context {
+            Some(c) => Some(c.layer + 1),
+            None => None,
+        }
     }
     /// Kernel side length.
     pub const fn kernel(&self) -> usize {

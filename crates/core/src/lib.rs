@@ -43,5 +43,5 @@ pub use engine::{Arena, Engine, HeadMaps};
 pub use error::{EngineError, ModelError};
 pub use format::{Layer, Model, Representation};
 pub use kernels::KernelSet;
-pub use layer::{LayerKind, LayerSpec};
+pub use layer::{Context, LayerKind, LayerSpec};
 pub use plan::Plan;

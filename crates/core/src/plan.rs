@@ -1,17 +1,20 @@
 //! Static arena planning. The plan is computed once from the model and gives the
 //! exact byte count the engine needs (KB = 1024) and where every buffer lives.
 //!
-//! Plain (ping-pong) plan: layer `i` reads buffer `i` and writes buffer `i + 1`
-//! (buffer 0 is the input frame, the last one the head maps). Even buffers sit at
-//! the bottom of the activation region, odd ones at its top, so a layer's input and
-//! output never overlap; the region is `max_i (in_i + out_i)` bytes. The kernels'
+//! Plain (ping-pong) plan: layer `i` writes buffer `i + 1` (buffer 0 is the input
+//! frame, the last one the head maps) and reads buffer `i`, or an earlier one where
+//! the network branches. A buffer that a layer other than the next one reads (a branch
+//! point, a context) is *held*: it gets its own place at the bottom of the activation
+//! region for the whole run. The others ping-pong above the held ones: even buffers at
+//! the bottom of the rest, odd ones at its top, so a layer's input and output never
+//! overlap; the rest is `max_i (in_i + out_i)` bytes over those buffers. The kernels'
 //! i16 im2col patch follows, 4-byte aligned.
 //!
 //! With an LoI verifier, the last two buffers (the sampled feature map and the head
 //! maps) outlive the run, and the verifier's working vectors go between them.
 
 use crate::format::{LayerSpec, MAX_LAYERS, Model};
-use crate::kernels::{scratch_len, scratch_len_of};
+use crate::kernels::scratch_len_of;
 
 /// A byte range inside the arena.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -66,41 +69,55 @@ impl Plan {
     pub fn plain(model: &Model<'_>) -> Plan {
         let (h, w) = model.input_size();
         let verifier = model.verifier().map(|v| VerifierNeeds::of(v.features, v.layers().map(|l| &l.spec)));
-        Plan::from_sizes(h * w, model.layers().map(|l| (l.output_bytes(), scratch_len(l))), verifier)
+        Plan::from_sizes(h * w, model.layers().map(|l| (&l.spec, l.output_bytes())), verifier)
     }
 
-    /// The plain plan from the input frame bytes and, per layer, its output bytes and
-    /// kernel scratch elements (i16). The exporter uses this to record the figure
-    /// before a [`Model`] exists. Layers past [`MAX_LAYERS`] are ignored (the parser
-    /// rejects such models).
-    pub fn from_sizes(
+    /// The plain plan from the input frame bytes and, per layer, what it computes and its
+    /// output bytes. The exporter uses this to record the figure before a [`Model`]
+    /// exists. Layers past [`MAX_LAYERS`] are ignored (the parser rejects such models).
+    pub fn from_sizes<'s>(
         input_bytes: usize,
-        layers: impl Iterator<Item = (usize, usize)>,
+        layers: impl Iterator<Item = (&'s LayerSpec, usize)>,
         verifier: Option<VerifierNeeds>,
     ) -> Plan {
         let mut sizes = [0usize; MAX_LAYERS + 1];
+        let mut held = [false; MAX_LAYERS + 1];
         sizes[0] = input_bytes;
         let mut n = 1;
         let mut scratch_elems = 0;
-        for (slot, (out_bytes, scratch)) in sizes.iter_mut().skip(1).zip(layers) {
+        for (i, (slot, (spec, out_bytes))) in sizes.iter_mut().skip(1).zip(layers).enumerate() {
             *slot = out_bytes;
             n += 1;
-            scratch_elems = scratch_elems.max(scratch);
+            scratch_elems = scratch_elems.max(scratch_len_of(spec));
+            for b in [Some(spec.input_buffer(i)), spec.context_buffer()].into_iter().flatten() {
+                if b != i
+                    && let Some(h) = held.get_mut(b)
+                {
+                    *h = true;
+                }
+            }
         }
-        let used = sizes.get(..n).unwrap_or_default();
-        let mut activations = used.windows(2).map(|p| p[0] + p[1]).max().unwrap_or(input_bytes);
+        // Held buffers first, in order; the ping-pong region starts after them.
+        let mut buffers = [Span::default(); MAX_LAYERS + 1];
+        let mut base = 0;
+        for ((b, &len), _) in buffers.iter_mut().zip(&sizes).zip(&held).take(n).filter(|(_, h)| **h) {
+            *b = Span { offset: base, len };
+            base = (base + len).next_multiple_of(4);
+        }
+        let pp = |i: usize| if held.get(i) == Some(&false) { sizes.get(i).copied().unwrap_or(0) } else { 0 };
+        let mut rest = (0..n.saturating_sub(1)).map(|i| pp(i) + pp(i + 1)).max().unwrap_or(pp(0));
         // The verifier's vectors sit above the lower of the last two buffers.
-        let size = |i: usize| sizes.get(i).copied().unwrap_or(0);
-        let lower = size(if n.is_multiple_of(2) { n.wrapping_sub(2) } else { n - 1 });
+        let lower = pp(if n.is_multiple_of(2) { n.wrapping_sub(2) } else { n - 1 });
         let mut verifier_span = Span::default();
         if let Some(v) = verifier.filter(|_| n >= 2) {
-            verifier_span = Span { offset: lower.next_multiple_of(4), len: v.work_bytes };
-            activations = activations.max(verifier_span.end() + size(n - 1) + size(n - 2) - lower);
+            verifier_span = Span { offset: (base + lower).next_multiple_of(4), len: v.work_bytes };
+            rest = rest.max(verifier_span.end() - base + pp(n - 1) + pp(n - 2) - lower);
             scratch_elems = scratch_elems.max(v.scratch);
         }
-        let mut buffers = [Span::default(); MAX_LAYERS + 1];
-        for (i, (b, &len)) in buffers.iter_mut().zip(used).enumerate() {
-            let offset = if i % 2 == 0 { 0 } else { activations - len };
+        let activations = base + rest;
+        for (i, b) in buffers.iter_mut().enumerate().take(n).filter(|(i, _)| !held[*i]) {
+            let len = sizes[i];
+            let offset = if i % 2 == 0 { base } else { activations - len };
             *b = Span { offset, len };
         }
         let scratch = Span { offset: activations.next_multiple_of(4), len: scratch_elems * 2 };

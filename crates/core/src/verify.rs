@@ -188,7 +188,7 @@ pub fn score(model: &Model<'_>, v: &Verifier, seg: &Segment, work: &mut [i8], sc
     for layer in v.layers() {
         let n = layer.spec.out_c.min(hidden.len());
         let (out, rest) = core::mem::take(&mut hidden).split_at_mut(n);
-        optimized::conv2d_1x1_s8(layer, &model.params(layer), x, out, scratch);
+        optimized::conv2d_1x1_s8(layer, &model.params(layer), x, Default::default(), out, scratch);
         x = out;
         hidden = rest;
         last = Some(layer);

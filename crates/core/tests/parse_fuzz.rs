@@ -163,11 +163,47 @@ fn dilation_is_versioned() {
     assert_eq!(set(2, 3), Ok(3));
     assert_eq!(set(2, 0), Err(BadShape { layer: 0 }));
     assert_eq!(set(2, 9), Err(BadShape { layer: 0 }));
-    assert_eq!(set(3, 1), Err(UnsupportedVersion { found: 3 }));
+    assert_eq!(set(3, 3), Ok(3));
+    assert_eq!(set(4, 1), Err(UnsupportedVersion { found: 4 }));
     // A 1x1 layer (layer 5) cannot be dilated.
     let mut b5 = b.clone();
     b5[64 + 5 * 48 + 3] = 2;
     assert_eq!(Model::parse(&reseal(b5)).err(), Some(BadShape { layer: 5 }));
+}
+
+#[test]
+fn branches_are_versioned_and_checked() {
+    use milsd_core::ModelError::{ArenaMismatch, BadShape, ShapeChain};
+    let b = valid().to_vec();
+    let set = |version: u16, edits: &[(usize, u8)]| {
+        let mut b = b.clone();
+        b[8..10].copy_from_slice(&version.to_le_bytes());
+        for &(at, v) in edits {
+            b[at] = v;
+        }
+        Model::parse(&reseal(b)).map(|m| m.layer_count())
+    };
+    let rec = |i: usize, field: usize| 64 + i * 48 + 40 + field;
+    // Before version 3 the bytes were reserved.
+    assert_eq!(set(2, &[]), Ok(7));
+    assert_eq!(set(2, &[(rec(3, 0), 3)]), Err(BadShape { layer: 3 }));
+    // Layer 4 (32 channels in) reading layer 2's output (32 channels, 16x16): a branch
+    // that skips layer 3. It parses, and the planner now holds buffer 3 for the whole
+    // run, so the recorded arena no longer matches.
+    assert!(matches!(set(3, &[(rec(4, 0), 3)]), Err(ArenaMismatch { .. })));
+    // Reading the layer before it is written as 0, reading a later one is impossible,
+    // and layer 3 (32 channels in at 16x16) cannot read layer 0's output (8 at 16x16).
+    assert_eq!(set(3, &[(rec(4, 0), 4)]), Err(ShapeChain { layer: 4 }));
+    assert_eq!(set(3, &[(rec(4, 0), 9)]), Err(ShapeChain { layer: 4 }));
+    assert_eq!(set(3, &[(rec(3, 0), 1)]), Err(ShapeChain { layer: 3 }));
+    // Only a 1x1 takes a context, and its channels must leave some for the main input.
+    assert_eq!(set(3, &[(rec(3, 1), 2)]), Err(BadShape { layer: 3 }));
+    assert_eq!(set(3, &[(rec(5, 1), 3)]), Err(BadShape { layer: 5 }));
+    // A shift without a context, and a shift past 3.
+    assert_eq!(set(3, &[(rec(5, 2), 1)]), Err(BadShape { layer: 5 }));
+    assert_eq!(set(3, &[(rec(5, 1), 3), (rec(5, 2), 4)]), Err(BadShape { layer: 5 }));
+    // The head reads the layer before it.
+    assert_eq!(set(3, &[(rec(6, 0), 5)]), Err(ShapeChain { layer: 6 }));
 }
 
 #[test]

@@ -104,6 +104,47 @@ fn streamed_equals_plain_dilated() {
 }
 
 #[test]
+fn streamed_equals_plain_context() {
+    // The context path: a branch point (layer 1's output read by layers 2 and 6) whose
+    // ring serves two readers far apart, and a 1x1 reading a 16x16 context upsampled x4.
+    let wide = DecodeOptions { threshold: 0.0, ..Default::default() };
+    let ctx = |w, repr, seed| random_model_of(w, repr, Arch::Context, seed);
+    assert!(check(&ctx(1, Representation::FClip, 5), BANDS, false, &wide) > 50);
+    assert!(check(&ctx(1, Representation::FClip, 6), &[1, 4], true, &wide) > 50);
+    assert!(check(&ctx(2, Representation::CenterDisplacement, 8), &[1, 7], false, &wide) > 50);
+}
+
+#[test]
+fn streamed_arena_equals_hand_count_context() {
+    // The context model at W=1 (layers: L0, L1, the context C0–C3, L2–L4, the 1x1, the
+    // head), one head row per step. Rings, rows × row bytes:
+    //   frame, L0 out (as the paper's network):           3 × 256 + 3 × 1024 =  3840
+    //   L1 out (64·16), read by C0 (stride 2) and L2:                16 × 1024 = 16384
+    //     the first 1x1 row needs C3 row 0 → C2 rows 0..3 (dilation 2) → C1 rows 0..4
+    //     → C0 rows 0..8 → L1 rows 0..16, while L2 still reads from row 0;
+    //   C0 out (32·32), C1 out (16·32), read by stride-2 / 3x3: 3 × 1024 + 3 × 512 = 4608
+    //   C2 out, read at dilation 2:                                   5 × 512 = 2560
+    //   C3 out, read by the 1x1 one row at a time (row y >> 2):       1 × 512 =  512
+    //   L2, L3 out (64·32), read by 3x3:                         2 × 3 × 2048 = 12288
+    //   L4 fused with the 1x1 (one chunk), the 1x1 out, the head: 256 + 2 × 512 + 3 × 512
+    // Ranking keys 300 × 4; im2col patch 9·32 i16.
+    let bytes = random_model_of(1, Representation::FClip, Arch::Context, 7);
+    let model = Model::parse(&bytes).unwrap();
+    let plan = StreamPlan::new(&model, StreamConfig::default());
+    let rows: Vec<usize> = (0..plan.ring_count()).map(|i| plan.ring_rows(i)).collect();
+    assert_eq!(rows, [3, 3, 16, 3, 3, 5, 1, 3, 3, 0, 2, 3]);
+    let rings = 3840 + 16_384 + 4608 + 2560 + 512 + 12_288 + 256 + 1024 + 1536;
+    assert_eq!(plan.arena_bytes(), rings + 1200 + 576);
+    assert_eq!(plan.arena_bytes(), 44_784);
+    // The plain plan holds layer 1's output (64² · 16) and C3's (16² · 32) for the
+    // whole run below the ping-pong region of the rest, whose largest pair is L2's and
+    // L3's outputs (64² · 32 each); the patch follows.
+    let plain = Plan::plain(&model);
+    assert_eq!((plain.buffer(2).offset, plain.buffer(6).offset), (0, 65_536));
+    assert_eq!(plain.arena_bytes(), 65_536 + 8192 + 2 * 131_072 + 576);
+}
+
+#[test]
 fn streamed_equals_plain_one_layer_dilated() {
     // Each layer alone at a dilation larger than the band and than 2: a row near the top
     // (bottom) border reads lower (higher) rows than the rows below (above) it, which the

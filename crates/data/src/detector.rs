@@ -142,15 +142,18 @@ impl<'m> Detector<'m> {
         // p − 128, as the engine loads a frame.
         let frame: Vec<i8> = frame.iter().map(|&p| (p ^ 0x80) as i8).collect();
         let mut outputs: Vec<Vec<i8>> = Vec::with_capacity(self.model.layer_count());
-        for layer in self.model.layers() {
+        for (i, layer) in self.model.layers().enumerate() {
             let mut output = vec![0i8; layer.output_bytes()];
             let mut scratch = vec![0i16; scratch_len(layer)];
-            let input = outputs.last().unwrap_or(&frame);
+            // Buffer b: 0 the frame, k + 1 the output of layer k.
+            let buffer = |b: usize| if b == 0 { &frame } else { &outputs[b - 1] };
+            let input = buffer(layer.spec.input_buffer(i));
+            let context = layer.spec.context_buffer().map_or(&[][..], |b| buffer(b));
             run_layer(
                 KernelSet::Optimized,
                 layer,
                 &self.model.params(layer),
-                input,
+                (input, context),
                 &mut output,
                 &mut scratch,
             )?;

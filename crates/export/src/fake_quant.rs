@@ -16,7 +16,7 @@
 //!
 //! Rounding is half to even, as the tensor version's.
 
-use crate::network::{FloatLayer, FloatNetwork};
+use crate::network::{FloatLayer, FloatNetwork, conv_f32, with_context};
 use crate::quantize::{Ranges, asymmetric_bits};
 use milsd_core::format::INPUT_SCALE;
 
@@ -93,18 +93,26 @@ impl FloatNetwork {
         if !fits {
             return None;
         }
-        let (mut h, mut w) = self.input;
-        let mut x = Self::frame_to_real(pixels);
-        let mut s_in = INPUT_SCALE;
+        let frame = (Self::frame_to_real(pixels), self.input.0, self.input.1);
         let last = self.layers.len() - 1;
+        // After the ReLU the range starts at 0, as the exporter sets it; layers whose
+        // outputs one 1x1 reads together share one grid.
+        let shared = crate::quantize::shared_activations(&self.layers);
+        let hi = |i: usize| ranges[i].iter().map(|r| r.1).fold(f32::MIN, f32::max);
+        let grid = |i: usize| {
+            let top = (0..last).filter(|&j| shared[j] == shared[i]).map(hi).fold(f32::MIN, f32::max);
+            Grid::new(0.0, top, q)
+        };
+        let mut outs: Vec<(Vec<f32>, usize, usize)> = Vec::with_capacity(self.layers.len());
         for (i, (l, r)) in self.layers.iter().zip(ranges).enumerate() {
-            let one = FloatNetwork {
-                input: (h, w),
-                width: self.width,
-                representation: self.representation,
-                layers: vec![quantized_layer(l, s_in, q)],
+            let b = l.spec.input_buffer(i);
+            let ((x, h, w), s_in) =
+                if b == 0 { (&frame, INPUT_SCALE) } else { (&outs[b - 1], grid(b - 1).scale) };
+            let one = quantized_layer(l, s_in, q);
+            let (mut y, oh, ow) = match l.spec.context {
+                Some(c) => conv_f32(&one, &with_context(x, (*h, *w), &outs[c.layer].0, c), *h, *w),
+                None => conv_f32(&one, x, *h, *w),
             };
-            let (mut y, oh, ow) = one.forward_all(&x).pop()?;
             let c = l.spec.out_c;
             if i == last {
                 let grids: Vec<Grid> = r.iter().map(|&(lo, hi)| Grid::new(lo, hi, q)).collect();
@@ -112,14 +120,12 @@ impl FloatNetwork {
                     *v = grids[k % c].apply(*v);
                 }
             } else {
-                // After the ReLU the range starts at 0, as the exporter sets it.
-                let hi = r.iter().map(|r| r.1).fold(f32::MIN, f32::max);
-                let grid = Grid::new(0.0, hi, q);
-                y.iter_mut().for_each(|v| *v = grid.apply(*v));
-                s_in = grid.scale;
+                let g = grid(i);
+                y.iter_mut().for_each(|v| *v = g.apply(*v));
             }
-            (x, h, w) = (y, oh, ow);
+            outs.push((y, oh, ow));
         }
+        let x = outs.pop()?.0;
         Some(x)
     }
 }

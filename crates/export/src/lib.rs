@@ -21,7 +21,7 @@ mod writer;
 pub use network::{FloatLayer, FloatNetwork};
 pub use quantize::{
     Pooling, QuantLayer, QuantVerifier, QuantizedModel, Ranges, asymmetric, asymmetric_bits, calibrate,
-    quantize, quantize_verifier, quantize_with_ranges,
+    quantize, quantize_verifier, quantize_with_ranges, share_ranges, shared_activations,
 };
 pub use writer::{c_header, write_model};
 

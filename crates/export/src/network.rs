@@ -31,7 +31,7 @@ impl FloatLayer {
     }
 }
 
-/// A chain of layers on a grayscale input frame.
+/// Layers on a grayscale input frame: a chain, or with branches (a context path).
 #[derive(Debug, Clone, PartialEq)]
 pub struct FloatNetwork {
     /// Input `(height, width)`.
@@ -62,11 +62,17 @@ pub enum Arch {
     /// Layers 3–5 at dilations 5, 2, 1 (receptive field 75 px): within the W=1 budget only.
     #[serde(rename = "d521")]
     D521,
+    /// The paper's backbone plus a context path: from layer 2's output (1/4 of the
+    /// input), two stride-2 3x3 layers down to 1/16, two 3x3 there (the second at
+    /// dilation 2), nearest-upsampled x4 into the 1x1 reduce beside the backbone's
+    /// features. Receptive field 131 px; every tensor still streams by rows.
+    #[serde(rename = "ctx")]
+    Context,
 }
 
 impl Arch {
     /// Every variant, for listings.
-    pub const ALL: [Arch; 3] = [Arch::Paper, Arch::D321, Arch::D521];
+    pub const ALL: [Arch; 4] = [Arch::Paper, Arch::D321, Arch::D521, Arch::Context];
 
     /// The name used on the command line and in run configs.
     pub fn name(self) -> &'static str {
@@ -74,6 +80,7 @@ impl Arch {
             Arch::Paper => "paper",
             Arch::D321 => "d321",
             Arch::D521 => "d521",
+            Arch::Context => "ctx",
         }
     }
     /// The variant of a name.
@@ -83,7 +90,7 @@ impl Arch {
     /// Dilations of the three stride-1 3x3 layers of the backbone.
     pub fn dilations(self) -> [usize; 3] {
         match self {
-            Arch::Paper => [1, 1, 1],
+            Arch::Paper | Arch::Context => [1, 1, 1],
             Arch::D321 => [3, 2, 1],
             Arch::D521 => [5, 2, 1],
         }
@@ -96,6 +103,23 @@ impl Arch {
 pub fn milsd_topology(w: usize, repr: Representation, arch: Arch) -> Vec<LayerSpec> {
     let reduce = (8 * w).max(8);
     let [d3, d4, d5] = arch.dilations();
+    if arch == Arch::Context {
+        return vec![
+            LayerSpec::conv3x3(1, 8 * w, 2, true),
+            LayerSpec::conv3x3(8 * w, 16 * w, 2, true),
+            // The context path, at 1/8 and 1/16 of the input.
+            LayerSpec::conv3x3(16 * w, 32 * w, 2, true),
+            LayerSpec::conv3x3(32 * w, 32 * w, 2, true),
+            LayerSpec::conv3x3(32 * w, 32 * w, 1, true),
+            LayerSpec::conv3x3(32 * w, 32 * w, 1, true).dilated(2),
+            // The backbone goes on from layer 1's output.
+            LayerSpec::conv3x3(16 * w, 32 * w, 1, true).reading(1),
+            LayerSpec::conv3x3(32 * w, 32 * w, 1, true),
+            LayerSpec::conv3x3(32 * w, 32 * w, 1, true),
+            LayerSpec::conv1x1(32 * w, reduce, true).with_context(5, 2, 32 * w),
+            LayerSpec::conv3x3(reduce, repr.maps(), 1, false).upsampled(),
+        ];
+    }
     vec![
         LayerSpec::conv3x3(1, 8 * w, 2, true),
         LayerSpec::conv3x3(8 * w, 16 * w, 2, true),
@@ -159,15 +183,16 @@ impl FloatNetwork {
 
     /// Forward pass; returns every layer's output `[H, W, C]` with its `(H, W)`.
     pub fn forward_all(&self, input: &[f32]) -> Vec<(Vec<f32>, usize, usize)> {
-        let (mut h, mut w) = self.input;
-        let mut x = input.to_vec();
-        let mut outs = Vec::with_capacity(self.layers.len());
-        for l in &self.layers {
-            let (y, oh, ow) = conv_f32(l, &x, h, w);
-            outs.push((y.clone(), oh, ow));
-            x = y;
-            h = oh;
-            w = ow;
+        let frame = (input.to_vec(), self.input.0, self.input.1);
+        let mut outs: Vec<(Vec<f32>, usize, usize)> = Vec::with_capacity(self.layers.len());
+        for (i, l) in self.layers.iter().enumerate() {
+            let b = l.spec.input_buffer(i);
+            let (x, h, w) = if b == 0 { &frame } else { &outs[b - 1] };
+            let y = match l.spec.context {
+                Some(c) => conv_f32(l, &with_context(x, (*h, *w), &outs[c.layer].0, c), *h, *w),
+                None => conv_f32(l, x, *h, *w),
+            };
+            outs.push(y);
         }
         outs
     }
@@ -177,27 +202,55 @@ impl FloatNetwork {
         self.forward_all(&Self::frame_to_real(pixels)).pop().map(|o| o.0).unwrap_or_default()
     }
 
+    /// Stored input `(height, width)` of every layer, in order.
+    pub fn input_shapes(&self) -> Vec<(usize, usize)> {
+        let mut outs: Vec<(usize, usize)> = Vec::with_capacity(self.layers.len());
+        let mut ins = Vec::with_capacity(self.layers.len());
+        for (i, l) in self.layers.iter().enumerate() {
+            let hw = match l.spec.input_buffer(i) {
+                0 => self.input,
+                b => outs[b - 1],
+            };
+            ins.push(hw);
+            outs.push(l.spec.out_size(hw));
+        }
+        ins
+    }
+
     /// Output `(height, width)` of every layer, in order.
     pub fn shapes(&self) -> Vec<(usize, usize)> {
-        let mut hw = self.input;
-        self.layers
-            .iter()
-            .map(|l| {
-                hw = l.spec.out_size(hw);
-                hw
-            })
-            .collect()
+        self.layers.iter().zip(self.input_shapes()).map(|(l, hw)| l.spec.out_size(hw)).collect()
     }
 
     /// Multiply-accumulates per frame.
     pub fn macs(&self) -> u64 {
-        let inputs = std::iter::once(self.input).chain(self.shapes());
-        self.layers.iter().zip(inputs).map(|(l, hw)| l.spec.macs(hw)).sum()
+        self.layers.iter().zip(self.input_shapes()).map(|(l, hw)| l.spec.macs(hw)).sum()
     }
 }
 
+/// The input of a 1x1 with a context: each pixel's `x` channels, then its context
+/// pixel's (`(y >> shift, x >> shift)` of `ctx`).
+pub(crate) fn with_context(
+    x: &[f32],
+    (h, w): (usize, usize),
+    ctx: &[f32],
+    c: milsd_core::Context,
+) -> Vec<f32> {
+    let main = x.len() / (h * w).max(1);
+    let cw = w.div_ceil(1 << c.shift);
+    let mut out = Vec::with_capacity(h * w * (main + c.channels));
+    for y in 0..h {
+        for px in 0..w {
+            out.extend_from_slice(&x[(y * w + px) * main..][..main]);
+            let at = ((y >> c.shift) * cw + (px >> c.shift)) * c.channels;
+            out.extend_from_slice(&ctx[at..at + c.channels]);
+        }
+    }
+    out
+}
+
 /// One float convolution on `[h, w, in_c]` (padding = dilation for 3x3), ReLU if set.
-fn conv_f32(l: &FloatLayer, x: &[f32], h: usize, w: usize) -> (Vec<f32>, usize, usize) {
+pub(crate) fn conv_f32(l: &FloatLayer, x: &[f32], h: usize, w: usize) -> (Vec<f32>, usize, usize) {
     let spec = &l.spec;
     let up = if spec.upsample { 2 } else { 1 };
     let (vh, vw) = (h * up, w * up);
@@ -234,25 +287,34 @@ fn conv_f32(l: &FloatLayer, x: &[f32], h: usize, w: usize) -> (Vec<f32>, usize, 
 mod tests {
     use super::*;
 
-    /// Input pixels one output cell of `layers` sees along an axis.
+    /// Input pixels one output cell of `layers` sees along an axis: per layer output,
+    /// the field and the pixel spacing, from the input it reads (a context adds its
+    /// field at its own spacing, shrunk by its upsampling).
     fn receptive_field(layers: &[LayerSpec]) -> usize {
-        // Walk from the input: each layer adds (k − 1)·d input steps of its input's pixel
-        // spacing; strides multiply the spacing, an upsampling halves it.
-        let (mut field, mut spacing) = (1.0f64, 1.0f64);
-        for l in layers {
+        let mut at: Vec<(f64, f64)> = Vec::new();
+        for (i, l) in layers.iter().enumerate() {
+            let (mut field, mut spacing) = match l.input_buffer(i) {
+                0 => (1.0, 1.0),
+                b => at[b - 1],
+            };
+            if let Some(c) = l.context {
+                let (f, s) = at[c.layer];
+                (field, spacing) = (field.max(f), spacing.min(s / (1 << c.shift) as f64));
+            }
             if l.upsample {
                 spacing /= 2.0;
             }
             field += ((l.kernel() - 1) * l.dilation) as f64 * spacing;
-            spacing *= l.stride as f64;
+            at.push((field, spacing * l.stride as f64));
         }
-        field.round() as usize
+        at.last().map_or(1, |a| a.0.round() as usize)
     }
 
     #[test]
     fn receptive_fields_are_what_the_docs_say() {
-        // Input pixels one head cell sees: the paper's 35, the dilated 59 and 75.
+        // Input pixels one head cell sees: the paper's 35, the dilated 59 and 75, and
+        // through the context path 131.
         let field = |arch| receptive_field(&milsd_topology(1, Representation::FClip, arch));
-        assert_eq!([Arch::Paper, Arch::D321, Arch::D521].map(field), [35, 59, 75]);
+        assert_eq!(Arch::ALL.map(field), [35, 59, 75, 131]);
     }
 }

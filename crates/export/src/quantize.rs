@@ -183,19 +183,29 @@ pub fn quantize_with_ranges(
         });
     }
     let shapes = net.shapes();
-    let mut layers = Vec::with_capacity(n);
-    let (mut in_scale, mut in_hw) = (INPUT_SCALE, net.input);
+    let inner = |i: usize| {
+        let l = &net.layers[i];
+        let lo = ranges[i].iter().map(|r| r.0).fold(f32::MAX, f32::min);
+        let hi = ranges[i].iter().map(|r| r.1).fold(f32::MIN, f32::max);
+        (if l.spec.relu { 0.0 } else { lo }, hi)
+    };
+    let shared = shared_activations(&net.layers);
+    let mut layers: Vec<QuantLayer> = Vec::with_capacity(n);
     for (i, l) in net.layers.iter().enumerate() {
         let out_q: Vec<(f32, i32)> = if i + 1 == n {
             ranges[i].iter().map(|&(lo, hi)| asymmetric(lo, hi)).collect()
         } else {
-            let lo = ranges[i].iter().map(|r| r.0).fold(f32::MAX, f32::min);
-            let hi = ranges[i].iter().map(|r| r.1).fold(f32::MIN, f32::max);
-            vec![asymmetric(if l.spec.relu { 0.0 } else { lo }, hi); l.spec.out_c]
+            let (lo, hi) = (0..n)
+                .filter(|&j| shared[j] == shared[i])
+                .map(inner)
+                .fold((f32::MAX, f32::MIN), |a, b| (a.0.min(b.0), a.1.max(b.1)));
+            vec![asymmetric(lo, hi); l.spec.out_c]
         };
-        layers.push(quantize_layer(l, in_scale, (in_hw, shapes[i]), out_q.clone()));
-        in_scale = out_q[0].0;
-        in_hw = shapes[i];
+        let (in_scale, in_hw) = match l.spec.input_buffer(i) {
+            0 => (INPUT_SCALE, net.input),
+            b => (layers[b - 1].out_q[0].0, shapes[b - 1]),
+        };
+        layers.push(quantize_layer(l, in_scale, (in_hw, shapes[i]), out_q));
     }
     Ok(QuantizedModel {
         name: name.to_string(),
@@ -206,6 +216,53 @@ pub fn quantize_with_ranges(
         verifier: None,
         pieces: false,
     })
+}
+
+/// For each layer, the first layer whose output quantization it shares: a 1x1 reads
+/// its main input and its context with one scale and zero point, so the layers writing
+/// them are quantized together (with the union of their ranges).
+pub fn shared_activations(layers: &[FloatLayer]) -> Vec<usize> {
+    shared_of(layers.iter().map(|l| l.spec))
+}
+
+/// [`shared_activations`] of layer descriptions.
+pub fn shared_of(specs: impl Iterator<Item = LayerSpec>) -> Vec<usize> {
+    let specs: Vec<LayerSpec> = specs.collect();
+    let mut group: Vec<usize> = (0..specs.len()).collect();
+    let find = |g: &[usize], mut i: usize| {
+        while g[i] != i {
+            i = g[i];
+        }
+        i
+    };
+    for (i, s) in specs.iter().enumerate() {
+        if let (Some(c), Some(b)) = (s.context, s.input_buffer(i).checked_sub(1)) {
+            let (a, b) = (find(&group, b), find(&group, c.layer));
+            group[a.max(b)] = a.min(b);
+        }
+    }
+    (0..specs.len()).map(|i| find(&group, i)).collect()
+}
+
+/// Give the layers that share an output quantization ([`shared_activations`]) the
+/// union of their ranges, in every channel: what the exporter quantizes them with, so
+/// that fake quantization in training sees the same grid.
+pub fn share_ranges(layers: &[FloatLayer], ranges: &mut Ranges) {
+    let shared = shared_activations(layers);
+    let n = layers.len().min(ranges.len());
+    for g in 0..n {
+        let members: Vec<usize> = (0..n).filter(|&j| shared[j] == g && j + 1 < layers.len()).collect();
+        if members.len() < 2 {
+            continue;
+        }
+        let union = members
+            .iter()
+            .flat_map(|&j| ranges[j].iter().copied())
+            .fold((f32::MAX, f32::MIN), |a, b| (a.0.min(b.0), a.1.max(b.1)));
+        for &j in &members {
+            ranges[j].iter_mut().for_each(|r| *r = union);
+        }
+    }
 }
 
 /// One layer: weights symmetric per output channel, bias at `in_scale · s_w`, the

@@ -7,7 +7,6 @@ use milsd_core::format::layout::{
     VERSION, header, record,
 };
 use milsd_core::format::{INPUT_SCALE, INPUT_ZERO_POINT, crc32};
-use milsd_core::kernels::scratch_len_of;
 use milsd_core::plan::VerifierNeeds;
 use milsd_core::stream::{StreamConfig, StreamPlan};
 use milsd_core::{Model, Plan};
@@ -56,7 +55,7 @@ pub fn write_model(q: &QuantizedModel) -> Result<Vec<u8>, ExportError> {
         .map(|v| VerifierNeeds::of(v.feature_scales.len(), v.layers.iter().map(|l| &l.spec)));
     let plan = Plan::from_sizes(
         q.input.0 * q.input.1,
-        q.layers.iter().map(|l| (l.out_hw.0 * l.out_hw.1 * l.spec.out_c, scratch_len_of(&l.spec))),
+        q.layers.iter().map(|l| (&l.spec, l.out_hw.0 * l.out_hw.1 * l.spec.out_c)),
         verifier,
     );
     put_u32(&mut out, header::ARENA, plan.arena_bytes() as u32);
@@ -99,6 +98,9 @@ fn write_layer(out: &mut Vec<u8>, r: usize, l: &QuantLayer) {
     out[r + record::FLAGS] =
         if spec.relu { FLAG_RELU } else { 0 } | if spec.upsample { FLAG_UPSAMPLE } else { 0 };
     out[r + record::DILATION] = spec.dilation as u8;
+    out[r + record::FROM] = spec.from.map_or(0, |k| k as u8 + 1);
+    out[r + record::CONTEXT] = spec.context.map_or(0, |c| c.layer as u8 + 1);
+    out[r + record::CONTEXT_SHIFT] = spec.context.map_or(0, |c| c.shift as u8);
     put_u16(out, r + record::IN_C, spec.in_c);
     put_u16(out, r + record::OUT_C, spec.out_c);
     put_u16(out, r + record::IN_H, l.in_hw.0);

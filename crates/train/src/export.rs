@@ -6,7 +6,9 @@ use crate::TrainError;
 use crate::model::{MilsdNet, NetConfig, fold_bn};
 use crate::quant::FakeQuant;
 use burn::tensor::Tensor;
-use milsd_export::{FloatLayer, FloatNetwork, QuantizedModel, calibrate, quantize_with_ranges, write_model};
+use milsd_export::{
+    FloatLayer, FloatNetwork, QuantizedModel, calibrate, quantize_with_ranges, share_ranges, write_model,
+};
 
 fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap_or_default()
@@ -56,7 +58,10 @@ pub fn calibrate_model(
     cfg: &NetConfig,
     frames: &[Vec<u8>],
 ) -> Result<FakeQuant, TrainError> {
-    Ok(FakeQuant { ranges: calibrate(&to_float_network(model, cfg), frames)? })
+    let net = to_float_network(model, cfg);
+    let mut ranges = calibrate(&net, frames)?;
+    share_ranges(&net.layers, &mut ranges);
+    Ok(FakeQuant { ranges })
 }
 
 /// Export to `.milsd` bytes with the given ranges (from QAT or [`calibrate_model`]).

@@ -2,7 +2,10 @@
 //!
 //! `[B, 1, S, S]` (S = 256 in the paper) → five 3x3 conv+BN+ReLU (strides 2, 2, 1, 1, 1;
 //! channels 8W, 16W, 32W, 32W, 32W) → 1x1 conv+BN+ReLU to max(8, 8W) → nearest x2 → 3x3
-//! head (no BN, no activation) → `[B, maps, S/2, S/2]`.
+//! head (no BN, no activation) → `[B, maps, S/2, S/2]`. With the context path
+//! (`Arch::Context`) some layers read an earlier layer's output, and the 1x1 reduce
+//! reads the context nearest-upsampled and concatenated after the backbone's features,
+//! as the layer descriptions say.
 
 use crate::ops::{bn_relu_train, conv2d, upsample2x};
 use crate::quant::{FakeQuant, QuantScheme, fake_quant_bias, fake_quant_weights, weight_scale};
@@ -31,6 +34,9 @@ pub struct MilsdNet {
     pub layers: Vec<ConvBn>,
     /// The 3x3 head after the nearest x2 upsampling.
     pub head: Conv2d,
+    /// What every layer (the head last) computes and reads (from the config, not trained).
+    #[module(skip)]
+    pub specs: Vec<LayerSpec>,
 }
 
 /// Static description kept next to a model (not trained).
@@ -126,7 +132,7 @@ impl NetConfig {
                 bn: BatchNormConfig::new(l.out_c).init(device),
             })
             .collect();
-        MilsdNet { layers, head: conv(last).init(device) }
+        MilsdNet { layers, head: conv(last).init(device), specs: specs.clone() }
     }
 }
 
@@ -137,10 +143,12 @@ impl MilsdNet {
     /// - `x`: `[B, 1, S, S]`, pixel / 255
     /// - output: `[B, maps, S/2, S/2]` (center as a logit)
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let mut x = x;
-        for l in &self.layers {
-            x = bn_relu(&l.bn, conv(&l.conv, x));
+        let mut outs: Vec<Tensor<4>> = Vec::with_capacity(self.layers.len());
+        for (i, l) in self.layers.iter().enumerate() {
+            let y = bn_relu(&l.bn, conv(&l.conv, self.input_of(i, &x, &outs)));
+            outs.push(y);
         }
+        let x = self.input_of(self.layers.len(), &x, &outs);
         conv(&self.head, upsample2x(x)) // [B, maps, S/2, S/2]
     }
 
@@ -148,21 +156,43 @@ impl MilsdNet {
     /// running statistics, weights fake-quantized per `scheme`, and each activation
     /// fake-quantized to the calibrated range in `fq` (the head per map).
     pub fn forward_quant(&self, x: Tensor<4>, scheme: QuantScheme, fq: &FakeQuant) -> Tensor<4> {
-        let mut x = x;
+        let mut outs: Vec<Tensor<4>> = Vec::with_capacity(self.layers.len());
         for (i, l) in self.layers.iter().enumerate() {
             let (w, b) = fold_bn(l);
-            let b = fake_quant_bias(b, weight_scale(&w, scheme), fq.input_scale(i, scheme));
+            let b = fake_quant_bias(b, weight_scale(&w, scheme), fq.input_scale(self.buffer(i), scheme));
             let w = fake_quant_weights(w, scheme);
-            let y = conv2d(x, w, Some(b), conv_options(&l.conv));
-            x = fq.activation(i, burn::tensor::activation::relu(y), scheme);
+            let y = conv2d(self.input_of(i, &x, &outs), w, Some(b), conv_options(&l.conv));
+            outs.push(fq.activation(i, burn::tensor::activation::relu(y), scheme));
         }
-        let x = upsample2x(x);
+        let n = self.layers.len();
+        let x = upsample2x(self.input_of(n, &x, &outs));
         let w = self.head.weight.val();
-        let s_in = fq.input_scale(self.layers.len(), scheme);
+        let s_in = fq.input_scale(self.buffer(n), scheme);
         let b = self.head.bias.as_ref().map(|b| fake_quant_bias(b.val(), weight_scale(&w, scheme), s_in));
         let w = fake_quant_weights(w, scheme);
         let y = conv2d(x, w, b, conv_options(&self.head));
         fq.head(y, scheme)
+    }
+
+    /// The buffer layer `i` reads (0 the frame, `k + 1` layer `k`'s output).
+    fn buffer(&self, i: usize) -> usize {
+        self.specs.get(i).map_or(i, |s| s.input_buffer(i))
+    }
+
+    /// What layer `i` reads, given the frame `x` and the outputs so far: its main input,
+    /// and with a context the context nearest-upsampled (cut to the input's size)
+    /// concatenated after it.
+    fn input_of(&self, i: usize, x: &Tensor<4>, outs: &[Tensor<4>]) -> Tensor<4> {
+        let buffer = |b: usize| if b == 0 { x.clone() } else { outs[b - 1].clone() };
+        let main = buffer(self.buffer(i));
+        let Some(c) = self.specs.get(i).and_then(|s| s.context) else { return main };
+        let mut ctx = outs[c.layer].clone();
+        for _ in 0..c.shift {
+            ctx = upsample2x(ctx);
+        }
+        let [_, _, h, w] = main.dims();
+        let [b, ch, ..] = ctx.dims();
+        Tensor::cat(vec![main, ctx.slice([0..b, 0..ch, 0..h, 0..w])], 1)
     }
 }
 

@@ -82,13 +82,13 @@ impl FakeQuant {
         }
     }
 
-    /// Scale of the tensor that layer `i` reads: the frame's 1/255 for the first layer,
-    /// else the previous layer's activation scale.
-    pub fn input_scale(&self, i: usize, scheme: QuantScheme) -> f32 {
-        if i == 0 {
+    /// Scale of buffer `b` (what a layer reads): the frame's 1/255 for `b = 0`, else the
+    /// activation scale of layer `b − 1`.
+    pub fn input_scale(&self, b: usize, scheme: QuantScheme) -> f32 {
+        if b == 0 {
             return milsd_core::format::INPUT_SCALE;
         }
-        let (lo, hi) = self.inner_range(i - 1);
+        let (lo, hi) = self.inner_range(b - 1);
         self.params(lo, hi, scheme).0
     }
 

@@ -341,3 +341,55 @@ fn targets_at_another_input_size_decode_back_in_the_metric_space() {
     );
     assert!(s.sap10 > 80.0, "sAP10 {:.1}", s.sap10);
 }
+
+#[test]
+fn context_network_trains_and_matches_its_float_and_fake_quant_references() {
+    let _serial = serial();
+    let ctx = NetConfig { arch: Arch::Context, ..W1 };
+    let device = cpu_device();
+    device.seed(11);
+    let frames = render_synth(24, 2);
+    // Two steps: the gradients flow through the branch, the x4 upsampling and the
+    // concatenation (a shape error there fails here).
+    let mut model = ctx.init(&device);
+    let mut optim = AdamConfig::new().init();
+    for _ in 0..2 {
+        let (x, t) = tensors(&frames, &ctx, &device);
+        let parts = loss(model.forward(x), t);
+        let grads = GradientsParams::from_grads(parts.total.backward(), &model);
+        model = optim.step(1e-3, model, grads);
+    }
+    let model = model.valid();
+    let net = to_float_network(&model, &ctx);
+    assert_eq!(net.layers.len(), 11);
+    let calib: Vec<Vec<u8>> = render_synth(22, 4).into_iter().map(|f| f.pixels).collect();
+    let fq = calibrate_model(&model, &ctx, &calib).unwrap();
+    let flex = burn::tensor::Device::flex();
+    for quant in [None, Some((&fq, QuantScheme::DEPLOYED))] {
+        let maps = single_threaded(|| predict(&model, &frames, ctx.repr.repr(), &flex, quant));
+        let (mut equal, mut cells) = (0usize, 0usize);
+        for (f, maps) in frames.iter().zip(&maps) {
+            let reference = match quant {
+                None => net.forward_frame(&f.pixels),
+                Some(_) => net
+                    .forward_fake_quant(&f.pixels, &fq.ranges, FakeQuantBits { bits: 8, per_tensor: false })
+                    .unwrap(),
+            };
+            for (k, &v) in maps.iter().enumerate() {
+                let (m, y, x) = (k / (128 * 128), k / 128 % 128, k % 128);
+                let r = reference[(y * 128 + x) * 4 + m];
+                cells += 1;
+                equal += usize::from((v - r).abs() <= 1e-4 * r.abs().max(1.0));
+            }
+        }
+        eprintln!("context network, fake quant {}: {equal} of {cells} head values equal", quant.is_some());
+        assert!(equal * 100 >= cells * 99, "{} of {cells} differ", cells - equal);
+    }
+    // The shared quantization of the 1x1's two inputs (layer 8's and the context's
+    // outputs) reaches the file, which the parser checks.
+    let bytes = export_model(&model, &ctx, &fq, "ctx").unwrap();
+    let parsed = Model::parse(&bytes).unwrap();
+    let reduce = parsed.layer(9).unwrap();
+    assert_eq!(reduce.spec.context.map(|c| (c.layer, c.shift, c.channels)), Some((5, 2, 32)));
+    assert_eq!(parsed.layer(6).unwrap().spec.from, Some(1));
+}

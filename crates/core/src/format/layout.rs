@@ -6,8 +6,9 @@ use crate::format::LayerKind;
 
 /// First eight bytes of every `.milsd` file (the CR LF catches text-mode mangling).
 pub const MAGIC: [u8; 8] = *b"MILSD\0\r\n";
-/// The format version this build writes. Version 1 files (no dilation field) still load.
-pub const VERSION: u16 = 2;
+/// The format version this build writes. Version 1 files (no dilation field) and
+/// version 2 files (no branches) still load.
+pub const VERSION: u16 = 3;
 /// The oldest version this build reads.
 pub const OLDEST_VERSION: u16 = 1;
 /// Size of the fixed header in bytes; the layer table starts right after it.
@@ -81,8 +82,14 @@ pub mod record {
     pub const OUT_W: usize = 14;
     /// Six `u32` offsets of the data arrays, in the order of [`super::Array`].
     pub const ARRAYS: usize = 16;
-    /// Reserved bytes, zero.
-    pub const RESERVED: core::ops::Range<usize> = 40..48;
+    /// `u8` main input (version 3): 0 the layer before, `k + 1` the output of layer `k`.
+    pub const FROM: usize = 40;
+    /// `u8` context input of a 1x1 (version 3): 0 none, `k + 1` the output of layer `k`.
+    pub const CONTEXT: usize = 41;
+    /// `u8` the context's nearest upsampling, as a power of two (version 3).
+    pub const CONTEXT_SHIFT: usize = 42;
+    /// Reserved bytes, zero (all of 40..48 before version 3).
+    pub const RESERVED: core::ops::Range<usize> = 43..48;
 }
 
 /// The data arrays of a layer, in the order of their offsets in the record.

@@ -8,7 +8,7 @@
 pub mod layout;
 mod le;
 
-pub use crate::layer::{LayerKind, LayerSpec, MAX_DILATION};
+pub use crate::layer::{Context, LayerKind, LayerSpec, MAX_CONTEXT_SHIFT, MAX_DILATION};
 pub use layout::{CRC_LEN, FLAG_PIECES, FLAG_VERIFIER, HEADER_LEN, LAYER_LEN, MAGIC, VERSION};
 pub use le::{LeF32s, LeI32s};
 
@@ -109,9 +109,17 @@ impl Layer {
     pub fn macs(&self) -> u64 {
         self.spec.macs((self.in_h, self.in_w))
     }
-    /// Bytes of the stored input tensor, `[in_h, in_w, in_c]` int8.
+    /// Bytes of the stored (main) input tensor, `[in_h, in_w, main_c]` int8.
     pub fn input_bytes(&self) -> usize {
-        self.in_h * self.in_w * self.spec.in_c
+        self.in_h * self.in_w * self.spec.main_c()
+    }
+    /// Bytes of the context tensor, `[ceil(in_h / 2^s), ceil(in_w / 2^s), channels]`
+    /// int8 (0 without one).
+    pub fn context_bytes(&self) -> usize {
+        self.spec.context.map_or(0, |c| {
+            let coarse = |v: usize| v.div_ceil(1 << c.shift);
+            coarse(self.in_h) * coarse(self.in_w) * c.channels
+        })
     }
     /// Bytes of the output tensor, `[out_h, out_w, out_c]` int8.
     pub fn output_bytes(&self) -> usize {
@@ -272,19 +280,30 @@ impl<'a> Model<'a> {
 
         let file = File { bytes, body, version };
         let mut layers = [None; MAX_LAYERS];
-        let (mut hw, mut c) = ((input_h, input_w), 1usize);
-        let (mut zp, mut scale) = (input_zp, input_scale);
+        // Buffer b: 0 the frame, k + 1 the output of layer k (what branches can read).
+        let mut buffers = [Tensor::default(); MAX_LAYERS + 1];
+        buffers[0] = Tensor { h: input_h, w: input_w, c: 1, zp: input_zp, scale: input_scale };
         for (i, slot) in layers.iter_mut().enumerate().take(n_layers) {
-            let layer = parse_layer(&file, i, (hw.0, hw.1, c), (zp, scale))?;
+            let earlier = buffers.get(..=i).unwrap_or_default();
+            let layer = parse_layer(&file, i, earlier[i], earlier)?;
             let p = layer_params_of(bytes, &layer);
             let last = i + 1 == n_layers;
             validate_quant(&layer, &p, i, last)?;
-            hw = (layer.out_h, layer.out_w);
-            c = layer.spec.out_c;
-            zp = p.out_zp(0);
-            scale = p.out_scale(0);
+            if last && layer.spec.from.is_some() {
+                // The head reads the layer before it: the verifier samples that one, and
+                // a streamed run computes only what the head reads.
+                return Err(ModelError::ShapeChain { layer: i });
+            }
+            buffers[i + 1] = Tensor {
+                h: layer.out_h,
+                w: layer.out_w,
+                c: layer.spec.out_c,
+                zp: p.out_zp(0),
+                scale: p.out_scale(0),
+            };
             *slot = Some(layer);
         }
+        let c = buffers[n_layers].c;
         if c != representation.maps() {
             return Err(ModelError::HeadMismatch { expected: representation.maps(), found: c });
         }
@@ -450,13 +469,26 @@ impl File<'_> {
     }
 }
 
-/// Layer record `i`, whose input is `(h, w, c)` at `(in_zp, in_scale)`.
-fn parse_layer(
-    f: &File<'_>,
-    i: usize,
-    (h, w, c): (usize, usize, usize),
-    (in_zp, in_scale): (i32, f32),
-) -> Result<Layer, ModelError> {
+/// Shape and quantization of a tensor a layer may read.
+#[derive(Debug, Clone, Copy, Default)]
+struct Tensor {
+    h: usize,
+    w: usize,
+    c: usize,
+    zp: i32,
+    scale: f32,
+}
+
+impl Tensor {
+    fn same_quant(&self, other: &Tensor) -> bool {
+        self.zp == other.zp && self.scale.to_bits() == other.scale.to_bits()
+    }
+}
+
+/// Layer record `i`, reading `default` unless it names an earlier buffer of `earlier`
+/// (0 the frame, `k + 1` the output of layer `k`; empty for the verifier's MLP, which
+/// has no branches).
+fn parse_layer(f: &File<'_>, i: usize, default: Tensor, earlier: &[Tensor]) -> Result<Layer, ModelError> {
     use layout::record as r;
     let at = layout::record_at(i);
     let code = f.u8(at + r::KIND);
@@ -469,19 +501,45 @@ fn parse_layer(
         (1, _) => return Err(bad),
         (_, d) => d as usize,
     };
+    // Before version 3 the branch fields were reserved (0): every layer read the one before.
+    let reserved = if f.version >= 3 { r::RESERVED.start } else { r::FROM };
+    if !le::zeros(f.bytes, at + reserved..at + r::RESERVED.end) {
+        return Err(bad);
+    }
+    let (from, context) = (f.u8(at + r::FROM) as usize, f.u8(at + r::CONTEXT) as usize);
+    let shift = f.u8(at + r::CONTEXT_SHIFT) as usize;
+    // A branch reads a buffer before the default one (`from − 1 + 1 < i`).
+    let input = match from {
+        0 => default,
+        k if k < i => *earlier.get(k).ok_or(ModelError::ShapeChain { layer: i })?,
+        _ => return Err(ModelError::ShapeChain { layer: i }),
+    };
+    let context = match context {
+        0 => None,
+        k if k <= i && kind == LayerKind::Conv1x1 && shift <= MAX_CONTEXT_SHIFT => {
+            Some((k, *earlier.get(k).ok_or(ModelError::ShapeChain { layer: i })?))
+        }
+        _ => return Err(bad),
+    };
+    if context.is_none() && shift != 0 {
+        return Err(bad);
+    }
+    let in_c = f.u16(at + r::IN_C);
     let spec = LayerSpec {
         kind,
         stride: f.u8(at + r::STRIDE) as usize,
         dilation,
         relu: flags & layout::FLAG_RELU != 0,
         upsample: flags & layout::FLAG_UPSAMPLE != 0,
-        in_c: f.u16(at + r::IN_C),
+        in_c,
         out_c: f.u16(at + r::OUT_C),
+        from: from.checked_sub(1),
+        context: context.map(|(k, t)| Context { layer: k - 1, shift, channels: t.c }),
     };
     let (in_h, in_w) = (f.u16(at + r::IN_H), f.u16(at + r::IN_W));
     let (out_h, out_w) = (f.u16(at + r::OUT_H), f.u16(at + r::OUT_W));
     let known_flags = layout::FLAG_RELU | layout::FLAG_UPSAMPLE;
-    if flags & !known_flags != 0 || !le::zeros(f.bytes, at + r::RESERVED.start..at + r::RESERVED.end) {
+    if flags & !known_flags != 0 {
         return Err(bad);
     }
     let dilation_ok = match kind {
@@ -496,6 +554,7 @@ fn parse_layer(
     }
     let dims_ok = |v: usize, max: usize| (1..=max).contains(&v);
     if !dims_ok(spec.in_c, MAX_CHANNELS)
+        || !dims_ok(spec.main_c(), MAX_CHANNELS)
         || !dims_ok(spec.out_c, MAX_CHANNELS)
         || !dims_ok(in_h, MAX_DIM)
         || !dims_ok(in_w, MAX_DIM)
@@ -505,9 +564,21 @@ fn parse_layer(
     if (out_h, out_w) != spec.out_size((in_h, in_w)) || out_h > MAX_DIM || out_w > MAX_DIM {
         return Err(bad);
     }
-    if (in_h, in_w, spec.in_c) != (h, w, c) {
+    if (in_h, in_w, spec.main_c()) != (input.h, input.w, input.c) {
         return Err(ModelError::ShapeChain { layer: i });
     }
+    // The context covers the input's grid at 2^shift coarser, and shares its
+    // quantization: the 1x1's one multiplier per channel serves both parts.
+    if let Some((_, t)) = context {
+        let coarse = |v: usize| v.div_ceil(1 << shift);
+        if (t.h, t.w) != (coarse(in_h), coarse(in_w)) || spec.main_c() + t.c != spec.in_c {
+            return Err(ModelError::ShapeChain { layer: i });
+        }
+        if !t.same_quant(&input) {
+            return Err(ModelError::BadQuantization { layer: i });
+        }
+    }
+    let (in_zp, in_scale) = (input.zp, input.scale);
     use layout::Array as A;
     let bytes = |a: A| a.bytes(spec.out_c, spec.weights_per_channel());
     let array = |a: A| check_range(i, f.body, f.u32(at + a.field()), bytes(a));
@@ -571,7 +642,7 @@ fn parse_verifier(f: &File<'_>, backbone: &[Option<Layer>]) -> Result<Verifier, 
     let (mut c, mut zp, mut scale) = (features, 0, 1.0);
     for (j, slot) in layers.iter_mut().enumerate().take(m) {
         let i = n + 1 + j;
-        let layer = parse_layer(f, i, (1, 1, c), (zp, scale))?;
+        let layer = parse_layer(f, i, Tensor { h: 1, w: 1, c, zp, scale }, &[])?;
         if layer.spec.kind != LayerKind::Conv1x1 {
             return Err(bad);
         }

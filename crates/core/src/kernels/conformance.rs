@@ -1,6 +1,6 @@
 //! Conformance of the optimised kernels with the reference kernels: bit-exact on
 //! random shapes, strides, dilations (larger than the input too), channel counts (odd
-//! ones included) and values.
+//! ones included), context inputs of 1x1 layers and values.
 
 use super::{KernelSet, reference, run_layer, scratch_len};
 use crate::error::EngineError;
@@ -16,6 +16,8 @@ struct Case {
     shape: (usize, usize, usize),
     in_zp: i32,
     input: Vec<i8>,
+    /// The whole context tensor (empty without one).
+    context: Vec<i8>,
     weights: Vec<i8>,
     bias: Vec<i32>,
     mult: Vec<i32>,
@@ -33,35 +35,48 @@ fn case() -> impl Strategy<Value = Case> {
         1usize..=40,
         // −128 (every MiLSD layer's input) takes the u8 VNNI path where the CPU has it.
         prop_oneof![Just(-128i32), -128i32..=127],
+        // A 1x1's context: channels (0: none) and upsampling shift.
+        (prop_oneof![Just(0usize), 1usize..=12], 0usize..=3),
     )
-        .prop_flat_map(|(kind, (stride, dilation), relu, upsample, (h, w, c), out_c, in_zp)| {
-            let spec = match kind {
-                LayerKind::Conv3x3 => {
-                    LayerSpec { upsample, ..LayerSpec::conv3x3(c, out_c, stride, relu) }.dilated(dilation)
-                }
-                LayerKind::Conv1x1 => LayerSpec::conv1x1(c, out_c, relu),
-            };
-            let k = kind.kernel();
-            (
-                proptest::collection::vec(any::<i8>(), h * w * c),
-                proptest::collection::vec(any::<i8>(), out_c * k * k * c),
-                proptest::collection::vec(-(1i32 << 17)..(1 << 17), out_c),
-                proptest::collection::vec((1i32 << 30)..=i32::MAX, out_c),
-                proptest::collection::vec(-14i32..=1, out_c),
-                proptest::collection::vec(-128i32..=127, out_c),
-            )
-                .prop_map(move |(input, weights, bias, mult, shift, out_zp)| Case {
-                    spec,
-                    shape: (h, w, c),
-                    in_zp,
-                    input,
-                    weights,
-                    bias,
-                    mult,
-                    shift,
-                    out_zp,
-                })
-        })
+        .prop_flat_map(
+            |(kind, (stride, dilation), relu, upsample, (h, w, c), out_c, in_zp, (cc, shift))| {
+                let spec = match kind {
+                    LayerKind::Conv3x3 => {
+                        LayerSpec { upsample, ..LayerSpec::conv3x3(c, out_c, stride, relu) }.dilated(dilation)
+                    }
+                    LayerKind::Conv1x1 if cc > 0 => {
+                        LayerSpec::conv1x1(c, out_c, relu).with_context(0, shift, cc)
+                    }
+                    LayerKind::Conv1x1 => LayerSpec::conv1x1(c, out_c, relu),
+                };
+                let ctx_len = spec
+                    .context
+                    .map_or(0, |x| h.div_ceil(1 << x.shift) * w.div_ceil(1 << x.shift) * x.channels);
+                (
+                    proptest::collection::vec(any::<i8>(), h * w * c),
+                    proptest::collection::vec(any::<i8>(), ctx_len),
+                    proptest::collection::vec(any::<i8>(), out_c * spec.weights_per_channel()),
+                    proptest::collection::vec(-(1i32 << 17)..(1 << 17), out_c),
+                    proptest::collection::vec((1i32 << 30)..=i32::MAX, out_c),
+                    proptest::collection::vec(-14i32..=1, out_c),
+                    proptest::collection::vec(-128i32..=127, out_c),
+                )
+                    .prop_map(move |(input, context, weights, bias, mult, shift, out_zp)| {
+                        Case {
+                            spec,
+                            shape: (h, w, c),
+                            in_zp,
+                            input,
+                            context,
+                            weights,
+                            bias,
+                            mult,
+                            shift,
+                            out_zp,
+                        }
+                    })
+            },
+        )
 }
 
 fn owned(c: &Case, upsample: bool, (h, w, _): (usize, usize, usize)) -> OwnedLayer {
@@ -70,9 +85,13 @@ fn owned(c: &Case, upsample: bool, (h, w, _): (usize, usize, usize)) -> OwnedLay
 }
 
 fn run(set: KernelSet, l: &OwnedLayer, input: &[i8]) -> Vec<i8> {
+    run_with_context(set, l, input, &[])
+}
+
+fn run_with_context(set: KernelSet, l: &OwnedLayer, input: &[i8], context: &[i8]) -> Vec<i8> {
     let mut out = vec![0i8; l.layer.output_bytes()];
     let mut scratch = vec![0i16; scratch_len(&l.layer)];
-    run_layer(set, &l.layer, &l.params(), input, &mut out, &mut scratch).unwrap();
+    run_layer(set, &l.layer, &l.params(), (input, context), &mut out, &mut scratch).unwrap();
     out
 }
 
@@ -82,8 +101,8 @@ proptest! {
     #[test]
     fn optimized_equals_reference(c in case()) {
         let l = owned(&c, c.spec.upsample, c.shape);
-        let reference = run(KernelSet::Reference, &l, &c.input);
-        let optimized = run(KernelSet::Optimized, &l, &c.input);
+        let reference = run_with_context(KernelSet::Reference, &l, &c.input, &c.context);
+        let optimized = run_with_context(KernelSet::Optimized, &l, &c.input, &c.context);
         prop_assert_eq!(reference, optimized);
     }
 
@@ -104,6 +123,24 @@ fn upsample2x_golden() {
     let mut out = [0i8; 16];
     reference::upsample2x_s8(&[1, 2, 3, 4], 2, 2, 1, &mut out);
     assert_eq!(out, [1, 1, 2, 2, 1, 1, 2, 2, 3, 3, 4, 4, 3, 3, 4, 4]);
+}
+
+#[test]
+fn conv1x1_context_golden_by_hand() {
+    // A 3x3 input of one channel holding 1, 2, … (zp 0) and a 2x2 context (shift 1) of
+    // 10, 20, 30, 40; weights [1, 1], multiplier 1: pixel (y, x) is its own value plus
+    // context pixel (y / 2, x / 2).
+    let spec = LayerSpec::conv1x1(1, 1, false).with_context(0, 1, 1);
+    let l = OwnedLayer::new(spec, (3, 3), 0, &[1, 1], (&[0], &[1 << 30], &[1], &[0]));
+    let input: Vec<i8> = (1..=9).collect();
+    let expect = [11, 12, 23, 14, 15, 26, 37, 38, 49];
+    for set in [KernelSet::Reference, KernelSet::Optimized] {
+        assert_eq!(run_with_context(set, &l, &input, &[10, 20, 30, 40]), expect);
+    }
+    let (mut out, mut scratch) = (vec![0i8; 9], vec![0i16; 2]);
+    let short =
+        run_layer(KernelSet::Optimized, &l.layer, &l.params(), (&input, &[10; 3]), &mut out, &mut scratch);
+    assert_eq!(short, Err(EngineError::LayerBuffer { what: "context", need: 4, have: 3 }));
 }
 
 #[test]
@@ -150,6 +187,7 @@ fn run_layer_refuses_buffers_smaller_than_the_layer() {
         shape: (5, 6, 3),
         in_zp: 0,
         input: vec![],
+        context: vec![],
         weights: vec![1; 4 * 27],
         bias: vec![0; 4],
         mult: vec![1 << 30; 4],
@@ -160,13 +198,16 @@ fn run_layer_refuses_buffers_smaller_than_the_layer() {
     let (input, mut out, mut scratch) =
         (vec![1i8; 5 * 6 * 3], vec![7i8; 5 * 6 * 4], vec![0i16; scratch_len(&l.layer)]);
     for set in [KernelSet::Reference, KernelSet::Optimized] {
-        let short = run_layer(set, &l.layer, &l.params(), &input[1..], &mut out, &mut scratch);
+        let short = run_layer(set, &l.layer, &l.params(), (&input[1..], &[]), &mut out, &mut scratch);
         assert_eq!(short, Err(EngineError::LayerBuffer { what: "input", need: 90, have: 89 }));
-        let short = run_layer(set, &l.layer, &l.params(), &input, &mut out[..10], &mut scratch);
+        let short = run_layer(set, &l.layer, &l.params(), (&input, &[]), &mut out[..10], &mut scratch);
         assert_eq!(short, Err(EngineError::LayerBuffer { what: "output", need: 120, have: 10 }));
         assert!(out.iter().all(|&v| v == 7));
     }
-    let short = run_layer(KernelSet::Optimized, &l.layer, &l.params(), &input, &mut out, &mut scratch[..3]);
+    let short =
+        run_layer(KernelSet::Optimized, &l.layer, &l.params(), (&input, &[]), &mut out, &mut scratch[..3]);
     assert_eq!(short, Err(EngineError::LayerBuffer { what: "scratch", need: 27, have: 3 }));
-    assert!(run_layer(KernelSet::Optimized, &l.layer, &l.params(), &input, &mut out, &mut scratch).is_ok());
+    assert!(
+        run_layer(KernelSet::Optimized, &l.layer, &l.params(), (&input, &[]), &mut out, &mut scratch).is_ok()
+    );
 }

@@ -25,6 +25,16 @@ pub enum KernelSet {
     Optimized,
 }
 
+/// The context input of a 1x1 layer for the pixels of one output row from `x0`: the
+/// context row that row reads (`[ceil(in_w / 2^shift), channels]`; empty without one).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ContextRow<'c> {
+    /// The context row.
+    pub data: &'c [i8],
+    /// Column of the first output pixel.
+    pub x0: usize,
+}
+
 /// Scratch elements (i16) the optimised kernel for `layer` needs: one im2col patch.
 pub fn scratch_len(layer: &Layer) -> usize {
     scratch_len_of(&layer.spec)
@@ -35,21 +45,23 @@ pub const fn scratch_len_of(spec: &LayerSpec) -> usize {
     spec.weights_per_channel()
 }
 
-/// Run one layer: `input` is `[in_h, in_w, in_c]`, `output` is `[out_h, out_w, out_c]`,
-/// `scratch` at least [`scratch_len`] for the optimised kernels. Shapes were validated
-/// when the model was parsed and the engine sizes the slices; a slice too small is
-/// refused here, once, rather than computed wrong.
+/// Run one layer: `input` is `[in_h, in_w, main_c]`, `context` the whole context
+/// tensor of a 1x1 with one (else empty), `output` is `[out_h, out_w, out_c]`, `scratch`
+/// at least [`scratch_len`] for the optimised kernels. Shapes were validated when the
+/// model was parsed and the engine sizes the slices; a slice too small is refused here,
+/// once, rather than computed wrong.
 pub fn run_layer(
     set: KernelSet,
     layer: &Layer,
     params: &LayerParams<'_>,
-    input: &[i8],
+    (input, context): (&[i8], &[i8]),
     output: &mut [i8],
     scratch: &mut [i16],
 ) -> Result<(), EngineError> {
     let scratch_need = if set == KernelSet::Optimized { scratch_len(layer) } else { 0 };
     for (what, need, have) in [
         ("input", layer.input_bytes(), input.len()),
+        ("context", layer.context_bytes(), context.len()),
         ("output", layer.output_bytes(), output.len()),
         ("scratch", scratch_need, scratch.len()),
     ] {
@@ -59,13 +71,28 @@ pub fn run_layer(
     }
     match (set, layer.spec.kind) {
         (KernelSet::Reference, LayerKind::Conv3x3) => reference::conv2d_3x3_s8(layer, params, input, output),
-        (KernelSet::Reference, LayerKind::Conv1x1) => reference::conv2d_1x1_s8(layer, params, input, output),
+        (KernelSet::Reference, LayerKind::Conv1x1) => {
+            reference::conv2d_1x1_s8(layer, params, input, context, output)
+        }
         (KernelSet::Optimized, LayerKind::Conv3x3) => {
             optimized::conv2d_3x3_s8(layer, params, input, output, scratch)
         }
-        (KernelSet::Optimized, LayerKind::Conv1x1) => {
-            optimized::conv2d_1x1_s8(layer, params, input, output, scratch)
-        }
+        (KernelSet::Optimized, LayerKind::Conv1x1) => match layer.spec.context {
+            None => optimized::conv2d_1x1_s8(layer, params, input, ContextRow::default(), output, scratch),
+            // Row by row: each output row reads one context row.
+            Some(ctx) => {
+                let row_in = (layer.in_w * layer.spec.main_c()).max(1);
+                let row_ctx = (layer.in_w.div_ceil(1 << ctx.shift) * ctx.channels).max(1);
+                let row_out = (layer.out_w * layer.spec.out_c).max(1);
+                for (y, (src, out)) in
+                    input.chunks_exact(row_in).zip(output.chunks_exact_mut(row_out)).enumerate()
+                {
+                    let at = (y >> ctx.shift) * row_ctx;
+                    let data = context.get(at..at + row_ctx).unwrap_or_default();
+                    optimized::conv2d_1x1_s8(layer, params, src, ContextRow { data, x0: 0 }, out, scratch);
+                }
+            }
+        },
     }
     Ok(())
 }

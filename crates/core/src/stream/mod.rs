@@ -14,11 +14,11 @@ use crate::decode::{DecodeOptions, RowDecoder, Segment, TtaAccumulator, View, de
 use crate::engine::{HeadMaps, load_row, loi_grids};
 use crate::error::EngineError;
 use crate::format::{LayerKind, MAX_LAYERS, Model};
-use crate::kernels::{optimized, source_rows};
+use crate::kernels::{ContextRow, optimized, source_rows};
 use crate::plan::Span;
 use crate::verify::{GEOMETRY, POOL_START, Sampling, pool_int8, score, sort_best_first};
 use plan::{Sink, decoded_rows};
-use schedule::{FUSED_CHUNK, Schedule};
+use schedule::{FUSED_CHUNK, Schedule, Work};
 
 /// A stage of a streamed run, reported to the observer after each piece of work.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -316,19 +316,22 @@ fn run_view(
         }
         let i = work.layer;
         let Some(layer) = model.layer(i) else { return };
+        let rows_of = |ring: usize| plan.ring_rows(ring);
         if work.fused {
             let Some(producer) = model.layer(i - 1) else { return };
             let (lo, hi) = rings.split_at_mut(i);
-            let (Some(input), Some((chunk, hi))) = (lo.last(), hi.split_first_mut()) else { return };
+            let (Some(input), Some((chunk, hi))) = (lo.get(work.input), hi.split_first_mut()) else { return };
             let Some(output) = hi.first_mut() else { return };
-            let rows = (plan.ring_rows(i - 1), plan.ring_rows(i + 1));
-            fused_rows(model, (producer, layer), rows, input, chunk, output, work.rows, scratch);
+            let context = context_ring(work, &*lo, plan);
+            let rows = (rows_of(work.input), rows_of(i + 1));
+            fused_rows(model, (producer, layer), rows, (input, context), chunk, output, work.rows, scratch);
             observe(Stage::Layer(i - 1));
         } else {
             let (lo, hi) = rings.split_at_mut(i + 1);
-            let (input, output) = (&*lo[i], &mut *hi[0]);
+            let (Some(input), Some(output)) = (lo.get(work.input), hi.first_mut()) else { return };
+            let context = context_ring(work, &*lo, plan);
             let params = model.params(layer);
-            let (in_rows, out_rows) = (plan.ring_rows(i), plan.ring_rows(i + 1));
+            let (in_rows, out_rows) = (rows_of(work.input), rows_of(i + 1));
             for r in work.rows.0..work.rows.1 {
                 let out_len = layer.out_w * layer.spec.out_c;
                 let Some((srcs, out)) = row_io(layer, r, (input, in_rows), (&mut *output, out_rows), out_len)
@@ -338,7 +341,8 @@ fn run_view(
                 match layer.spec.kind {
                     LayerKind::Conv3x3 => optimized::conv2d_3x3_s8_row(layer, &params, srcs, 0, out, scratch),
                     LayerKind::Conv1x1 => {
-                        optimized::conv2d_1x1_s8(layer, &params, srcs[1].unwrap_or(&[]), out, scratch)
+                        let ctx = ContextRow { data: context_row(layer, context, r), x0: 0 };
+                        optimized::conv2d_1x1_s8(layer, &params, srcs[1].unwrap_or(&[]), ctx, out, scratch)
                     }
                 }
             }
@@ -365,11 +369,23 @@ fn row_io<'i, 'o>(
     (output, out_rows): (&'o mut [u8], usize),
     out_len: usize,
 ) -> Option<(InputRows<'i>, &'o mut [i8])> {
-    let in_len = reader.in_w * reader.spec.in_c;
+    let in_len = reader.in_w * reader.spec.main_c();
     let srcs = source_rows(reader, r)
         .map(|s| s.and_then(|s| slot(input, in_rows, in_len, s)).map(bytemuck::cast_slice));
     let at = (r % out_rows.max(1)) * out_len;
     Some((srcs, bytemuck::cast_slice_mut(output.get_mut(at..at + out_len)?)))
+}
+
+/// The context ring a work's 1x1 reads, and the rows it holds (empty without one).
+fn context_ring<'r>(work: Work, lo: &'r [&mut [u8]], plan: &StreamPlan) -> (&'r [u8], usize) {
+    work.context.and_then(|(ring, _)| Some((&**lo.get(ring)?, plan.ring_rows(ring)))).unwrap_or((&[], 0))
+}
+
+/// The context row that output row `r` of `layer` reads from the ring `(ring, rows)`.
+fn context_row<'c>(layer: &crate::format::Layer, (ring, rows): (&'c [u8], usize), r: usize) -> &'c [i8] {
+    let Some(c) = layer.spec.context else { return &[] };
+    let len = layer.in_w.div_ceil(1 << c.shift) * c.channels;
+    slot(ring, rows, len, r >> c.shift).map_or(&[], bytemuck::cast_slice)
 }
 
 /// Rows `rows` of a 3x3 and the 1x1 fused after it: per chunk of [`FUSED_CHUNK`]
@@ -379,7 +395,7 @@ fn fused_rows(
     model: &Model<'_>,
     (conv, reduce): (&crate::format::Layer, &crate::format::Layer),
     (in_rows, out_rows): (usize, usize),
-    input: &[u8],
+    (input, context): (&[u8], (&[u8], usize)),
     chunk: &mut [u8],
     output: &mut [u8],
     rows: (usize, usize),
@@ -392,6 +408,7 @@ fn fused_rows(
         let Some((srcs, out)) = row_io(conv, r, (input, in_rows), (&mut *output, out_rows), out_len) else {
             continue;
         };
+        let ctx = context_row(reduce, context, r);
         for x0 in (0..conv.out_w).step_by(FUSED_CHUNK) {
             let px = FUSED_CHUNK.min(conv.out_w - x0);
             let (Some(mid), Some(dst)) = (
@@ -401,7 +418,7 @@ fn fused_rows(
                 continue;
             };
             optimized::conv2d_3x3_s8_row(conv, &pc, srcs, x0, mid, scratch);
-            optimized::conv2d_1x1_s8(reduce, &pr, mid, dst, scratch);
+            optimized::conv2d_1x1_s8(reduce, &pr, mid, ContextRow { data: ctx, x0 }, dst, scratch);
         }
     }
 }

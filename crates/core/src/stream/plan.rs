@@ -83,6 +83,9 @@ impl StreamPlan {
         for work in Schedule::new(model, config.band_rows) {
             let i = work.layer;
             widen(work.input, work.window.1 - work.window.0);
+            if let Some((ring, (first, written))) = work.context {
+                widen(ring, written - first);
+            }
             // The verifier's pass samples rows r and r − 1 of the feature map and the
             // head as each band arrives.
             if let Some(v) = verifier

@@ -3,9 +3,11 @@
 //!
 //! Buffer 0 holds frame rows, buffer `i + 1` the output rows of layer `i`. The run is
 //! demand-driven and depth-first: the head wants its next `band` rows; a layer whose
-//! inputs are not there yet first lets the layer below compute (at most `band` rows
-//! at a time) just what it reads. So every ring holds only the rows one band of its
-//! consumer reads, from the first band on, and nothing is computed twice.
+//! inputs are not there yet first lets the layer that writes them compute (at most
+//! `band` rows at a time) just what it reads — its context first, then its main input.
+//! So every ring holds only the rows its consumers read, and nothing is computed twice.
+//! A buffer with two readers (a branch point) is computed as far as the reader furthest
+//! ahead needs; its ring holds rows from there back to what the other still reads.
 //!
 //! A 1x1 layer after a 3x3 is fused with it: the 3x3 computes a chunk of
 //! [`FUSED_CHUNK`] pixels, the 1x1 consumes it at once, so the 3x3's output never
@@ -17,10 +19,19 @@ use crate::kernels::source_rows;
 /// Pixels per chunk between a 3x3 and the 1x1 fused after it.
 pub(crate) const FUSED_CHUNK: usize = 8;
 
-/// Whether layer `i` is a 1x1 fused with the 3x3 before it.
+/// Whether layer `i` is a 1x1 fused with the 3x3 before it: it reads that layer's
+/// output, and nothing else does (the output then never exists as rows).
 pub(crate) fn is_fused(model: &Model<'_>, i: usize) -> bool {
     let kind = |i: usize| model.layer(i).map(|l| l.spec.kind);
-    i > 0 && kind(i) == Some(LayerKind::Conv1x1) && kind(i - 1) == Some(LayerKind::Conv3x3)
+    let read_elsewhere = model
+        .layers()
+        .enumerate()
+        .any(|(j, l)| (j != i && l.spec.input_buffer(j) == i) || l.spec.context_buffer() == Some(i));
+    i > 0
+        && kind(i) == Some(LayerKind::Conv1x1)
+        && kind(i - 1) == Some(LayerKind::Conv3x3)
+        && model.layer(i).is_some_and(|l| l.spec.from.is_none())
+        && !read_elsewhere
 }
 
 /// One piece of work: layer `layer` computes its output rows `rows` (with `fused`, the
@@ -34,8 +45,11 @@ pub(crate) struct Work {
     pub frame: (usize, usize),
     /// The ring read: `layer`'s input, or with `fused` the 3x3's.
     pub input: usize,
-    /// Rows `window.0..window.1` of ring `input` must all be there.
+    /// The lowest row of ring `input` the work reads, and the rows written to that ring
+    /// so far: rows `window.0..window.1` must all still be there.
     pub window: (usize, usize),
+    /// The context ring of a 1x1 with one, and its window.
+    pub context: Option<(usize, (usize, usize))>,
 }
 
 /// The work of one streamed view of `model` with bands of `band` rows.
@@ -79,24 +93,34 @@ impl Iterator for Schedule<'_> {
         let mut i = n.checked_sub(1)?;
         loop {
             let fused = is_fused(self.model, i);
-            let input = if fused { i - 1 } else { i };
-            let reader = self.model.layer(input)?;
+            let reader_at = if fused { i - 1 } else { i };
+            let (layer, reader) = (self.model.layer(i)?, self.model.layer(reader_at)?);
+            let input = reader.spec.input_buffer(reader_at);
             let (r0, r1) = (self.done[i + 1], (self.done[i + 1] + self.band).min(target));
             if r0 >= r1 {
                 return None;
+            }
+            // A 1x1 with a context reads its rows `r >> shift`.
+            if let Some(c) = layer.spec.context {
+                let need = ((r1 - 1) >> c.shift) + 1;
+                if *self.done.get(c.layer + 1)? < need {
+                    (target, i) = (need, c.layer);
+                    continue;
+                }
             }
             // A fused 1x1 maps row r to row r: the 3x3's rows are the work's rows.
             let need = input_rows_needed(reader, r1);
             if input == 0 || self.done[input] >= need {
                 let frame = if input == 0 { (self.done[0], need.max(self.done[0])) } else { (0, 0) };
                 self.done[0] = self.done[0].max(frame.1);
-                self.done[input + 1] = r1;
+                self.done[reader_at + 1] = r1;
                 self.done[i + 1] = r1;
-                let window = (first_input_row(reader, r0), need);
-                return Some(Work { layer: i, fused, rows: (r0, r1), frame, input, window });
+                let window = (first_input_row(reader, r0), self.done[input]);
+                let context =
+                    layer.spec.context.map(|c| (c.layer + 1, (r0 >> c.shift, self.done[c.layer + 1])));
+                return Some(Work { layer: i, fused, rows: (r0, r1), frame, input, window, context });
             }
-            target = need;
-            i = input - 1;
+            (target, i) = (need, input - 1);
         }
     }
 }

@@ -39,11 +39,12 @@ pub fn qdq(model: &Model<'_>) -> Result<Vec<u8>, ExportError> {
     g.scalar_quant("input", s_in, zp_in, 0)?;
     g.node("QuantizeLinear", &[INPUT, "input.scale", "input.zp"], "input.q", vec![]);
     g.node("DequantizeLinear", &["input.q", "input.scale", "input.zp"], "input", vec![]);
-    let mut x = "input".to_string();
+    let mut tensors = vec!["input".to_string()];
     let last = model.layer_count().saturating_sub(1);
     for (i, layer) in model.layers().enumerate() {
         let spec = layer.spec;
         let p = model.params(layer);
+        let x = g.layer_input(i, &spec, &tensors, (layer.in_h, layer.in_w));
         let x_up = g.upsampled(&x, i, &spec);
         let (k, in_c) = (spec.kernel(), spec.in_c);
         let per_channel = spec.weights_per_channel();
@@ -97,7 +98,7 @@ pub fn qdq(model: &Model<'_>) -> Result<Vec<u8>, ExportError> {
             let refs: Vec<&str> = outputs.iter().map(String::as_str).collect();
             g.node("Concat", &refs, &out, vec![int("axis", 1)]);
         }
-        x = out;
+        tensors.push(out);
     }
     let head = model.head();
     Ok(g.finish(model.input_size(), (head.spec.out_c, head.out_h, head.out_w), metadata(model)))
@@ -106,12 +107,13 @@ pub fn qdq(model: &Model<'_>) -> Result<Vec<u8>, ExportError> {
 /// A float network (BN folded) as ONNX bytes: the trained model before quantization.
 pub fn float(net: &FloatNetwork) -> Result<Vec<u8>, ExportError> {
     let mut g = Graph::default();
-    let mut x = INPUT.to_string();
+    let mut tensors = vec![INPUT.to_string()];
     let last = net.layers.len().saturating_sub(1);
     let mut size = net.input;
-    for (i, layer) in net.layers.iter().enumerate() {
+    for (i, (layer, in_hw)) in net.layers.iter().zip(net.input_shapes()).enumerate() {
         let spec = layer.spec;
-        size = spec.out_size(size);
+        size = spec.out_size(in_hw);
+        let x = g.layer_input(i, &spec, &tensors, in_hw);
         let x_up = g.upsampled(&x, i, &spec);
         let (k, in_c, per_channel) = (spec.kernel(), spec.in_c, spec.weights_per_channel());
         if layer.weights.len() != spec.out_c * per_channel || layer.bias.len() != spec.out_c {
@@ -128,7 +130,7 @@ pub fn float(net: &FloatNetwork) -> Result<Vec<u8>, ExportError> {
         if spec.relu {
             g.node("Relu", &[&conv], &out, vec![]);
         }
-        x = out;
+        tensors.push(out);
     }
     let meta =
         vec![entry("milsd.representation", net.representation.name()), entry("milsd.width", net.width)];
@@ -253,6 +255,41 @@ impl Graph {
     }
 
     /// `x`, or `x` nearest-upsampled x2 when layer `i` reads it so.
+    /// The tensor layer `i` reads (`tensors[b]`: buffer `b`, 0 the input): its main
+    /// input, or with a context the main input and the context (nearest `Resize` by
+    /// `2^shift`, sliced to the input's `hw`) concatenated along the channels.
+    fn layer_input(
+        &mut self,
+        i: usize,
+        spec: &LayerSpec,
+        tensors: &[String],
+        (h, w): (usize, usize),
+    ) -> String {
+        let tensor = |b: usize| tensors.get(b).cloned().unwrap_or_default();
+        let main = tensor(spec.input_buffer(i));
+        let (Some(c), Some(b)) = (spec.context, spec.context_buffer()) else { return main };
+        let up = (1u32 << c.shift) as f32;
+        let (scales, resized) = (format!("layer{i}.ctx_scales"), format!("layer{i}.ctx_up"));
+        self.init_f32(&scales, &[4], &[1.0, 1.0, up, up]);
+        let attributes = vec![
+            string("mode", "nearest"),
+            string("coordinate_transformation_mode", "asymmetric"),
+            string("nearest_mode", "floor"),
+        ];
+        self.node("Resize", &[&tensor(b), "", &scales], &resized, attributes);
+        let i64s = |v: &[i64]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+        let (starts, ends, axes) =
+            (format!("layer{i}.ctx_starts"), format!("layer{i}.ctx_ends"), format!("layer{i}.ctx_axes"));
+        self.init(&starts, &[2], data_type::INT64, i64s(&[0, 0]));
+        self.init(&ends, &[2], data_type::INT64, i64s(&[h as i64, w as i64]));
+        self.init(&axes, &[2], data_type::INT64, i64s(&[2, 3]));
+        let sliced = format!("layer{i}.ctx");
+        self.node("Slice", &[&resized, &starts, &ends, &axes], &sliced, vec![]);
+        let joined = format!("layer{i}.in");
+        self.node("Concat", &[&main, &sliced], &joined, vec![int("axis", 1)]);
+        joined
+    }
+
     fn upsampled(&mut self, x: &str, i: usize, spec: &LayerSpec) -> String {
         if !spec.upsample {
             return x.to_string();

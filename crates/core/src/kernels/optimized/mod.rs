@@ -63,6 +63,25 @@ fn channels_from_patch<'a>(layer: &Layer, p: &LayerParams<'a>, patch: &mut [i16]
     }
 }
 
+/// A pixel's patch from its main input and its context pixel (empty without one): both
+/// widened minus the zero point they share, in the order [`channels_from_patch`] reads.
+#[inline(always)]
+fn widen_parts(dst: &mut [i16], main: &[i8], context: &[i8], zp: i16) {
+    if context.is_empty() {
+        return widen_minus_zp(dst, main, zp);
+    }
+    let (a, b) = dst.split_at_mut(main.len().min(dst.len()));
+    for (d, &s) in a.iter_mut().zip(main).chain(b.iter_mut().zip(context)) {
+        *d = s as i16 - zp;
+    }
+    // The dot products read a patch of a multiple of four in SMLAD order (others are
+    // put in it by `channels_from_patch`).
+    #[cfg(all(feature = "dsp", target_arch = "arm"))]
+    if dst.len().is_multiple_of(4) {
+        dsp::order_for_smlad(dst);
+    }
+}
+
 /// `dst[i] = src[i] − zp` widened to i16 (on the Cortex-M7 DSP path, in SMLAD order
 /// when the length is a multiple of four; the dot products then read it that way).
 #[inline(always)]
