@@ -141,8 +141,11 @@ fn conformance_models(path: &std::path::Path, arena_bytes: usize) {
     while made < 8 {
         let (h, w) = (8 + next(17) as usize, 8 + next(17) as usize);
         let depth = 2 + next(4) as usize;
-        let mut layers = Vec::new();
+        let mut layers: Vec<FloatLayer> = Vec::new();
         let mut c = 1;
+        // Output (h, w) of every layer so far, for contexts.
+        let mut sizes: Vec<(usize, usize)> = Vec::new();
+        let mut hw = (h, w);
         for i in 0..depth {
             let last = i + 1 == depth;
             let kind = if next(10) < 7 || c == 1 { LayerKind::Conv3x3 } else { LayerKind::Conv1x1 };
@@ -151,10 +154,23 @@ fn conformance_models(path: &std::path::Path, arena_bytes: usize) {
             let upsample = three && stride == 1 && next(5) == 0;
             let dilation = if three && next(3) == 0 { 2 + next(3) as usize } else { 1 };
             let out_c = if last { 4 } else { 1 + next(20) as usize };
-            let spec = match kind {
-                LayerKind::Conv3x3 => LayerSpec { upsample, ..LayerSpec::conv3x3(c, out_c, stride, !last) }.dilated(dilation),
-                LayerKind::Conv1x1 => LayerSpec::conv1x1(c, out_c, !last),
+            // A 1x1 may read an earlier output as a context: one whose size is this
+            // input's at 2^shift coarser (after a stride 2 and an upsampling, say).
+            let context = (0..sizes.len()).find_map(|k| {
+                let shift = (0..4).find(|&s| sizes[k] == (hw.0.div_ceil(1 << s), hw.1.div_ceil(1 << s)))?;
+                (next(2) == 0).then(|| (k, shift, layers[k].spec.out_c))
+            });
+            let spec = match (kind, context) {
+                (LayerKind::Conv3x3, _) => {
+                    LayerSpec { upsample, ..LayerSpec::conv3x3(c, out_c, stride, !last) }.dilated(dilation)
+                }
+                (LayerKind::Conv1x1, Some((k, shift, cc))) => {
+                    LayerSpec::conv1x1(c, out_c, !last).with_context(k, shift, cc)
+                }
+                (LayerKind::Conv1x1, None) => LayerSpec::conv1x1(c, out_c, !last),
             };
+            hw = spec.out_size(hw);
+            sizes.push(hw);
             let fan_in = spec.weights_per_channel();
             let scale = (6.0 / fan_in as f32).sqrt();
             let weights = (0..out_c * fan_in).map(|_| (next(2001) as f32 / 1000.0 - 1.0) * scale).collect();
@@ -178,5 +194,16 @@ fn conformance_models(path: &std::path::Path, arena_bytes: usize) {
             made += 1;
         }
     }
+    // And the context network at 32x32: a branch point and a 1x1 reading a context
+    // upsampled x4 (random networks rarely hold a coarser earlier map).
+    let mut net =
+        FloatNetwork::milsd_random(1, Representation::FClip, milsd_export::network::Arch::Context, 5);
+    net.input = (32, 32);
+    let frames: Vec<Vec<u8>> =
+        (0..2u64).map(|k| (0..32 * 32).map(|_| (next(256) as u8) ^ k as u8).collect()).collect();
+    let bytes = quantize(&net, &frames, "conformance").and_then(|q| write_model(&q)).unwrap();
+    assert!(Model::parse(&bytes).is_ok_and(|m| Plan::plain(&m).arena_bytes() <= arena_bytes));
+    blob.extend_from_slice(&(bytes.len() as u32).to_le_bytes());
+    blob.extend_from_slice(&bytes);
     std::fs::write(path, blob).unwrap();
 }

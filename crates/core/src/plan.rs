@@ -115,8 +115,13 @@ impl Plan {
             scratch_elems = scratch_elems.max(v.scratch);
         }
         let activations = base + rest;
-        for (i, b) in buffers.iter_mut().enumerate().take(n).filter(|(i, _)| !held[*i]) {
-            let len = sizes[i];
+        for (i, (b, (&len, _))) in buffers
+            .iter_mut()
+            .zip(sizes.iter().zip(&held))
+            .enumerate()
+            .take(n)
+            .filter(|(_, (_, (_, h)))| !**h)
+        {
             let offset = if i % 2 == 0 { base } else { activations - len };
             *b = Span { offset, len };
         }

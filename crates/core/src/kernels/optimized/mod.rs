@@ -71,14 +71,21 @@ fn widen_parts(dst: &mut [i16], main: &[i8], context: &[i8], zp: i16) {
         return widen_minus_zp(dst, main, zp);
     }
     let (a, b) = dst.split_at_mut(main.len().min(dst.len()));
-    for (d, &s) in a.iter_mut().zip(main).chain(b.iter_mut().zip(context)) {
-        *d = s as i16 - zp;
-    }
+    widen_natural(a, main, zp);
+    widen_natural(b, context, zp);
     // The dot products read a patch of a multiple of four in SMLAD order (others are
     // put in it by `channels_from_patch`).
     #[cfg(all(feature = "dsp", target_arch = "arm"))]
     if dst.len().is_multiple_of(4) {
         dsp::order_for_smlad(dst);
+    }
+}
+
+/// `dst[i] = src[i] − zp` widened to i16, in natural order on every target.
+#[inline(always)]
+fn widen_natural(dst: &mut [i16], src: &[i8], zp: i16) {
+    for (d, &s) in dst.iter_mut().zip(src) {
+        *d = s as i16 - zp;
     }
 }
 
