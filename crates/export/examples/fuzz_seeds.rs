@@ -1,5 +1,6 @@
 //! Seed models for the `parse_model` fuzz target: small networks (8x8 to 24x20 input,
-//! every head, the paper's and the dilated backbones, with and without an LoI verifier)
+//! every head, the paper's, the dilated and the context backbones, with and without an
+//! LoI verifier)
 //! whose files the fuzzer mutates behind their CRC. Half are the W=1 network, half the
 //! same layers with a quarter of its channels, a sixteenth of the multiply-accumulates:
 //! the engines' kernels take most of each accepted input's time, so cheap seeds let a
@@ -15,22 +16,21 @@ use milsd_export::{FloatLayer, FloatNetwork, Pooling, quantize, quantize_verifie
 /// weights of about He scale from a small LCG on `seed`.
 fn narrow(net: &FloatNetwork, seed: u64) -> FloatNetwork {
     let mut seed = seed;
-    let mut in_c = 1;
     let last = net.layers.len() - 1;
-    let layers = net
-        .layers
-        .iter()
-        .enumerate()
-        .map(|(i, l)| {
-            let out_c = if i == last { l.spec.out_c } else { (l.spec.out_c / 4).max(2) };
-            let spec = milsd_core::LayerSpec { in_c, out_c, ..l.spec };
-            in_c = out_c;
-            let mut dense =
-                FloatLayer::dense_from_seed(spec.weights_per_channel(), out_c, spec.relu, &mut seed);
-            dense.spec = spec;
-            dense
-        })
-        .collect();
+    // Output channels of every layer so far: what a later layer (a branch, a context) reads.
+    let mut outs: Vec<usize> = Vec::new();
+    let mut layers = Vec::new();
+    for (i, l) in net.layers.iter().enumerate() {
+        let out_c = if i == last { l.spec.out_c } else { (l.spec.out_c / 4).max(2) };
+        let main = l.spec.input_buffer(i).checked_sub(1).map_or(1, |k| outs[k]);
+        let context = l.spec.context.map(|c| milsd_core::Context { channels: outs[c.layer], ..c });
+        let in_c = main + context.map_or(0, |c| c.channels);
+        let spec = milsd_core::LayerSpec { in_c, out_c, context, ..l.spec };
+        outs.push(out_c);
+        let mut dense = FloatLayer::dense_from_seed(spec.weights_per_channel(), out_c, spec.relu, &mut seed);
+        dense.spec = spec;
+        layers.push(dense);
+    }
     FloatNetwork { layers, ..net.clone() }
 }
 
@@ -49,13 +49,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             std::fs::write(dir.join(format!("seed-{i:02}-{variant}.milsd")), write_model(&q)?)?;
             // The same backbone with a verifier: (reduce channels + maps) · 4 bins + 4
             // inputs → 6 → 1.
-            let features = (net.layers[5].spec.out_c + repr.maps()) * 4 + 4;
+            let source_layer = net.layers.len() - 2;
+            let features = (net.layers[source_layer].spec.out_c + repr.maps()) * 4 + 4;
             let mut seed = i as u64 + 7;
             let mlp = [
                 FloatLayer::dense_from_seed(features, 6, true, &mut seed),
                 FloatLayer::dense_from_seed(6, 1, false, &mut seed),
             ];
-            let pooling = Pooling { candidates: 20, samples: 8, bins: 4, source_layer: 5 };
+            let pooling = Pooling { candidates: 20, samples: 8, bins: 4, source_layer };
             q.verifier =
                 Some(quantize_verifier(&mlp, &vec![0.02; features], &[(0.0, 4.0), (-3.0, 3.0)], pooling)?);
             std::fs::write(dir.join(format!("seed-{i:02}-{variant}-verifier.milsd")), write_model(&q)?)?;

@@ -125,6 +125,41 @@ fn float_graph_holds_the_float_weights() {
     }
 }
 
+/// The node writing `output`.
+fn producer<'g>(g: &'g GraphProto, output: &str) -> &'g NodeProto {
+    g.node.iter().find(|n| n.output.iter().any(|o| o == output)).unwrap()
+}
+
+#[test]
+fn context_graphs_branch_and_concatenate_the_upsampled_context() {
+    let i64s = |t: &TensorProto| -> Vec<i64> {
+        t.raw_data.chunks_exact(8).map(|b| i64::from_le_bytes(b.try_into().unwrap())).collect()
+    };
+    let bytes = random_model(Arch::Context);
+    let model = Model::parse(&bytes).unwrap();
+    let net = FloatNetwork::milsd_random(1, Representation::FClip, Arch::Context, 3);
+    for (g, inits) in [read(&qdq(&model).unwrap()), read(&float(&net).unwrap())].map(|(_, g, i)| (g, i)) {
+        assert_well_formed(&g, &inits);
+        assert_eq!(dims(&g.output[0]), [1, 4, 128, 128]);
+        // Layer 6 (the backbone after the branch point) reads layer 1's output.
+        let conv6 =
+            g.node.iter().find(|n| n.op_type == "Conv" && n.output[0].starts_with("layer6.")).unwrap();
+        assert_eq!(conv6.input[0], "layer1");
+        // The 1x1 (layer 9) reads layer 8's output and layer 5's, resized x4 and cut to 64x64.
+        let conv9 =
+            g.node.iter().find(|n| n.op_type == "Conv" && n.output[0].starts_with("layer9.")).unwrap();
+        let concat = producer(&g, &conv9.input[0]);
+        assert_eq!(concat.op_type, "Concat");
+        assert_eq!(concat.input[0], "layer8");
+        let slice = producer(&g, &concat.input[1]);
+        assert_eq!(slice.op_type, "Slice");
+        assert_eq!(i64s(&inits[&slice.input[2]]), [64, 64]);
+        let resize = producer(&g, &slice.input[0]);
+        assert_eq!((resize.op_type.as_str(), resize.input[0].as_str()), ("Resize", "layer5"));
+        assert_eq!(f32s(&inits[&resize.input[2]]), [1.0, 1.0, 4.0, 4.0]);
+    }
+}
+
 #[test]
 fn a_network_whose_weights_do_not_fit_its_layers_is_refused() {
     let mut net = FloatNetwork::milsd_random(1, Representation::FClip, Arch::Paper, 1);
