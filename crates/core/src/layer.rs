@@ -29,14 +29,33 @@ pub const MAX_DILATION: usize = 8;
 /// low-resolution context path joins the backbone again while every tensor still
 /// streams by rows (the concatenation exists only inside the 1x1's dot products).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+// Stored narrow: every parsed layer holds one, and the whole model lives on an MCU's stack.
 pub struct Context {
+    layer: u8,
+    shift: u8,
+    channels: u16,
+}
+
+impl Context {
+    /// The output of layer `layer` (below [`crate::format::MAX_LAYERS`]), upsampled by
+    /// `2^shift` (at most [`MAX_CONTEXT_SHIFT`]), of `channels` channels (at most
+    /// [`crate::format::MAX_CHANNELS`]).
+    pub const fn new(layer: usize, shift: usize, channels: usize) -> Self {
+        Context { layer: layer as u8, shift: shift as u8, channels: channels as u16 }
+    }
     /// The layer whose output is read.
-    pub layer: usize,
+    pub const fn layer(&self) -> usize {
+        self.layer as usize
+    }
     /// Nearest upsampling by `2^shift`: output pixel `(y, x)` reads context pixel
     /// `(y >> shift, x >> shift)`.
-    pub shift: usize,
+    pub const fn shift(&self) -> usize {
+        self.shift as usize
+    }
     /// Channels of the context (the last `channels` of the layer's `in_c`).
-    pub channels: usize,
+    pub const fn channels(&self) -> usize {
+        self.channels as usize
+    }
 }
 
 /// Largest [`Context::shift`] (upsampling by 8).
@@ -62,7 +81,7 @@ pub struct LayerSpec {
     pub out_c: usize,
     /// Where the main input comes from: `None` the layer before (the frame for the
     /// first layer), `Some(k)` the output of an earlier layer `k` (a branch point).
-    pub from: Option<usize>,
+    pub from: Option<u8>,
     /// A context input concatenated after the main input (1x1 layers only).
     pub context: Option<Context>,
 }
@@ -106,17 +125,17 @@ impl LayerSpec {
     }
     /// This layer reading the output of layer `k` instead of the layer before it.
     pub const fn reading(self, k: usize) -> Self {
-        LayerSpec { from: Some(k), ..self }
+        LayerSpec { from: Some(k as u8), ..self }
     }
     /// This 1x1 layer with `channels` more input channels: the output of layer `layer`,
     /// nearest-upsampled by `2^shift`.
     pub const fn with_context(self, layer: usize, shift: usize, channels: usize) -> Self {
-        LayerSpec { in_c: self.in_c + channels, context: Some(Context { layer, shift, channels }), ..self }
+        LayerSpec { in_c: self.in_c + channels, context: Some(Context::new(layer, shift, channels)), ..self }
     }
     /// Channels of the main input (`in_c` without the context's).
     pub const fn main_c(&self) -> usize {
         match self.context {
-            Some(c) => self.in_c.saturating_sub(c.channels),
+            Some(c) => self.in_c.saturating_sub(c.channels()),
             None => self.in_c,
         }
     }
@@ -124,14 +143,14 @@ impl LayerSpec {
     /// frame, buffer `k + 1` the output of layer `k`.
     pub const fn input_buffer(&self, i: usize) -> usize {
         match self.from {
-            Some(k) => k + 1,
+            Some(k) => k as usize + 1,
             None => i,
         }
     }
     /// The buffer of the context input, in the same numbering.
     pub const fn context_buffer(&self) -> Option<usize> {
         match self.context {
-            Some(c) => Some(c.layer + 1),
+            Some(c) => Some(c.layer() + 1),
             None => None,
         }
     }

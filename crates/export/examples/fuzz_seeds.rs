@@ -23,8 +23,8 @@ fn narrow(net: &FloatNetwork, seed: u64) -> FloatNetwork {
     for (i, l) in net.layers.iter().enumerate() {
         let out_c = if i == last { l.spec.out_c } else { (l.spec.out_c / 4).max(2) };
         let main = l.spec.input_buffer(i).checked_sub(1).map_or(1, |k| outs[k]);
-        let context = l.spec.context.map(|c| milsd_core::Context { channels: outs[c.layer], ..c });
-        let in_c = main + context.map_or(0, |c| c.channels);
+        let context = l.spec.context.map(|c| milsd_core::Context::new(c.layer(), c.shift(), outs[c.layer()]));
+        let in_c = main + context.map_or(0, |c| c.channels());
         let spec = milsd_core::LayerSpec { in_c, out_c, context, ..l.spec };
         outs.push(out_c);
         let mut dense = FloatLayer::dense_from_seed(spec.weights_per_channel(), out_c, spec.relu, &mut seed);

@@ -110,7 +110,7 @@ impl FloatNetwork {
                 if b == 0 { (&frame, INPUT_SCALE) } else { (&outs[b - 1], grid(b - 1).scale) };
             let one = quantized_layer(l, s_in, q);
             let (mut y, oh, ow) = match l.spec.context {
-                Some(c) => conv_f32(&one, &with_context(x, (*h, *w), &outs[c.layer].0, c), *h, *w),
+                Some(c) => conv_f32(&one, &with_context(x, (*h, *w), &outs[c.layer()].0, c), *h, *w),
                 None => conv_f32(&one, x, *h, *w),
             };
             let c = l.spec.out_c;

@@ -189,7 +189,7 @@ impl FloatNetwork {
             let b = l.spec.input_buffer(i);
             let (x, h, w) = if b == 0 { &frame } else { &outs[b - 1] };
             let y = match l.spec.context {
-                Some(c) => conv_f32(l, &with_context(x, (*h, *w), &outs[c.layer].0, c), *h, *w),
+                Some(c) => conv_f32(l, &with_context(x, (*h, *w), &outs[c.layer()].0, c), *h, *w),
                 None => conv_f32(l, x, *h, *w),
             };
             outs.push(y);
@@ -237,13 +237,13 @@ pub(crate) fn with_context(
     c: milsd_core::Context,
 ) -> Vec<f32> {
     let main = x.len() / (h * w).max(1);
-    let cw = w.div_ceil(1 << c.shift);
-    let mut out = Vec::with_capacity(h * w * (main + c.channels));
+    let cw = w.div_ceil(1 << c.shift());
+    let mut out = Vec::with_capacity(h * w * (main + c.channels()));
     for y in 0..h {
         for px in 0..w {
             out.extend_from_slice(&x[(y * w + px) * main..][..main]);
-            let at = ((y >> c.shift) * cw + (px >> c.shift)) * c.channels;
-            out.extend_from_slice(&ctx[at..at + c.channels]);
+            let at = ((y >> c.shift()) * cw + (px >> c.shift())) * c.channels();
+            out.extend_from_slice(&ctx[at..at + c.channels()]);
         }
     }
     out
@@ -298,8 +298,8 @@ mod tests {
                 b => at[b - 1],
             };
             if let Some(c) = l.context {
-                let (f, s) = at[c.layer];
-                (field, spacing) = (field.max(f), spacing.min(s / (1 << c.shift) as f64));
+                let (f, s) = at[c.layer()];
+                (field, spacing) = (field.max(f), spacing.min(s / (1 << c.shift()) as f64));
             }
             if l.upsample {
                 spacing /= 2.0;

@@ -237,7 +237,7 @@ pub fn shared_of(specs: impl Iterator<Item = LayerSpec>) -> Vec<usize> {
     };
     for (i, s) in specs.iter().enumerate() {
         if let (Some(c), Some(b)) = (s.context, s.input_buffer(i).checked_sub(1)) {
-            let (a, b) = (find(&group, b), find(&group, c.layer));
+            let (a, b) = (find(&group, b), find(&group, c.layer()));
             group[a.max(b)] = a.min(b);
         }
     }

@@ -98,9 +98,9 @@ fn write_layer(out: &mut Vec<u8>, r: usize, l: &QuantLayer) {
     out[r + record::FLAGS] =
         if spec.relu { FLAG_RELU } else { 0 } | if spec.upsample { FLAG_UPSAMPLE } else { 0 };
     out[r + record::DILATION] = spec.dilation as u8;
-    out[r + record::FROM] = spec.from.map_or(0, |k| k as u8 + 1);
-    out[r + record::CONTEXT] = spec.context.map_or(0, |c| c.layer as u8 + 1);
-    out[r + record::CONTEXT_SHIFT] = spec.context.map_or(0, |c| c.shift as u8);
+    out[r + record::FROM] = spec.from.map_or(0, |k| k + 1);
+    out[r + record::CONTEXT] = spec.context.map_or(0, |c| c.layer() as u8 + 1);
+    out[r + record::CONTEXT_SHIFT] = spec.context.map_or(0, |c| c.shift() as u8);
     put_u16(out, r + record::IN_C, spec.in_c);
     put_u16(out, r + record::OUT_C, spec.out_c);
     put_u16(out, r + record::IN_H, l.in_hw.0);

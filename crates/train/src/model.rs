@@ -186,8 +186,8 @@ impl MilsdNet {
         let buffer = |b: usize| if b == 0 { x.clone() } else { outs[b - 1].clone() };
         let main = buffer(self.buffer(i));
         let Some(c) = self.specs.get(i).and_then(|s| s.context) else { return main };
-        let mut ctx = outs[c.layer].clone();
-        for _ in 0..c.shift {
+        let mut ctx = outs[c.layer()].clone();
+        for _ in 0..c.shift() {
             ctx = upsample2x(ctx);
         }
         let [_, _, h, w] = main.dims();

@@ -390,6 +390,6 @@ fn context_network_trains_and_matches_its_float_and_fake_quant_references() {
     let bytes = export_model(&model, &ctx, &fq, "ctx").unwrap();
     let parsed = Model::parse(&bytes).unwrap();
     let reduce = parsed.layer(9).unwrap();
-    assert_eq!(reduce.spec.context.map(|c| (c.layer, c.shift, c.channels)), Some((5, 2, 32)));
+    assert_eq!(reduce.spec.context.map(|c| (c.layer(), c.shift(), c.channels())), Some((5, 2, 32)));
     assert_eq!(parsed.layer(6).unwrap().spec.from, Some(1));
 }

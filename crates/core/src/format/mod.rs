@@ -117,8 +117,8 @@ impl Layer {
     /// int8 (0 without one).
     pub fn context_bytes(&self) -> usize {
         self.spec.context.map_or(0, |c| {
-            let coarse = |v: usize| v.div_ceil(1 << c.shift);
-            coarse(self.in_h) * coarse(self.in_w) * c.channels
+            let coarse = |v: usize| v.div_ceil(1 << c.shift());
+            coarse(self.in_h) * coarse(self.in_w) * c.channels()
         })
     }
     /// Bytes of the output tensor, `[out_h, out_w, out_c]` int8.
@@ -533,8 +533,8 @@ fn parse_layer(f: &File<'_>, i: usize, default: Tensor, earlier: &[Tensor]) -> R
         upsample: flags & layout::FLAG_UPSAMPLE != 0,
         in_c,
         out_c: f.u16(at + r::OUT_C),
-        from: from.checked_sub(1),
-        context: context.map(|(k, t)| Context { layer: k - 1, shift, channels: t.c }),
+        from: from.checked_sub(1).map(|k| k as u8),
+        context: context.map(|(k, t)| Context::new(k - 1, shift, t.c)),
     };
     let (in_h, in_w) = (f.u16(at + r::IN_H), f.u16(at + r::IN_W));
     let (out_h, out_w) = (f.u16(at + r::OUT_H), f.u16(at + r::OUT_W));

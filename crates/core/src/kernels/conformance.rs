@@ -51,7 +51,7 @@ fn case() -> impl Strategy<Value = Case> {
                 };
                 let ctx_len = spec
                     .context
-                    .map_or(0, |x| h.div_ceil(1 << x.shift) * w.div_ceil(1 << x.shift) * x.channels);
+                    .map_or(0, |x| h.div_ceil(1 << x.shift()) * w.div_ceil(1 << x.shift()) * x.channels());
                 (
                     proptest::collection::vec(any::<i8>(), h * w * c),
                     proptest::collection::vec(any::<i8>(), ctx_len),

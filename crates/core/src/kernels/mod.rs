@@ -82,12 +82,12 @@ pub fn run_layer(
             // Row by row: each output row reads one context row.
             Some(ctx) => {
                 let row_in = (layer.in_w * layer.spec.main_c()).max(1);
-                let row_ctx = (layer.in_w.div_ceil(1 << ctx.shift) * ctx.channels).max(1);
+                let row_ctx = (layer.in_w.div_ceil(1 << ctx.shift()) * ctx.channels()).max(1);
                 let row_out = (layer.out_w * layer.spec.out_c).max(1);
                 for (y, (src, out)) in
                     input.chunks_exact(row_in).zip(output.chunks_exact_mut(row_out)).enumerate()
                 {
-                    let at = (y >> ctx.shift) * row_ctx;
+                    let at = (y >> ctx.shift()) * row_ctx;
                     let data = context.get(at..at + row_ctx).unwrap_or_default();
                     optimized::conv2d_1x1_s8(layer, params, src, ContextRow { data, x0: 0 }, out, scratch);
                 }

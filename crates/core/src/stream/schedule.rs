@@ -102,22 +102,24 @@ impl Iterator for Schedule<'_> {
             }
             // A 1x1 with a context reads its rows `r >> shift`.
             if let Some(c) = layer.spec.context {
-                let need = ((r1 - 1) >> c.shift) + 1;
-                if *self.done.get(c.layer + 1)? < need {
-                    (target, i) = (need, c.layer);
+                let need = ((r1 - 1) >> c.shift()) + 1;
+                if *self.done.get(c.layer() + 1)? < need {
+                    (target, i) = (need, c.layer());
                     continue;
                 }
             }
             // A fused 1x1 maps row r to row r: the 3x3's rows are the work's rows.
             let need = input_rows_needed(reader, r1);
-            if input == 0 || self.done[input] >= need {
+            let have = *self.done.get(input)?;
+            if input == 0 || have >= need {
                 let frame = if input == 0 { (self.done[0], need.max(self.done[0])) } else { (0, 0) };
                 self.done[0] = self.done[0].max(frame.1);
                 self.done[reader_at + 1] = r1;
                 self.done[i + 1] = r1;
-                let window = (first_input_row(reader, r0), self.done[input]);
+                let window = (first_input_row(reader, r0), have.max(frame.1));
+                let written = |ring: usize| self.done.get(ring).copied().unwrap_or(0);
                 let context =
-                    layer.spec.context.map(|c| (c.layer + 1, (r0 >> c.shift, self.done[c.layer + 1])));
+                    layer.spec.context.map(|c| (c.layer() + 1, (r0 >> c.shift(), written(c.layer() + 1))));
                 return Some(Work { layer: i, fused, rows: (r0, r1), frame, input, window, context });
             }
             (target, i) = (need, input - 1);

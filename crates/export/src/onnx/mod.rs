@@ -268,7 +268,7 @@ impl Graph {
         let tensor = |b: usize| tensors.get(b).cloned().unwrap_or_default();
         let main = tensor(spec.input_buffer(i));
         let (Some(c), Some(b)) = (spec.context, spec.context_buffer()) else { return main };
-        let up = (1u32 << c.shift) as f32;
+        let up = (1u32 << c.shift()) as f32;
         let (scales, resized) = (format!("layer{i}.ctx_scales"), format!("layer{i}.ctx_up"));
         self.init_f32(&scales, &[4], &[1.0, 1.0, up, up]);
         let attributes = vec![

@@ -26,7 +26,7 @@ pub fn conv2d_1x1_s8<'a, 'c>(
     scratch: &mut [i16],
 ) {
     let (c, out_c) = (layer.spec.main_c().max(1), layer.spec.out_c.max(1));
-    let (shift, cc) = layer.spec.context.map_or((0, 0), |x| (x.shift, x.channels));
+    let (shift, cc) = layer.spec.context.map_or((0, 0), |x| (x.shift(), x.channels()));
     let ctx_px = |j: usize| {
         let at = ((context.x0 + j) >> shift) * cc;
         context.data.get(at..at + cc).unwrap_or_default()
