@@ -279,45 +279,10 @@ impl<'a> Model<'a> {
         }
 
         let file = File { bytes, body, version };
-        let mut layers = [None; MAX_LAYERS];
-        // Buffer b: 0 the frame, k + 1 the output of layer k (what branches can read).
-        let mut buffers = [Tensor::default(); MAX_LAYERS + 1];
-        buffers[0] = Tensor { h: input_h, w: input_w, c: 1, zp: input_zp, scale: input_scale };
-        for (i, slot) in layers.iter_mut().enumerate().take(n_layers) {
-            let earlier = buffers.get(..=i).unwrap_or_default();
-            let layer = parse_layer(&file, i, earlier[i], earlier)?;
-            let p = layer_params_of(bytes, &layer);
-            let last = i + 1 == n_layers;
-            validate_quant(&layer, &p, i, last)?;
-            if last && layer.spec.from.is_some() {
-                // The head reads the layer before it: the verifier samples that one, and
-                // a streamed run computes only what the head reads.
-                return Err(ModelError::ShapeChain { layer: i });
-            }
-            buffers[i + 1] = Tensor {
-                h: layer.out_h,
-                w: layer.out_w,
-                c: layer.spec.out_c,
-                zp: p.out_zp(0),
-                scale: p.out_scale(0),
-            };
-            *slot = Some(layer);
-        }
-        let c = buffers[n_layers].c;
-        if c != representation.maps() {
-            return Err(ModelError::HeadMismatch { expected: representation.maps(), found: c });
-        }
         let flags = le::u8_at(bytes, h::FLAGS);
-        let known = if version >= 2 { FLAG_VERIFIER | FLAG_PIECES } else { FLAG_VERIFIER };
-        if flags & !known != 0 {
-            return Err(ModelError::BadFlags { flags });
-        }
-        let verifier = match flags & FLAG_VERIFIER {
-            0 => None,
-            _ => Some(parse_verifier(&file, layers.get(..n_layers).unwrap_or(&[]))?),
-        };
-        let pieces = flags & FLAG_PIECES != 0;
-        let model = Model {
+        // Built in place and filled layer by layer: the model is parsed on an MCU's stack,
+        // where another copy of its layer table would be the deepest frame of a run.
+        let mut model = Model {
             bytes,
             representation,
             width,
@@ -327,11 +292,39 @@ impl<'a> Model<'a> {
             input_scale,
             input_zp,
             recorded_arena,
-            layers,
+            layers: [None; MAX_LAYERS],
             n_layers,
-            verifier,
-            pieces,
+            verifier: None,
+            pieces: flags & FLAG_PIECES != 0,
         };
+        let frame = Tensor { h: input_h, w: input_w, c: 1, zp: input_zp, scale: input_scale };
+        for i in 0..n_layers {
+            let earlier = Earlier { bytes, frame, layers: model.layers.get(..i).unwrap_or_default() };
+            let default = earlier.tensor(i).ok_or(ModelError::ShapeChain { layer: i })?;
+            let layer = parse_layer(&file, i, default, &earlier)?;
+            let p = layer_params_of(bytes, &layer);
+            let last = i + 1 == n_layers;
+            validate_quant(&layer, &p, i, last)?;
+            if last && layer.spec.from.is_some() {
+                // The head reads the layer before it: the verifier samples that one, and
+                // a streamed run computes only what the head reads.
+                return Err(ModelError::ShapeChain { layer: i });
+            }
+            if let Some(slot) = model.layers.get_mut(i) {
+                *slot = Some(layer);
+            }
+        }
+        let c = model.layers().last().map_or(0, |l| l.spec.out_c);
+        if c != representation.maps() {
+            return Err(ModelError::HeadMismatch { expected: representation.maps(), found: c });
+        }
+        let known = if version >= 2 { FLAG_VERIFIER | FLAG_PIECES } else { FLAG_VERIFIER };
+        if flags & !known != 0 {
+            return Err(ModelError::BadFlags { flags });
+        }
+        if flags & FLAG_VERIFIER != 0 {
+            model.verifier = Some(parse_verifier(&file, model.layers.get(..n_layers).unwrap_or(&[]))?);
+        }
         let planned = Plan::plain(&model).arena_bytes();
         if planned != recorded_arena {
             return Err(ModelError::ArenaMismatch { recorded: recorded_arena, planned });
@@ -485,10 +478,27 @@ impl Tensor {
     }
 }
 
+/// The tensors a layer being parsed may read: buffer 0 the frame, buffer `k + 1` the
+/// output of the parsed layer `k` (computed when asked, so parsing holds no table of
+/// them: the model is parsed on an MCU's stack).
+struct Earlier<'x> {
+    bytes: &'x [u8],
+    frame: Tensor,
+    layers: &'x [Option<Layer>],
+}
+
+impl Earlier<'_> {
+    fn tensor(&self, b: usize) -> Option<Tensor> {
+        let Some(k) = b.checked_sub(1) else { return Some(self.frame) };
+        let l = self.layers.get(k)?.as_ref()?;
+        let p = layer_params_of(self.bytes, l);
+        Some(Tensor { h: l.out_h, w: l.out_w, c: l.spec.out_c, zp: p.out_zp(0), scale: p.out_scale(0) })
+    }
+}
+
 /// Layer record `i`, reading `default` unless it names an earlier buffer of `earlier`
-/// (0 the frame, `k + 1` the output of layer `k`; empty for the verifier's MLP, which
-/// has no branches).
-fn parse_layer(f: &File<'_>, i: usize, default: Tensor, earlier: &[Tensor]) -> Result<Layer, ModelError> {
+/// (none for the verifier's MLP, which has no branches).
+fn parse_layer(f: &File<'_>, i: usize, default: Tensor, earlier: &Earlier<'_>) -> Result<Layer, ModelError> {
     use layout::record as r;
     let at = layout::record_at(i);
     let code = f.u8(at + r::KIND);
@@ -511,13 +521,13 @@ fn parse_layer(f: &File<'_>, i: usize, default: Tensor, earlier: &[Tensor]) -> R
     // A branch reads a buffer before the default one (`from − 1 + 1 < i`).
     let input = match from {
         0 => default,
-        k if k < i => *earlier.get(k).ok_or(ModelError::ShapeChain { layer: i })?,
+        k if k < i => earlier.tensor(k).ok_or(ModelError::ShapeChain { layer: i })?,
         _ => return Err(ModelError::ShapeChain { layer: i }),
     };
     let context = match context {
         0 => None,
         k if k <= i && kind == LayerKind::Conv1x1 && shift <= MAX_CONTEXT_SHIFT => {
-            Some((k, *earlier.get(k).ok_or(ModelError::ShapeChain { layer: i })?))
+            Some((k, earlier.tensor(k).ok_or(ModelError::ShapeChain { layer: i })?))
         }
         _ => return Err(bad),
     };
@@ -642,7 +652,8 @@ fn parse_verifier(f: &File<'_>, backbone: &[Option<Layer>]) -> Result<Verifier, 
     let (mut c, mut zp, mut scale) = (features, 0, 1.0);
     for (j, slot) in layers.iter_mut().enumerate().take(m) {
         let i = n + 1 + j;
-        let layer = parse_layer(f, i, Tensor { h: 1, w: 1, c, zp, scale }, &[])?;
+        let input = Tensor { h: 1, w: 1, c, zp, scale };
+        let layer = parse_layer(f, i, input, &Earlier { bytes: f.bytes, frame: input, layers: &[] })?;
         if layer.spec.kind != LayerKind::Conv1x1 {
             return Err(bad);
         }
