@@ -89,31 +89,15 @@ pub struct LayerSpec {
 impl LayerSpec {
     /// A 3x3 convolution (dilation 1, no upsampling).
     pub const fn conv3x3(in_c: usize, out_c: usize, stride: usize, relu: bool) -> Self {
-        LayerSpec {
-            kind: LayerKind::Conv3x3,
-            stride,
-            dilation: 1,
-            relu,
-            upsample: false,
-            in_c,
-            out_c,
-            from: None,
-            context: None,
-        }
+        Self::chained(LayerKind::Conv3x3, stride, relu, (in_c, out_c))
     }
     /// A 1x1 convolution, stride 1.
     pub const fn conv1x1(in_c: usize, out_c: usize, relu: bool) -> Self {
-        LayerSpec {
-            kind: LayerKind::Conv1x1,
-            stride: 1,
-            dilation: 1,
-            relu,
-            upsample: false,
-            in_c,
-            out_c,
-            from: None,
-            context: None,
-        }
+        Self::chained(LayerKind::Conv1x1, 1, relu, (in_c, out_c))
+    }
+    /// A layer reading the one before it: dilation 1, no upsampling, no context.
+    const fn chained(kind: LayerKind, stride: usize, relu: bool, (in_c, out_c): (usize, usize)) -> Self {
+        LayerSpec { kind, stride, dilation: 1, relu, upsample: false, in_c, out_c, from: None, context: None }
     }
     /// This layer with dilation `d`.
     pub const fn dilated(self, d: usize) -> Self {
