@@ -9,7 +9,7 @@ imgs=$(ls ../shared/data/york-urban/images/*.jpg | head -8)
 cargo build --release -q -p milsd-cli
 out=$(./target/release/milsd bench $imgs --iters 10)
 echo "$out"
-ms=$(echo "$out" | awk '/milsd total/ {print $3}')
+ms=$(echo "$out" | awk '/^milsd from the gray image/ {print $6}')
 cv=$(python3 bench/opencv_lsd.py --time $imgs | sed 's/opencv_lsd_ms=//')
 echo "opencv LSD        $cv ms/frame (one thread)"
 python3 -c 'import sys; print("ratio opencv/milsd = %.2f" % (float(sys.argv[1]) / float(sys.argv[2])))' "$cv" "$ms"

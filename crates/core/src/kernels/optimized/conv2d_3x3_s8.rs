@@ -1,4 +1,6 @@
-use super::{channels_from_patch, widen_minus_zp, widen_natural};
+#[cfg(all(feature = "dsp", target_arch = "arm"))]
+use super::widen_natural;
+use super::{channels_from_patch, widen_minus_zp};
 use crate::format::{Layer, LayerParams};
 use crate::kernels::source_rows;
 
@@ -60,16 +62,17 @@ pub fn conv2d_3x3_s8_row<'a>(
         return;
     };
     let zp = layer.in_zp as i16;
-    // Runs of whole taps are converted in the dot products' order only when a tap's
-    // channels come in fours; otherwise every run stays in natural order (a run of two
-    // taps can be a multiple of four when one is not) and the whole patch is put in
-    // that order at once by `channels_from_patch`.
     let channels = |patch: &mut [i16], o: &mut [i8]| channels_from_patch(layer, p, patch, o);
-    if c.is_multiple_of(4) {
-        each_pixel(layer, rows, first_col, out, patch, |d, s| widen_minus_zp(d, s, zp), channels);
-    } else {
-        each_pixel(layer, rows, first_col, out, patch, |d, s| widen_natural(d, s, zp), channels);
+    // On the Cortex-M7, runs of whole taps are converted in the dot products' order only
+    // when a tap's channels come in fours; otherwise every run stays in natural order (a
+    // run of two taps can be a multiple of four when one tap is not) and the whole patch
+    // is put in that order at once by `channels_from_patch`. Elsewhere every conversion
+    // is in natural order, and one instantiation keeps the x86 code as fast as it was.
+    #[cfg(all(feature = "dsp", target_arch = "arm"))]
+    if !c.is_multiple_of(4) {
+        return each_pixel(layer, rows, first_col, out, patch, |d, s| widen_natural(d, s, zp), channels);
     }
+    each_pixel(layer, rows, first_col, out, patch, |d, s| widen_minus_zp(d, s, zp), channels);
 }
 
 /// For each output pixel from `first_col` (as many as `out` holds): fill its im2col
