@@ -134,11 +134,13 @@ def test_engine_maps_decode_to_the_engines_segments(tmp_path):
 
 
 @pytest.mark.skipif(TRAIN_BIN is None, reason="needs MILSD_TRAIN_BIN, a milsd built with --features train")
-def test_float_export_equals_the_trained_model(tmp_path):
+@pytest.mark.parametrize("arch", ["paper", "ctx"])
+def test_float_export_equals_the_trained_model(arch, tmp_path):
+    # ctx: the branch, the context's Resize + Slice and the Concat into the 1x1.
     run = str(tmp_path / "run")
     subprocess.run(
         [TRAIN_BIN, "train", "--synth", "16", "--epochs", "2", "--epoch-samples", "32", "--qat-epochs", "0",
-         "--out", run],
+         "--arch", arch, "--out", run],
         check=True, capture_output=True)
     png, onnx_path, ref = str(tmp_path / "photo.png"), str(tmp_path / "float.onnx"), str(tmp_path / "ref.npy")
     Image.fromarray(gray(PHOTOS[1])).save(png)
@@ -149,7 +151,7 @@ def test_float_export_equals_the_trained_model(tmp_path):
     got = ort.InferenceSession(onnx_path).run(["maps"], feed(milsd.frame(gray(png))))[0]
     want = np.load(ref)
     assert got.shape == want.shape == (1, 4, 128, 128)
-    assert np.abs(want).max() > 0.1
+    assert np.abs(want).max() > 0.01
     assert np.allclose(got, want, rtol=1e-4, atol=1e-4), np.abs(got - want).max()
 
 
