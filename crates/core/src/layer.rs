@@ -56,6 +56,11 @@ impl Context {
     pub const fn channels(&self) -> usize {
         self.channels as usize
     }
+    /// The context's size along an axis where the layer's input has `v` pixels:
+    /// `ceil(v / 2^shift)`.
+    pub const fn coarse(&self, v: usize) -> usize {
+        v.div_ceil(1 << self.shift)
+    }
 }
 
 /// Largest [`Context::shift`] (upsampling by 8).

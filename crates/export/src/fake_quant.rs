@@ -17,7 +17,7 @@
 //! Rounding is half to even, as the tensor version's.
 
 use crate::network::{FloatLayer, FloatNetwork, conv_f32, with_context};
-use crate::quantize::{Ranges, asymmetric_bits};
+use crate::quantize::{Ranges, asymmetric_bits, share_ranges};
 use milsd_core::format::INPUT_SCALE;
 
 /// Bits and weight/activation scheme of a fake quantization.
@@ -95,16 +95,13 @@ impl FloatNetwork {
         }
         let frame = (Self::frame_to_real(pixels), self.input.0, self.input.1);
         let last = self.layers.len() - 1;
-        // After the ReLU the range starts at 0, as the exporter sets it; layers whose
-        // outputs one 1x1 reads together share one grid.
-        let shared = crate::quantize::shared_activations(&self.layers);
-        let hi = |i: usize| ranges[i].iter().map(|r| r.1).fold(f32::MIN, f32::max);
-        let grid = |i: usize| {
-            let top = (0..last).filter(|&j| shared[j] == shared[i]).map(hi).fold(f32::MIN, f32::max);
-            Grid::new(0.0, top, q)
-        };
+        // Layers whose outputs one 1x1 reads together share one grid; after the ReLU the
+        // range starts at 0, as the exporter sets it.
+        let mut ranges = ranges.clone();
+        share_ranges(&self.layers, &mut ranges);
+        let grid = |i: usize| Grid::new(0.0, ranges[i].iter().map(|r| r.1).fold(f32::MIN, f32::max), q);
         let mut outs: Vec<(Vec<f32>, usize, usize)> = Vec::with_capacity(self.layers.len());
-        for (i, (l, r)) in self.layers.iter().zip(ranges).enumerate() {
+        for (i, (l, r)) in self.layers.iter().zip(&ranges).enumerate() {
             let b = l.spec.input_buffer(i);
             let ((x, h, w), s_in) =
                 if b == 0 { (&frame, INPUT_SCALE) } else { (&outs[b - 1], grid(b - 1).scale) };

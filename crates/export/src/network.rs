@@ -237,7 +237,7 @@ pub(crate) fn with_context(
     c: milsd_core::Context,
 ) -> Vec<f32> {
     let main = x.len() / (h * w).max(1);
-    let cw = w.div_ceil(1 << c.shift());
+    let cw = c.coarse(w);
     let mut out = Vec::with_capacity(h * w * (main + c.channels()));
     for y in 0..h {
         for px in 0..w {

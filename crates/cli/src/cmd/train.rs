@@ -70,7 +70,7 @@ pub struct Args {
     /// Backbone: paper (the paper's network), d321 or d521 (its three stride-1 3x3
     /// layers dilated 3, 2, 1 or 5, 2, 1: receptive field 59 or 75 px instead of 35), ctx
     /// (the paper's plus a context path at 1/16 of the input: 131 px).
-    #[arg(long, default_value = "paper", value_parser = ["paper", "d321", "d521", "ctx"])]
+    #[arg(long, default_value = "paper", value_parser = Arch::ALL.map(Arch::name))]
     arch: String,
     /// Side of the square input frame, a multiple of 4 from 64 to 1024 (the paper: 256;
     /// the output grid is half of it).

@@ -116,10 +116,11 @@ impl Layer {
     /// Bytes of the context tensor, `[ceil(in_h / 2^s), ceil(in_w / 2^s), channels]`
     /// int8 (0 without one).
     pub fn context_bytes(&self) -> usize {
-        self.spec.context.map_or(0, |c| {
-            let coarse = |v: usize| v.div_ceil(1 << c.shift());
-            coarse(self.in_h) * coarse(self.in_w) * c.channels()
-        })
+        self.spec.context.map_or(0, |c| c.coarse(self.in_h) * self.context_row_bytes())
+    }
+    /// Bytes of one row of the context tensor, `[ceil(in_w / 2^s), channels]` (0 without one).
+    pub fn context_row_bytes(&self) -> usize {
+        self.spec.context.map_or(0, |c| c.coarse(self.in_w) * c.channels())
     }
     /// Bytes of the output tensor, `[out_h, out_w, out_c]` int8.
     pub fn output_bytes(&self) -> usize {
@@ -579,9 +580,8 @@ fn parse_layer(f: &File<'_>, i: usize, default: Tensor, earlier: &Earlier<'_>) -
     }
     // The context covers the input's grid at 2^shift coarser, and shares its
     // quantization: the 1x1's one multiplier per channel serves both parts.
-    if let Some((_, t)) = context {
-        let coarse = |v: usize| v.div_ceil(1 << shift);
-        if (t.h, t.w) != (coarse(in_h), coarse(in_w)) || spec.main_c() + t.c != spec.in_c {
+    if let (Some((_, t)), Some(c)) = (context, spec.context) {
+        if (t.h, t.w) != (c.coarse(in_h), c.coarse(in_w)) || spec.main_c() + t.c != spec.in_c {
             return Err(ModelError::ShapeChain { layer: i });
         }
         if !t.same_quant(&input) {

@@ -49,9 +49,7 @@ fn case() -> impl Strategy<Value = Case> {
                     }
                     LayerKind::Conv1x1 => LayerSpec::conv1x1(c, out_c, relu),
                 };
-                let ctx_len = spec
-                    .context
-                    .map_or(0, |x| h.div_ceil(1 << x.shift()) * w.div_ceil(1 << x.shift()) * x.channels());
+                let ctx_len = spec.context.map_or(0, |x| x.coarse(h) * x.coarse(w) * x.channels());
                 (
                     proptest::collection::vec(any::<i8>(), h * w * c),
                     proptest::collection::vec(any::<i8>(), ctx_len),

@@ -82,7 +82,7 @@ pub fn run_layer(
             // Row by row: each output row reads one context row.
             Some(ctx) => {
                 let row_in = (layer.in_w * layer.spec.main_c()).max(1);
-                let row_ctx = (layer.in_w.div_ceil(1 << ctx.shift()) * ctx.channels()).max(1);
+                let row_ctx = layer.context_row_bytes().max(1);
                 let row_out = (layer.out_w * layer.spec.out_c).max(1);
                 for (y, (src, out)) in
                     input.chunks_exact(row_in).zip(output.chunks_exact_mut(row_out)).enumerate()

@@ -384,8 +384,7 @@ fn context_ring<'r>(work: Work, lo: &'r [&mut [u8]], plan: &StreamPlan) -> (&'r 
 /// The context row that output row `r` of `layer` reads from the ring `(ring, rows)`.
 fn context_row<'c>(layer: &crate::format::Layer, (ring, rows): (&'c [u8], usize), r: usize) -> &'c [i8] {
     let Some(c) = layer.spec.context else { return &[] };
-    let len = layer.in_w.div_ceil(1 << c.shift()) * c.channels();
-    slot(ring, rows, len, r >> c.shift()).map_or(&[], bytemuck::cast_slice)
+    slot(ring, rows, layer.context_row_bytes(), r >> c.shift()).map_or(&[], bytemuck::cast_slice)
 }
 
 /// Rows `rows` of a 3x3 and the 1x1 fused after it: per chunk of [`FUSED_CHUNK`]

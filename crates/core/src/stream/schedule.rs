@@ -57,11 +57,15 @@ pub(crate) struct Schedule<'m> {
     model: &'m Model<'m>,
     band: usize,
     done: [usize; MAX_LAYERS + 1],
+    /// [`is_fused`] of every layer, once: it scans the whole model, and the schedule
+    /// asks at every step of every piece of work.
+    fused: [bool; MAX_LAYERS],
 }
 
 impl<'m> Schedule<'m> {
     pub fn new(model: &'m Model<'m>, band: usize) -> Self {
-        Schedule { model, band: band.max(1), done: [0; MAX_LAYERS + 1] }
+        let fused = core::array::from_fn(|i| is_fused(model, i));
+        Schedule { model, band: band.max(1), done: [0; MAX_LAYERS + 1], fused }
     }
 }
 
@@ -92,7 +96,7 @@ impl Iterator for Schedule<'_> {
         let mut target = (self.done.get(n)? + self.band).min(self.model.head().out_h);
         let mut i = n.checked_sub(1)?;
         loop {
-            let fused = is_fused(self.model, i);
+            let fused = self.fused.get(i).copied().unwrap_or(false);
             let reader_at = if fused { i - 1 } else { i };
             let (layer, reader) = (self.model.layer(i)?, self.model.layer(reader_at)?);
             let input = reader.spec.input_buffer(reader_at);

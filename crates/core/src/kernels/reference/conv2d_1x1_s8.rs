@@ -11,7 +11,7 @@ pub fn conv2d_1x1_s8(layer: &Layer, p: &LayerParams<'_>, input: &[i8], context: 
     let spec = &layer.spec;
     let main_c = spec.main_c();
     let (shift, ctx_c) = spec.context.map_or((0, 0), |c| (c.shift(), c.channels()));
-    let ctx_w = layer.in_w.div_ceil(1 << shift);
+    let ctx_w = spec.context.map_or(0, |c| c.coarse(layer.in_w));
     for px in 0..layer.out_h * layer.out_w {
         let (y, x) = (px / layer.out_w.max(1), px % layer.out_w.max(1));
         let ctx_px = (y >> shift) * ctx_w + (x >> shift);
