@@ -1,6 +1,6 @@
 //! Lines drawn into RGB images: segments over photos (`detect --format png`) and the
-//! curves of the plots ([`plot`]). One implementation, sampled along the segment at half-pixel
-//! steps and blended, so no drawing crate (and its font and geometry stack) is needed.
+//! curves of the plots ([`crate::plot`]). One implementation, sampled along the segment at
+//! half-pixel steps and blended once per pixel, so a translucent segment has one opacity.
 
 use image::{Rgb, RgbImage};
 
@@ -56,62 +56,6 @@ pub fn line(img: &mut RgbImage, a: (f32, f32), b: (f32, f32), pen: Pen) {
     }
 }
 
-/// One curve of a [`plot`]: its points `(x, y)` in data units, joined in order (a
-/// non-finite point breaks the curve), or drawn as dots.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Series {
-    /// Points in data units.
-    pub points: Vec<(f64, f64)>,
-    /// Its pen.
-    pub pen: Pen,
-    /// Dots (3x3 squares) at the points instead of a polyline.
-    pub dots: bool,
-}
-
-/// An x–y plot: white, a light grid at tenths of each axis range, horizontal reference
-/// lines at `marks` (dashed), then the series. No text (no font ships offline): the
-/// callers write the numbers next to it.
-pub fn plot(size: (u32, u32), x: (f64, f64), y: (f64, f64), marks: &[f64], series: &[Series]) -> RgbImage {
-    let (w, h) = size;
-    let m = 20.0f32;
-    let mut img = RgbImage::from_pixel(w, h, Rgb([255, 255, 255]));
-    let span = |(lo, hi): (f64, f64)| if hi > lo { (lo, hi) } else { (lo - 0.5, lo + 0.5) };
-    let (x, y) = (span(x), span(y));
-    let px = |v: f64| m + ((v - x.0) / (x.1 - x.0)) as f32 * (w as f32 - 2.0 * m);
-    let py = |v: f64| h as f32 - m - ((v - y.0) / (y.1 - y.0)) as f32 * (h as f32 - 2.0 * m);
-    let grid = Pen::solid([225, 225, 225]);
-    for k in 0..=10 {
-        let t = k as f64 / 10.0;
-        let (gx, gy) = (x.0 + t * (x.1 - x.0), y.0 + t * (y.1 - y.0));
-        line(&mut img, (px(gx), py(y.0)), (px(gx), py(y.1)), grid);
-        line(&mut img, (px(x.0), py(gy)), (px(x.1), py(gy)), grid);
-    }
-    for &v in marks {
-        let (x0, x1) = (px(x.0), px(x.1));
-        let mut a = x0;
-        while a < x1 {
-            line(&mut img, (a, py(v)), ((a + 6.0).min(x1), py(v)), Pen::solid([90, 90, 90]));
-            a += 12.0;
-        }
-    }
-    for s in series {
-        let pts: Vec<Option<(f32, f32)>> =
-            s.points.iter().map(|&(a, b)| (a.is_finite() && b.is_finite()).then(|| (px(a), py(b)))).collect();
-        if s.dots {
-            for &(a, b) in pts.iter().flatten() {
-                line(&mut img, (a - 1.0, b - 1.0), (a + 1.0, b - 1.0), Pen { width: 3, ..s.pen });
-            }
-        } else {
-            for pair in pts.windows(2) {
-                if let [Some(a), Some(b)] = pair {
-                    line(&mut img, *a, *b, s.pen);
-                }
-            }
-        }
-    }
-    img
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -136,19 +80,5 @@ mod tests {
         assert_eq!(img.get_pixel(1, 1).0, [150, 50, 100]);
         assert_eq!(img.get_pixel(3, 3).0, [100, 100, 100]);
         line(&mut img, (f32::NAN, 0.0), (1.0, 1.0), pen);
-    }
-
-    #[test]
-    fn a_plot_maps_data_to_pixels_and_breaks_at_nan() {
-        // 100x100 with a 20-pixel margin: x 0..1 → pixels 20..80, y 0..1 → 80..20.
-        let red = Pen::solid([255, 0, 0]);
-        let curve = Series { points: vec![(0.0, 0.5), (1.0, 0.5), (f64::NAN, 0.0)], pen: red, dots: false };
-        let img = plot((100, 100), (0.0, 1.0), (0.0, 1.0), &[], &[curve]);
-        assert_eq!(img.get_pixel(50, 50).0, [255, 0, 0]);
-        assert_eq!(img.get_pixel(52, 41).0, [255, 255, 255]);
-        let dot = Series { points: vec![(0.5, 1.0)], pen: red, dots: true };
-        let img = plot((100, 100), (0.0, 1.0), (0.0, 1.0), &[0.0], &[dot]);
-        assert_eq!(img.get_pixel(50, 20).0, [255, 0, 0]);
-        assert_eq!(img.get_pixel(22, 80).0, [90, 90, 90]);
     }
 }

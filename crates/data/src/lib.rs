@@ -14,12 +14,14 @@
 //! - [`augment`]: flips and crops that transform image and labels together;
 //! - [`pseudo`]: pseudo-labels for unlabelled photos by homographic adaptation of a
 //!   teacher detector;
-//! - [`draw`]: segments and plot curves drawn into RGB images.
+//! - [`draw`]: segments drawn into RGB images;
+//! - [`plot`]: plots with axes, ticks, names and a legend.
 
 pub mod augment;
 pub mod detector;
 pub mod draw;
 pub mod labels;
+pub mod plot;
 pub mod preprocess;
 pub mod pseudo;
 pub mod resize;

@@ -1,8 +1,8 @@
-//! The loss plot written after every epoch: train loss blue, held-out loss red, on a
-//! light grid (one vertical line per tenth of the epochs, one horizontal line per tenth
-//! of the loss range). No text: no font ships offline; the numbers are in metrics.csv.
+//! The loss plot written after every epoch: train loss blue, held-out loss red, against
+//! the epoch; the numbers are also in metrics.csv.
 
-use milsd_data::draw::{Pen, Series, plot};
+use milsd_data::draw::Pen;
+use milsd_data::plot::{Plot, Series};
 use std::path::Path;
 
 /// Train and held-out loss per epoch as a PNG.
@@ -11,11 +11,10 @@ pub fn loss_plot(path: &Path, history: &[(usize, f64, f64)]) -> Result<(), Strin
     let vals = history.iter().flat_map(|h| [h.1, h.2]).filter(|v| v.is_finite());
     let (lo, hi) = vals.fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(v), b.max(v)));
     let (lo, hi) = if lo < hi { (lo, hi) } else { (0.0, 1.0) };
-    let series = |pick: fn(&(usize, f64, f64)) -> f64, colour| Series {
-        points: history.iter().map(|h| (h.0 as f64, pick(h))).collect(),
-        pen: Pen::solid(colour),
-        dots: false,
+    let series = |name, pick: fn(&(usize, f64, f64)) -> f64, colour| {
+        Series::line(name, history.iter().map(|h| (h.0 as f64, pick(h))).collect(), Pen::solid(colour))
     };
-    let curves = [series(|h| h.1, [30, 80, 220]), series(|h| h.2, [220, 40, 40])];
-    plot((800, 480), (0.0, max_e), (lo, hi), &[], &curves).save(path).map_err(|e| e.to_string())
+    let mut plot = Plot::new("Training loss", "epoch", "loss", (0.0, max_e), (lo, hi));
+    plot.series = vec![series("train", |h| h.1, [30, 80, 220]), series("held out", |h| h.2, [220, 40, 40])];
+    plot.render((800, 480)).save(path).map_err(|e| e.to_string())
 }

@@ -7,7 +7,8 @@ use super::table::{Table, saps};
 use super::{Pipeline, Study, write};
 use crate::plot::save;
 use anyhow::Result;
-use milsd_data::draw::{Pen, Series, plot};
+use milsd_data::draw::Pen;
+use milsd_data::plot::{Plot, Series};
 use milsd_train::export::to_float_network;
 use milsd_train::model::{NetConfig, ReprName};
 
@@ -56,17 +57,19 @@ pub fn run(study: &Study, widths: &[usize]) -> Result<()> {
         epochs = epochs.max(history.len() as f64);
         let points =
             |pick: fn(&(usize, f64, f64)) -> f64| history.iter().map(|h| (h.0 as f64, pick(h))).collect();
-        curves.push(Series {
-            points: points(|h| h.1),
-            pen: Pen { alpha: 0.45, ..Pen::solid(colour) },
-            dots: false,
-        });
-        curves.push(Series { points: points(|h| h.2), pen: Pen::solid(colour), dots: false });
+        curves.push(Series::line(
+            &format!("W={width} train"),
+            points(|h| h.1),
+            Pen { alpha: 0.45, ..Pen::solid(colour) },
+        ));
+        curves.push(Series::line(&format!("W={width} held out"), points(|h| h.2), Pen::solid(colour)));
     }
     let values = curves.iter().flat_map(|c| c.points.iter().map(|p| p.1)).filter(|v| v.is_finite());
     let (lo, hi) = values.fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(v), b.max(v)));
     let (lo, hi) = if lo <= hi { (lo, hi) } else { (0.0, 1.0) };
-    save(&study.path("capacity-loss.png"), &plot((800, 480), (0.0, epochs), (lo, hi), &[], &curves))?;
+    let mut plot = Plot::new("Loss by width", "epoch", "loss", (0.0, epochs), (lo, hi));
+    plot.series = curves;
+    save(&study.path("capacity-loss.png"), &plot.render((800, 480)))?;
     let md = format!(
         "# Capacity study\n\n\
          Width multiplier W of the paper's network (v6 head), every model trained on the same \

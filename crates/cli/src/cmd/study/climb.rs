@@ -22,7 +22,8 @@ use super::{Pipeline, Study, Trained, train_verifier_frames, write};
 use crate::cmd::train_verifier::with_verifier;
 use crate::plot::save;
 use anyhow::Result;
-use milsd_data::draw::{Pen, Series, plot};
+use milsd_data::draw::Pen;
+use milsd_data::plot::{Corner, Plot, Series};
 use milsd_export::network::Arch;
 use milsd_train::model::{NetConfig, ReprName};
 use milsd_train::verifier::VerifierConfig;
@@ -43,55 +44,75 @@ fn verified(study: &Study, t: &Trained, bytes: &[u8]) -> Result<Vec<u8>> {
 /// Run the study.
 pub fn run(study: &Study) -> Result<()> {
     let mut table = Table::new(&["step", "change", "model", "samples", "sAP5 / 10 / 15 (int8 engine)"]);
-    let mut sap10 = Vec::new();
-    let mut step = |change: &str, t: &Trained, bytes: &[u8], p: Pipeline| -> Result<()> {
-        let s = study.engine_summary_of(bytes, p)?;
-        let name = t.dir.file_name().map_or(String::new(), |n| n.to_string_lossy().into_owned());
-        sap10.push(s.sap10);
-        table.row(vec![sap10.len().to_string(), change.into(), name, t.samples().to_string(), saps(&s)]);
-        Ok(())
-    };
+    // Per step: its short name on the plot, and sAP5, sAP10, sAP15.
+    let mut steps: Vec<(&str, [f64; 3])> = Vec::new();
+    let mut step =
+        |short: &'static str, change: &str, t: &Trained, bytes: &[u8], p: Pipeline| -> Result<()> {
+            let s = study.engine_summary_of(bytes, p)?;
+            let name = t.dir.file_name().map_or(String::new(), |n| n.to_string_lossy().into_owned());
+            steps.push((short, [s.sap5, s.sap10, s.sap15]));
+            table.row(vec![steps.len().to_string(), change.into(), name, t.samples().to_string(), saps(&s)]);
+            Ok(())
+        };
     let centre = Pipeline { centre_cell: true, ..Pipeline::default() };
     for repr in REPRS {
         let net = NetConfig::paper(1, repr);
         let name = format!("float-{}", repr.repr().name());
         let t = study.model(&name, study.recipe(net))?;
-        let change = match repr {
-            ReprName::V1 => "v1 heatmap (int8 PTQ)",
-            ReprName::V2 => "v2 center + endpoint displacements",
-            ReprName::V6 => "v6 F-Clip, centre-cell decode",
+        let (short, change) = match repr {
+            ReprName::V1 => ("v1", "v1 heatmap (int8 PTQ)"),
+            ReprName::V2 => ("v2", "v2 center + endpoint displacements"),
+            ReprName::V6 => ("F-Clip", "v6 F-Clip, centre-cell decode"),
         };
-        step(change, &t, &study.int8(&t)?, centre)?;
+        step(short, change, &t, &study.int8(&t)?, centre)?;
     }
     let v6 = NetConfig::paper(1, ReprName::V6);
     let qat = study.model("climb-v6-qat", study.shipped_recipe(v6, 1))?;
-    step("int8 QAT over the last tenth", &qat, &study.int8(&qat)?, centre)?;
+    step("QAT", "int8 QAT over the last tenth", &qat, &study.int8(&qat)?, centre)?;
     let long = study.model("climb-v6-long", study.shipped_recipe(v6, 2))?;
     let bytes = study.int8(&long)?;
-    step("long schedule: twice the samples", &long, &bytes, centre)?;
-    step("sub-pixel decode", &long, &bytes, Pipeline::default())?;
-    step("four-view TTA", &long, &bytes, Pipeline { tta: true, ..Pipeline::default() })?;
+    step("long", "long schedule: twice the samples", &long, &bytes, centre)?;
+    step("sub-px", "sub-pixel decode", &long, &bytes, Pipeline::default())?;
+    step("TTA", "four-view TTA", &long, &bytes, Pipeline { tta: true, ..Pipeline::default() })?;
     let full = Pipeline { tta: true, verify: true, ..Pipeline::default() };
-    step("LoI verifier", &long, &verified(study, &long, &bytes)?, full)?;
+    step("LoI", "LoI verifier", &long, &verified(study, &long, &bytes)?, full)?;
     let lines = NetConfig { arch: Arch::D321, pieces: true, ..v6 };
     let ll = study.model("climb-long-lines", study.shipped_recipe(lines, 2))?;
     let ll_bytes = study.int8(&ll)?;
-    step("long lines: d321 with piece targets and linking", &ll, &verified(study, &ll, &ll_bytes)?, full)?;
-    let points: Vec<(f64, f64)> = sap10.iter().enumerate().map(|(i, &v)| ((i + 1) as f64, v)).collect();
-    let top = sap10.iter().copied().fold(1.0f64, f64::max);
-    let series = [
-        Series { points: points.clone(), pen: Pen::solid([30, 80, 220]), dots: false },
-        Series { points, pen: Pen::solid([30, 80, 220]), dots: true },
-    ];
-    let n = sap10.len() as f64;
-    save(&study.path("climb.png"), &plot((640, 400), (0.5, n + 0.5), (0.0, top * 1.1), &[], &series))?;
+    step(
+        "lines",
+        "long lines: d321 with piece targets and linking",
+        &ll,
+        &verified(study, &ll, &ll_bytes)?,
+        full,
+    )?;
+    let top = steps.iter().flat_map(|s| s.1).fold(1.0f64, f64::max);
+    let n = steps.len() as f64;
+    let mut plot = Plot::new(
+        "The climb (int8 engine, held-out images)",
+        "step",
+        "sAP",
+        (0.5, n + 0.5),
+        (0.0, top * 1.1),
+    );
+    plot.x_ticks = steps.iter().enumerate().map(|(i, s)| ((i + 1) as f64, s.0.to_string())).collect();
+    plot.legend = Corner::TopLeft;
+    for (k, (name, colour)) in
+        [("sAP5", [220, 40, 40]), ("sAP10", [30, 80, 220]), ("sAP15", [20, 160, 60])].into_iter().enumerate()
+    {
+        let points: Vec<(f64, f64)> =
+            steps.iter().enumerate().map(|(i, s)| ((i + 1) as f64, s.1[k])).collect();
+        plot.series.push(Series::line(name, points.clone(), Pen::solid(colour)));
+        plot.series.push(Series::dots("", points, Pen::solid(colour)));
+    }
+    save(&study.path("climb.png"), &plot.render((720, 420)))?;
     let md = format!(
         "# The climb\n\n\
          sAP on {} held-out images, the int8 engine at every step; each step changes one thing \
          from the one before (W=1 throughout). The paper's grid-alignment and data + flips \
          steps are part of every step here (the output grid is aligned with the labels at \
          256² input and every model trains with flips on all the data); the photos step is \
-         left out.\n\n{}\n`climb.png`: sAP10 per step, left to right.\n",
+         left out.\n\n{}\n`climb.png`: sAP5, sAP10 and sAP15 per step, left to right.\n",
         study.eval.len(),
         table.save_csv(&study.path(""), "climb")?,
     );

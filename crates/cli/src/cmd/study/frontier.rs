@@ -9,7 +9,8 @@ use crate::cmd::memory::report;
 use crate::plot::save;
 use anyhow::{Result, bail};
 use milsd_core::Model;
-use milsd_data::draw::{Pen, Series, plot};
+use milsd_data::draw::Pen;
+use milsd_data::plot::{Plot, Series};
 
 /// The F746's SRAM, the line on the memory plot.
 const F746: f64 = 320.0 * 1024.0;
@@ -66,21 +67,24 @@ pub fn run(study: &Study) -> Result<()> {
     let (b0, b1) = range(all().map(|p| p.1).chain([F746]).collect());
     let (m0, m1) = range(all().map(|p| p.2).collect());
     let pad = |(a, b): (f64, f64)| (a - 0.05 * (b - a).max(1e-9), b + 0.05 * (b - a).max(1e-9));
-    let dots = |k: usize, pick: fn(&(f64, f64, f64)) -> f64| Series {
-        points: points[k].iter().map(|p| (p.0, pick(p))).collect(),
-        pen: Pen::solid([BLUE, RED][k]),
-        dots: true,
+    let dots = |k: usize, pick: fn(&(f64, f64, f64)) -> f64| {
+        let points = points[k].iter().map(|p| (p.0, pick(p))).collect();
+        Series::dots(["one view", "four-view TTA"][k], points, Pen::solid([BLUE, RED][k]))
     };
-    let sram = [dots(0, |p| p.1), dots(1, |p| p.1)];
-    save(
-        &study.path("frontier-sram.png"),
-        &plot((640, 480), pad((x0, x1)), pad((0.0, b1.max(b0))), &[F746], &sram),
-    )?;
-    let compute = [dots(0, |p| p.2), dots(1, |p| p.2)];
-    save(
-        &study.path("frontier-macs.png"),
-        &plot((640, 480), pad((x0, x1)), pad((0.0, m1.max(m0))), &[], &compute),
-    )?;
+    let mut sram = Plot::new(
+        "Accuracy and memory",
+        "sAP10",
+        "streamed peak SRAM, bytes",
+        pad((x0, x1)),
+        pad((0.0, b1.max(b0))),
+    );
+    sram.series = vec![dots(0, |p| p.1), dots(1, |p| p.1)];
+    sram.marks = vec![(F746, "F746: 320 KB".into())];
+    save(&study.path("frontier-sram.png"), &sram.render((640, 480)))?;
+    let mut compute =
+        Plot::new("Accuracy and compute", "sAP10", "MACs per frame", pad((x0, x1)), pad((0.0, m1.max(m0))));
+    compute.series = vec![dots(0, |p| p.2), dots(1, |p| p.2)];
+    save(&study.path("frontier-macs.png"), &compute.render((640, 480)))?;
     let md = format!(
         "# Frontier\n\n\
          Every int8 per-channel model the studies in this directory trained, scored by the int8 \

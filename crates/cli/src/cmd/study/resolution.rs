@@ -11,7 +11,8 @@ use crate::plot::save;
 use anyhow::Result;
 use image::{Rgb, RgbImage};
 use milsd_core::Model;
-use milsd_data::draw::{Pen, Series, plot};
+use milsd_data::draw::Pen;
+use milsd_data::plot::{Corner, Plot, Series};
 use milsd_train::model::{NetConfig, ReprName};
 
 /// The input sides compared.
@@ -58,16 +59,25 @@ pub fn run(study: &Study, sides: &[usize]) -> Result<()> {
     }
     let (lo, hi) = points.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.0), b.max(p.0)));
     let x = (lo - 32.0, hi + 32.0);
-    let line = |pick: fn(&Point) -> f64, colour| Series {
-        points: points.iter().map(|p| (p.0, pick(p))).collect(),
-        pen: Pen { width: 2, ..Pen::solid(colour) },
-        dots: false,
+    let line = |name: &str, pick: fn(&Point) -> f64, colour| {
+        Series::line(
+            name,
+            points.iter().map(|p| (p.0, pick(p))).collect(),
+            Pen { width: 2, ..Pen::solid(colour) },
+        )
     };
     let top_sap = points.iter().map(|p| p.1).fold(1.0f64, f64::max) * 1.1;
     let top_kb = points.iter().map(|p| p.2.max(p.3)).fold(F746 as f64 / 1024.0, f64::max) * 1.1;
-    let accuracy = plot((480, 400), x, (0.0, top_sap), &[], &[line(|p| p.1, [30, 80, 220])]);
-    let peaks = [line(|p| p.2, [220, 40, 40]), line(|p| p.3, [20, 160, 60])];
-    let memory = plot((480, 400), x, (0.0, top_kb), &[F746 as f64 / 1024.0], &peaks);
+    let mut accuracy = Plot::new("Accuracy", "input side, px", "sAP10 (int8 engine)", x, (0.0, top_sap));
+    accuracy.series = vec![line("sAP10", |p| p.1, [30, 80, 220])];
+    accuracy.legend = Corner::BottomRight;
+    let accuracy = accuracy.render((480, 400));
+    let mut memory = Plot::new("Peak SRAM", "input side, px", "KB", x, (0.0, top_kb));
+    memory.series =
+        vec![line("plain plan", |p| p.2, [220, 40, 40]), line("streamed plan", |p| p.3, [20, 160, 60])];
+    memory.marks = vec![(F746 as f64 / 1024.0, "F746: 320 KB".into())];
+    memory.legend = Corner::TopLeft;
+    let memory = memory.render((480, 400));
     let mut both = RgbImage::from_pixel(480 * 2 + 8, 400, Rgb([255, 255, 255]));
     image::imageops::overlay(&mut both, &accuracy, 0, 0);
     image::imageops::overlay(&mut both, &memory, 488, 0);
