@@ -22,7 +22,7 @@ pub struct Series {
     pub points: Vec<(f64, f64)>,
     /// Its pen.
     pub pen: Pen,
-    /// Dots (3x3 squares) at the points instead of a polyline.
+    /// Dots (5x5 squares) at the points instead of a polyline.
     pub dots: bool,
 }
 
@@ -117,7 +117,12 @@ impl Plot {
                 line(&mut img, (a, py(*v)), ((a + 6.0).min(x1), py(*v)), Pen::solid(MARK));
                 a += 12.0;
             }
-            text(&mut img, label, (x1 - 2.0, py(*v) - 8.0), small, Alignment::Right);
+            // The name goes to the end the legend leaves free.
+            let (end, align) = match self.legend {
+                Corner::TopLeft => (x1 - 4.0, Alignment::Right),
+                Corner::TopRight | Corner::BottomRight => (x0 + 4.0, Alignment::Left),
+            };
+            text(&mut img, label, (end, py(*v) - 8.0), small, align);
         }
         for s in &self.series {
             let pts: Vec<Option<(f32, f32)>> = s
@@ -181,9 +186,10 @@ impl Plot {
     }
 }
 
-/// A 3x3 square centred on `at`.
+/// A 5x5 square centred on `at`.
 fn dot(img: &mut RgbImage, at: (f32, f32), pen: Pen) {
-    line(img, (at.0 - 1.0, at.1 - 1.0), (at.0 + 1.0, at.1 - 1.0), Pen { width: 3, ..pen });
+    let corner = (at.0 - 2.0, at.1 - 2.0);
+    line(img, corner, corner, Pen { width: 5, ..pen });
 }
 
 /// Ticks at round steps (1, 2 or 5 times a power of ten, at most nine of them) inside
@@ -214,7 +220,9 @@ pub fn ticks(lo: f64, hi: f64) -> Vec<(f64, String)> {
             let v = k as f64 * step;
             // Round-off must not print "-0" or "0.30000000000000004".
             let shown = ((v / scale) * 10f64.powi(decimals as i32)).round() / 10f64.powi(decimals as i32);
-            let shown = if shown == 0.0 { 0.0 } else { shown };
+            if shown == 0.0 {
+                return (v, format!("{:.decimals$}", 0.0));
+            }
             (v, format!("{shown:.decimals$}{suffix}"))
         })
         .collect()
@@ -275,7 +283,7 @@ mod tests {
         assert_eq!(labels(0.83, 1.41), ["0.9", "1.0", "1.1", "1.2", "1.3", "1.4"]);
         assert_eq!(labels(0.0, 14.3), ["0", "2", "4", "6", "8", "10", "12", "14"]);
         assert_eq!(labels(-0.25, 0.25), ["-0.2", "-0.1", "0.0", "0.1", "0.2"]);
-        assert_eq!(labels(0.0, 350_000.0), ["0k", "50k", "100k", "150k", "200k", "250k", "300k", "350k"]);
+        assert_eq!(labels(0.0, 350_000.0), ["0", "50k", "100k", "150k", "200k", "250k", "300k", "350k"]);
         assert_eq!(labels(1.0e8, 4.2e8), ["100M", "150M", "200M", "250M", "300M", "350M", "400M"]);
         assert_eq!(labels(1.0e6, 1.5e6), ["1.0M", "1.1M", "1.2M", "1.3M", "1.4M", "1.5M"]);
         assert!(ticks(1.0, 1.0).is_empty() && ticks(f64::NAN, 1.0).is_empty());
