@@ -27,6 +27,9 @@ train() {
     [ -f "$run/model.milsd" ] && return
     [ -f "$run/config.json" ] && resume=(--resume)
     "$bin" train "${common[@]}" "$@" --out "$run" "${resume[@]}" >"$out/$name.log" 2>&1
+    # A run stopped early (Ctrl-C) exits 0 without its model: fail, so that no
+    # fine-tuning starts from an unfinished run.
+    [ -f "$run/model.milsd" ] || { echo "$name stopped before its end; rerun to resume" >&2; exit 1; }
 }
 # Two at a time (one per core); either run failing fails the script (its log says why).
 scratch=(--epochs 80 --seed 42 --synth 3000)

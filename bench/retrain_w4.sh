@@ -22,6 +22,9 @@ train() {
     [ -f "$run/model.milsd" ] && return
     [ -f "$run/config.json" ] && resume=(--resume)
     "$bin" train "${common[@]}" "$@" --out "$run" "${resume[@]}" >>"$out/$name.log" 2>&1
+    # A stage stopped early (Ctrl-C, --max-steps) exits 0 without its model: stop here,
+    # so that the next stage never starts from an unfinished one.
+    [ -f "$run/model.milsd" ] || { echo "$name stopped before its end; rerun to resume" >&2; exit 1; }
 }
 train pretrain --epochs 100 --qat-epochs 0 --seed 42 \
     --pseudo "$pseudo" --pseudo-min-score 0.6 --pseudo-fraction 0.6
