@@ -10,7 +10,7 @@ pub fn loss_plot(path: &Path, history: &[(usize, f64, f64)]) -> Result<(), Strin
     let max_e = history.iter().map(|h| h.0).max().unwrap_or(1).max(1) as f64;
     let vals = history.iter().flat_map(|h| [h.1, h.2]).filter(|v| v.is_finite());
     let (lo, hi) = vals.fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(v), b.max(v)));
-    let (lo, hi) = if lo < hi { (lo, hi) } else { (0.0, 1.0) };
+    let (lo, hi) = if lo < hi { (lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo)) } else { (0.0, 1.0) };
     let series = |name, pick: fn(&(usize, f64, f64)) -> f64, colour| {
         Series::line(name, history.iter().map(|h| (h.0 as f64, pick(h))).collect(), Pen::solid(colour))
     };

@@ -66,7 +66,7 @@ pub fn run(study: &Study, widths: &[usize]) -> Result<()> {
     }
     let values = curves.iter().flat_map(|c| c.points.iter().map(|p| p.1)).filter(|v| v.is_finite());
     let (lo, hi) = values.fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(v), b.max(v)));
-    let (lo, hi) = if lo <= hi { (lo, hi) } else { (0.0, 1.0) };
+    let (lo, hi) = if lo <= hi { (lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo)) } else { (0.0, 1.0) };
     let mut plot = Plot::new("Loss by width", "epoch", "loss", (0.0, epochs), (lo, hi));
     plot.series = curves;
     save(&study.path("capacity-loss.png"), &plot.render((800, 480)))?;
