@@ -726,6 +726,19 @@ fn study_capacity_frontier_and_resolution_tables_follow_the_models() {
     assert!(peak(&sizes[1], 5) < peak(&sizes[2], 5) && peak(&sizes[1], 6) < peak(&sizes[2], 6));
     assert!(peak(&sizes[2], 6) < memory["streamed_peak_bytes"].as_u64().unwrap());
     assert!(image::open(out.join("resolution.png")).is_ok());
+    // At 256² the resolution study's model is capacity's W=1 (the same recipe): reused
+    // under its own name, not trained again, and the frontier still counts it once.
+    let same = study("resolution", &scenes, &out, "1", &["--sides", "256"]);
+    let err = String::from_utf8_lossy(&same.stderr);
+    assert!(same.status.success() && !err.contains("training "), "{err}");
+    let names: Vec<String> = std::fs::read_dir(out.join("models"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into())
+        .collect();
+    assert!(!names.iter().any(|n| n.starts_with("input256-")), "{names:?}");
+    let at256 = csv_rows(&out.join("resolution.csv"));
+    let width1 = csv_rows(&out.join("capacity.csv"));
+    assert_eq!(at256[1][4], width1[1][7], "the same model, the same sAP");
     // Nothing trained in the directory: an error that says so.
     let mut empty = milsd();
     empty

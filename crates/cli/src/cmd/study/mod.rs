@@ -263,9 +263,41 @@ impl Study {
         Ok(Some(Trained { dir: run.dir, config: run.config, model, quant, progress }))
     }
 
-    /// The model of `config`, named `name`: trained, resumed or reused (same recipe hash).
+    /// A finished model of the same recipe and data under another name (its directory
+    /// ends in the same hash): the climb's QAT step, capacity's W=1 and resolution's 256²
+    /// are one model.
+    fn same_recipe(&self, dir: &Path, config: &TrainConfig) -> Result<Option<PathBuf>> {
+        let Some(hash) = dir.file_name().and_then(|n| n.to_str()).and_then(|n| n.rsplit_once('-')) else {
+            return Ok(None);
+        };
+        let suffix = format!("-{}", hash.1);
+        let mut twins: Vec<PathBuf> = match std::fs::read_dir(self.out.join("models")) {
+            Ok(entries) => entries
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| {
+                    p != dir && p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.ends_with(&suffix))
+                })
+                .collect(),
+            Err(_) => Vec::new(),
+        };
+        twins.sort();
+        for twin in twins {
+            if Self::finished_run(self.run_for(twin.clone(), config.clone()))?.is_some() {
+                return Ok(Some(twin));
+            }
+        }
+        Ok(None)
+    }
+
+    /// The model of `config`, named `name`: trained, resumed or reused (same recipe hash,
+    /// under this name or, when this name has not started, under another).
     pub fn model(&self, name: &str, config: TrainConfig) -> Result<Trained> {
-        let dir = self.dir_for(name, &config)?;
+        let mut dir = self.dir_for(name, &config)?;
+        if !dir.exists()
+            && let Some(twin) = self.same_recipe(&dir, &config)?
+        {
+            dir = twin;
+        }
         let run = self.run_for(dir.clone(), config);
         let total = run.steps_per_epoch() * run.config.epochs as u64;
         if run.progress().is_none_or(|p| p.step < total) {
@@ -281,7 +313,7 @@ impl Study {
 
     /// Every finished model under `OUT/models` that this study's data trained (its
     /// directory's hash matches) and that the int8 engine runs (int8 per-channel), with
-    /// its name, in name order.
+    /// its name, in name order; a recipe trained under two names counts once.
     pub fn finished(&self) -> Result<Vec<(String, Trained)>> {
         let root = self.out.join("models");
         let mut dirs: Vec<PathBuf> = match std::fs::read_dir(&root) {
@@ -290,16 +322,23 @@ impl Study {
         };
         dirs.sort();
         let mut out = Vec::new();
+        let mut hashes = std::collections::HashSet::new();
         for dir in dirs {
-            let Some(name) = dir.file_name().and_then(|n| n.to_str()).and_then(|n| n.rsplit_once('-')) else {
+            let Some((name, hash)) =
+                dir.file_name().and_then(|n| n.to_str()).and_then(|n| n.rsplit_once('-'))
+            else {
                 continue;
             };
-            let name = name.0.to_string();
+            let (name, hash) = (name.to_string(), hash.to_string());
             let Ok(config) = super::run_config(&dir) else { continue };
             if config.scheme != QuantScheme::DEPLOYED || self.dir_for(&name, &config)? != dir {
                 continue;
             }
+            if hashes.contains(&hash) {
+                continue;
+            }
             if let Some(t) = Self::finished_run(self.run_for(dir, config))? {
+                hashes.insert(hash);
                 out.push((name, t));
             }
         }
