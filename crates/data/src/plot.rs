@@ -195,7 +195,7 @@ fn dot(img: &mut RgbImage, at: (f32, f32), pen: Pen) {
 /// Ticks at round steps (1, 2 or 5 times a power of ten, at most nine of them) inside
 /// `[lo, hi]`, each with its label: as many decimals as the step needs, and k or M for
 /// thousands and millions.
-pub fn ticks(lo: f64, hi: f64) -> Vec<(f64, String)> {
+fn ticks(lo: f64, hi: f64) -> Vec<(f64, String)> {
     if !(lo.is_finite() && hi.is_finite() && hi > lo) {
         return Vec::new();
     }
