@@ -86,7 +86,7 @@ mod tests {
         // 640x480 → 256x256, the York Urban case, with structure at every scale.
         let (w, h) = (640u32, 480u32);
         let pixels: Vec<u8> =
-            (0..w * h).map(|i| ((i % w) * 7 + (i / w) * 13 + (i * i) % 251) as u8).collect();
+            (0..w * h).map(|i| ((i % w) * 7 + (i / w) * 13 + i.wrapping_mul(i) % 251) as u8).collect();
         assert_eq!(resize_gray(&pixels, w, h, 256, 256), with_image(&pixels, w, h, 256, 256));
     }
 
