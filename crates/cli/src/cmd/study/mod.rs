@@ -255,38 +255,52 @@ impl Study {
         c
     }
 
+    /// The progress of `run` when its schedule is complete (`None` otherwise); reads only
+    /// its checkpoint's state, not its weights.
+    fn complete(run: &Run) -> Option<Progress> {
+        let total = run.steps_per_epoch() * run.config.epochs as u64;
+        run.progress().filter(|p| p.step >= total)
+    }
+
     /// The model of `run` when its schedule is complete (`None` otherwise).
     fn finished_run(run: Run) -> Result<Option<Trained>> {
-        let total = run.steps_per_epoch() * run.config.epochs as u64;
-        let Some(progress) = run.progress().filter(|p| p.step >= total) else { return Ok(None) };
+        let Some(progress) = Self::complete(&run) else { return Ok(None) };
         let (model, quant) = load_checkpoint(&run.dir, &run.config)?;
         Ok(Some(Trained { dir: run.dir, config: run.config, model, quant, progress }))
+    }
+
+    /// The model directories under `OUT/models`, in name order, each with its name and
+    /// recipe hash (`NAME-HASH`).
+    fn model_dirs(&self) -> Vec<(PathBuf, String, String)> {
+        let mut dirs: Vec<(PathBuf, String, String)> = match std::fs::read_dir(self.out.join("models")) {
+            Ok(entries) => entries
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter_map(|dir| {
+                    let (name, hash) = dir.file_name()?.to_str()?.rsplit_once('-')?;
+                    let (name, hash) = (name.to_string(), hash.to_string());
+                    Some((dir, name, hash))
+                })
+                .collect(),
+            Err(_) => Vec::new(),
+        };
+        dirs.sort();
+        dirs
     }
 
     /// A finished model of the same recipe and data under another name (its directory
     /// ends in the same hash): the climb's QAT step, capacity's W=1 and resolution's 256²
     /// are one model.
-    fn same_recipe(&self, dir: &Path, config: &TrainConfig) -> Result<Option<PathBuf>> {
-        let Some(hash) = dir.file_name().and_then(|n| n.to_str()).and_then(|n| n.rsplit_once('-')) else {
-            return Ok(None);
-        };
-        let suffix = format!("-{}", hash.1);
-        let mut twins: Vec<PathBuf> = match std::fs::read_dir(self.out.join("models")) {
-            Ok(entries) => entries
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|p| {
-                    p != dir && p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.ends_with(&suffix))
-                })
-                .collect(),
-            Err(_) => Vec::new(),
-        };
-        twins.sort();
-        for twin in twins {
-            if Self::finished_run(self.run_for(twin.clone(), config.clone()))?.is_some() {
-                return Ok(Some(twin));
-            }
-        }
-        Ok(None)
+    fn same_recipe(&self, dir: &Path, config: &TrainConfig) -> Option<PathBuf> {
+        let hash = dir.file_name()?.to_str()?.rsplit_once('-')?.1;
+        self.model_dirs()
+            .into_iter()
+            .map(|(twin, _, h)| (twin, h))
+            .find(|(twin, h)| {
+                twin != dir
+                    && h == hash
+                    && Self::complete(&self.run_for(twin.clone(), config.clone())).is_some()
+            })
+            .map(|(twin, _)| twin)
     }
 
     /// The model of `config`, named `name`: trained, resumed or reused (same recipe hash,
@@ -294,13 +308,12 @@ impl Study {
     pub fn model(&self, name: &str, config: TrainConfig) -> Result<Trained> {
         let mut dir = self.dir_for(name, &config)?;
         if !dir.exists()
-            && let Some(twin) = self.same_recipe(&dir, &config)?
+            && let Some(twin) = self.same_recipe(&dir, &config)
         {
             dir = twin;
         }
         let run = self.run_for(dir.clone(), config);
-        let total = run.steps_per_epoch() * run.config.epochs as u64;
-        if run.progress().is_none_or(|p| p.step < total) {
+        if Self::complete(&run).is_none() {
             eprintln!("training {name} in {}", dir.display());
         }
         let device = milsd_train::cpu_device();
@@ -315,26 +328,14 @@ impl Study {
     /// directory's hash matches) and that the int8 engine runs (int8 per-channel), with
     /// its name, in name order; a recipe trained under two names counts once.
     pub fn finished(&self) -> Result<Vec<(String, Trained)>> {
-        let root = self.out.join("models");
-        let mut dirs: Vec<PathBuf> = match std::fs::read_dir(&root) {
-            Ok(entries) => entries.filter_map(|e| e.ok().map(|e| e.path())).collect(),
-            Err(_) => Vec::new(),
-        };
-        dirs.sort();
         let mut out = Vec::new();
         let mut hashes = std::collections::HashSet::new();
-        for dir in dirs {
-            let Some((name, hash)) =
-                dir.file_name().and_then(|n| n.to_str()).and_then(|n| n.rsplit_once('-'))
-            else {
-                continue;
-            };
-            let (name, hash) = (name.to_string(), hash.to_string());
+        for (dir, name, hash) in self.model_dirs() {
             let Ok(config) = super::run_config(&dir) else { continue };
-            if config.scheme != QuantScheme::DEPLOYED || self.dir_for(&name, &config)? != dir {
-                continue;
-            }
-            if hashes.contains(&hash) {
+            if config.scheme != QuantScheme::DEPLOYED
+                || self.dir_for(&name, &config)? != dir
+                || hashes.contains(&hash)
+            {
                 continue;
             }
             if let Some(t) = Self::finished_run(self.run_for(dir, config))? {
