@@ -186,6 +186,14 @@ impl Plot {
     }
 }
 
+/// The range of the finite `values`, widened by 5 % of it on each side so that no curve
+/// runs along the frame; `(0, 1)` without any finite value.
+pub fn padded_range(values: impl IntoIterator<Item = f64>) -> (f64, f64) {
+    let finite = values.into_iter().filter(|v| v.is_finite());
+    let (lo, hi) = finite.fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(v), b.max(v)));
+    if lo <= hi { (lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo)) } else { (0.0, 1.0) }
+}
+
 /// A 5x5 square centred on `at`.
 fn dot(img: &mut RgbImage, at: (f32, f32), pen: Pen) {
     let corner = (at.0 - 2.0, at.1 - 2.0);
@@ -287,6 +295,13 @@ mod tests {
         assert_eq!(labels(1.0e8, 4.2e8), ["100M", "150M", "200M", "250M", "300M", "350M", "400M"]);
         assert_eq!(labels(1.0e6, 1.5e6), ["1.0M", "1.1M", "1.2M", "1.3M", "1.4M", "1.5M"]);
         assert!(ticks(1.0, 1.0).is_empty() && ticks(f64::NAN, 1.0).is_empty());
+    }
+
+    #[test]
+    fn the_padded_range_skips_non_finite_values() {
+        assert_eq!(padded_range([1.0, f64::NAN, 3.0, f64::INFINITY]), (0.9, 3.1));
+        assert_eq!(padded_range([2.0]), (2.0, 2.0));
+        assert_eq!(padded_range([f64::NAN]), (0.0, 1.0));
     }
 
     #[test]

@@ -8,7 +8,7 @@ use super::{Pipeline, Study, write};
 use crate::plot::save;
 use anyhow::Result;
 use milsd_data::draw::Pen;
-use milsd_data::plot::{Plot, Series};
+use milsd_data::plot::{Plot, Series, padded_range};
 use milsd_train::export::to_float_network;
 use milsd_train::model::{NetConfig, ReprName};
 
@@ -64,10 +64,8 @@ pub fn run(study: &Study, widths: &[usize]) -> Result<()> {
         ));
         curves.push(Series::line(&format!("W={width} held out"), points(|h| h.2), Pen::solid(colour)));
     }
-    let values = curves.iter().flat_map(|c| c.points.iter().map(|p| p.1)).filter(|v| v.is_finite());
-    let (lo, hi) = values.fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(v), b.max(v)));
-    let (lo, hi) = if lo <= hi { (lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo)) } else { (0.0, 1.0) };
-    let mut plot = Plot::new("Loss by width", "epoch", "loss", (0.0, epochs), (lo, hi));
+    let range = padded_range(curves.iter().flat_map(|c| c.points.iter().map(|p| p.1)));
+    let mut plot = Plot::new("Loss by width", "epoch", "loss", (0.0, epochs), range);
     plot.series = curves;
     save(&study.path("capacity-loss.png"), &plot.render((800, 480)))?;
     let md = format!(
