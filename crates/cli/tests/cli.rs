@@ -622,7 +622,27 @@ fn study(name: &str, scenes: &Path, out: &Path, seed: &str, extra: &[&str]) -> s
 #[cfg(feature = "train")]
 fn csv_rows(path: &Path) -> Vec<Vec<String>> {
     let text = std::fs::read_to_string(path).unwrap();
-    text.lines().map(|l| l.split(',').map(str::to_string).collect()).collect()
+    text.lines().map(csv_fields).collect()
+}
+
+/// The fields of one CSV line, quoted fields (which may hold commas) unquoted.
+#[cfg(feature = "train")]
+fn csv_fields(line: &str) -> Vec<String> {
+    let (mut fields, mut field, mut quoted) = (Vec::new(), String::new(), false);
+    let mut chars = line.chars().peekable();
+    while let Some(c) = chars.next() {
+        match c {
+            '"' if quoted && chars.peek() == Some(&'"') => {
+                field.push('"');
+                chars.next();
+            }
+            '"' => quoted = !quoted,
+            ',' if !quoted => fields.push(std::mem::take(&mut field)),
+            c => field.push(c),
+        }
+    }
+    fields.push(field);
+    fields
 }
 
 #[cfg(feature = "train")]
@@ -668,6 +688,16 @@ fn study_quant_figures_and_climb_write_their_tables_and_reuse_their_models() {
     let steps = csv_rows(&out.join("climb.csv"));
     assert_eq!(steps.len(), 1 + 9, "{steps:?}");
     assert_eq!(steps[1][1], "v1 heatmap (int8 PTQ)");
+    assert_eq!(steps[3][1], "v6 F-Clip, centre-cell decode");
+    // Each step's Q1 / Q2 in percent: Q1 always (the held-out scenes have lines), Q2 a dash
+    // where nothing scored 0.25.
+    assert_eq!(steps[0][5], "Q1 / Q2 (score >= 0.25)");
+    let share = |c: &str| c.strip_suffix(" %").and_then(|v| v.parse::<f64>().ok());
+    for r in &steps[1..] {
+        let (q1, q2) = r[5].split_once(" / ").unwrap();
+        assert!(share(q1).is_some_and(|v| (0.0..=100.0).contains(&v)), "{r:?}");
+        assert!(q2 == "–" || share(q2).is_some_and(|v| (0.0..=100.0).contains(&v)), "{r:?}");
+    }
     // Steps 5 to 8 run one model through more of the pipeline.
     assert!(steps[5..9].iter().all(|r| r[2] == steps[5][2] && r[2].starts_with("climb-v6-long-")));
     assert!(steps[9][2].starts_with("climb-long-lines-"));

@@ -11,6 +11,9 @@
 //! 9. the long-lines model (dilated backbone `d321`, piece targets and linking) through
 //!    the same pipeline.
 //!
+//! Beside sAP, each step's coverage (Q1) and noise suppression (Q2) at `milsd detect`'s
+//! default score (`milsd_eval::coverage`): so every representation has them.
+//!
 //! The paper's grid-alignment and data + flips steps are built into every step here (the
 //! 128² grid is aligned with the labels at 256² input, and every model trains with
 //! flips on all the study's data), and the photos step is left out: pseudo-labelled
@@ -24,6 +27,9 @@ use crate::plot::save;
 use anyhow::Result;
 use milsd_data::draw::Pen;
 use milsd_data::plot::{Corner, Plot, Series};
+use milsd_eval::by_length::DEFAULT_SCORE;
+use milsd_eval::coverage::{Coverage, coverage};
+use milsd_eval::summary;
 use milsd_export::network::Arch;
 use milsd_train::model::{NetConfig, ReprName};
 use milsd_train::verifier::VerifierConfig;
@@ -41,17 +47,40 @@ fn verified(study: &Study, t: &Trained, bytes: &[u8]) -> Result<Vec<u8>> {
     Ok(out)
 }
 
+/// Q1 and Q2 as one cell, in percent; a dash where there is nothing to share out (no
+/// ground truth, or nothing detected at the score).
+fn q1_q2(c: &Coverage) -> String {
+    let pct = |v: Option<f64>| v.map_or("–".to_string(), |v| format!("{:.1} %", 100.0 * v));
+    format!("{} / {}", pct(c.q1), pct(c.q2))
+}
+
 /// Run the study.
 pub fn run(study: &Study) -> Result<()> {
-    let mut table = Table::new(&["step", "change", "model", "samples", "sAP5 / 10 / 15 (int8 engine)"]);
+    let mut table = Table::new(&[
+        "step",
+        "change",
+        "model",
+        "samples",
+        "sAP5 / 10 / 15 (int8 engine)",
+        &format!("Q1 / Q2 (score >= {DEFAULT_SCORE})"),
+    ]);
     // Per step: its short name on the plot, and sAP5, sAP10, sAP15.
     let mut steps: Vec<(&str, [f64; 3])> = Vec::new();
     let mut step =
         |short: &'static str, change: &str, t: &Trained, bytes: &[u8], p: Pipeline| -> Result<()> {
-            let s = study.engine_summary_of(bytes, p)?;
+            let images = study.engine_images_of(bytes, p)?;
+            let s = summary(&images);
             let name = t.dir.file_name().map_or(String::new(), |n| n.to_string_lossy().into_owned());
             steps.push((short, [s.sap5, s.sap10, s.sap15]));
-            table.row(vec![steps.len().to_string(), change.into(), name, t.samples().to_string(), saps(&s)]);
+            let cells = vec![
+                steps.len().to_string(),
+                change.into(),
+                name,
+                t.samples().to_string(),
+                saps(&s),
+                q1_q2(&coverage(&images, DEFAULT_SCORE)),
+            ];
+            table.row(cells);
             Ok(())
         };
     let centre = Pipeline { centre_cell: true, ..Pipeline::default() };
@@ -112,7 +141,10 @@ pub fn run(study: &Study) -> Result<()> {
          from the one before (W=1 throughout). The paper's grid-alignment and data + flips \
          steps are part of every step here (the output grid is aligned with the labels at \
          256² input and every model trains with flips on all the data); the photos step is \
-         left out.\n\n{}\n`climb.png`: sAP5, sAP10 and sAP15 per step, left to right.\n",
+         left out. Q1 (coverage): the share of ground-truth line cells of the 128² grid \
+         within 1 cell of a detection scored at least {DEFAULT_SCORE}; Q2 (noise \
+         suppression): the share of those detections' cells within 1 cell of ground \
+         truth.\n\n{}\n`climb.png`: sAP5, sAP10 and sAP15 per step, left to right.\n",
         study.eval.len(),
         table.save_csv(&study.path(""), "climb")?,
     );

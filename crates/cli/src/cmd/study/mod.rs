@@ -19,7 +19,7 @@ use super::train::{DataArgs, report_skipped, split_heldout};
 use anyhow::{Context, Result, bail};
 use milsd_core::{DecodeOptions, Model};
 use milsd_data::detector::{Detector, decode_options};
-use milsd_eval::{Summary, summary};
+use milsd_eval::{ImageEval, Summary, summary};
 use milsd_train::data::{
     Frame, RealImage, TrainSet, load_real, real_frame, real_frame_sized, render_synth, render_synth_sized,
 };
@@ -36,7 +36,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 ///
 /// Studies:
 ///   climb      the paper's climb at W=1 (v1, v2, v6, QAT, long schedule) and ours after
-///              it (sub-pixel, TTA, LoI verifier, the long-lines model)
+///              it (sub-pixel, TTA, LoI verifier, the long-lines model), with coverage
+///              (Q1) and noise suppression (Q2) of each step
 ///   quant      v1, v2, v6 x {fp32, int8 PTQ, int8 QAT, int4 PTQ, int4 QAT} x {the paper's
 ///              per-tensor symmetric scheme, the deployed per-channel one}, and which
 ///              head map loses most at 4 bits
@@ -378,6 +379,12 @@ impl Study {
     /// sAP of a `.milsd` model run by the int8 engine on the held-out frames through
     /// pipeline `p`.
     pub fn engine_summary_of(&self, bytes: &[u8], p: Pipeline) -> Result<Summary> {
+        Ok(summary(&self.engine_images_of(bytes, p)?))
+    }
+
+    /// The held-out frames' ground truth and the detections of a `.milsd` model run by
+    /// the int8 engine through pipeline `p`, in the metric's 128² space.
+    pub fn engine_images_of(&self, bytes: &[u8], p: Pipeline) -> Result<Vec<ImageEval>> {
         let model = Model::parse(bytes)?;
         let (side, grid) = (model.input_size().0, model.head().out_w);
         let sized: Vec<Frame>;
@@ -395,7 +402,7 @@ impl Study {
         for f in frames {
             images.push(image_eval(f, &to_metric_space(&det.run(&f.pixels)?.segments, grid)));
         }
-        Ok(summary(&images))
+        Ok(images)
     }
 
     /// A file of the study's output directory.
