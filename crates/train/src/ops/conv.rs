@@ -11,12 +11,15 @@
 //! input (split into `s²` phases at stride `s`), the patch row of tap `(ky, kx)` is a padded
 //! plane itself, shifted (module `shifted`), so each of the three products is `k²` GEMMs on
 //! strided views. The patch matrix repeats every input `k²` times; copying it in and
-//! scattering it back took a quarter of the training step.
+//! scattering it back took a quarter of the training step. The wide 3x3 stride-1 layers of
+//! the W=4 network, which hold most of its multiply-adds, go through Winograd's
+//! F(2×2, 3×3) instead (module `winograd`): 2.25 times fewer multiply-adds.
 
 use super::zeros;
 use rayon::prelude::*;
 
 mod shifted;
+mod winograd;
 
 /// The geometry of one convolution (groups 1, the same stride, dilation and padding on
 /// both axes).
@@ -152,16 +155,47 @@ fn matmul(
     }
 }
 
-/// Whether `s` goes through [`shifted`]'s views, else through a patch matrix: views when
-/// each tap's GEMM sums at least 4 input channels. With one (the grayscale input layer),
-/// the patch matrix's single `K = k²` GEMM is faster; from the 8-channel layer on, the
-/// views are (both measured per layer with the `train_ops` example).
-fn uses_views(s: &ConvShape) -> bool {
-    !s.pointwise() && s.cin >= 4
+/// How a convolution is computed. Each equals [`reference`] bit for bit on small integer
+/// values; [`method`] picks the one the training step uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Method {
+    /// Through an im2col patch matrix (a 1x1 stride-1 convolution reads its input as one).
+    Patches,
+    /// `k²` GEMMs on shifted views of the padded, phase-split input (module `shifted`).
+    Views,
+    /// Winograd's F(2×2, 3×3): 16 GEMMs over 2×2 output tiles (module `winograd`).
+    Winograd,
+}
+
+impl Method {
+    /// Whether this method computes geometry `s`: views any but a 1x1 stride-1
+    /// convolution, Winograd only 3x3 stride-1 undilated ones.
+    pub fn applies(self, s: &ConvShape) -> bool {
+        match self {
+            Method::Patches => true,
+            Method::Views => !s.pointwise(),
+            Method::Winograd => s.k == 3 && s.stride == 1 && s.dilation == 1,
+        }
+    }
+}
+
+/// The method for `s`: with fewer than 4 input channels (the grayscale input layer) the
+/// patch matrix's single `K = k²` GEMM (measured per layer with the `train_ops` example);
+/// from 4 on the views, and Winograd where it applies to at least 64 channels in and out
+/// (the W=4 network's stride-1 layers). With fewer, its transforms cost more than the
+/// multiply-adds it saves (the W=1 layers and the 4-map head; `conv_methods` example).
+pub fn method(s: &ConvShape) -> Method {
+    if s.pointwise() || s.cin < 4 {
+        Method::Patches
+    } else if Method::Winograd.applies(s) && s.cin >= 64 && s.cout >= 64 {
+        Method::Winograd
+    } else {
+        Method::Views
+    }
 }
 
 /// A rayon task's working buffers, kept across its images.
-type Scratch = (Vec<f32>, Vec<f32>);
+type Scratch = (Vec<f32>, Vec<f32>, Vec<f32>);
 
 /// Output rows per band: the band's patch matrix stays within about 256 KB (in cache).
 fn band_rows(s: &ConvShape) -> usize {
@@ -230,76 +264,103 @@ fn col2im(s: &ConvShape, cols: &[f32], (r0, r1): (usize, usize), dx: &mut [f32])
 
 /// `y[B, C_out, H_o, W_o] = conv(x[B, C_in, H, W], w[C_out, C_in, k, k])`.
 pub fn forward(s: &ConvShape, x: &[f32], w: &[f32]) -> Vec<f32> {
-    let (kk, p, wo) = (s.patch(), s.pixels(), s.wo());
-    let mut y = zeros(s.batch * s.cout * p);
-    y.par_chunks_mut(s.cout * p).zip(x.par_chunks(s.image())).for_each_init(
-        Scratch::default,
-        |buf, (y, x)| {
-            if s.pointwise() {
-                return matmul((s.cout, p, kk), (y, p, 1, false), (w, kk, 1), (x, p, 1));
-            }
-            if uses_views(s) {
-                return shifted::forward(s, x, w, y, buf);
-            }
-            let buf = &mut buf.0;
-            for (r0, r1) in bands(s) {
-                let n = (r1 - r0) * wo;
-                buf.resize(kk * n, 0.0);
-                im2col(s, x, (r0, r1), buf);
-                matmul((s.cout, n, kk), (&mut y[r0 * wo..], p, 1, false), (w, kk, 1), (buf, n, 1));
-            }
-        },
-    );
-    y
+    forward_by(method(s), s, x, w)
 }
 
 /// `dx[B, C_in, H, W]` from the output gradient `dy[B, C_out, H_o, W_o]`.
 pub fn input_grad(s: &ConvShape, w: &[f32], dy: &[f32]) -> Vec<f32> {
-    let (kk, p, wo) = (s.patch(), s.pixels(), s.wo());
-    let mut dx = zeros(s.batch * s.image());
-    dx.par_chunks_mut(s.image()).zip(dy.par_chunks(s.cout * p)).for_each_init(
-        Scratch::default,
-        |buf, (dx, dy)| {
-            if s.pointwise() {
-                return matmul((kk, p, s.cout), (dx, p, 1, false), (w, 1, kk), (dy, p, 1));
-            }
-            if uses_views(s) {
-                return shifted::input_grad(s, w, dy, dx, buf);
-            }
-            let buf = &mut buf.0;
-            for (r0, r1) in bands(s) {
-                let n = (r1 - r0) * wo;
-                buf.resize(kk * n, 0.0);
-                matmul((kk, n, s.cout), (buf, n, 1, false), (w, 1, kk), (&dy[r0 * wo..], p, 1));
-                col2im(s, buf, (r0, r1), dx);
-            }
-        },
-    );
-    dx
+    input_grad_by(method(s), s, w, dy)
 }
 
 /// `dw[C_out, C_in, k, k]` from the input `x` and the output gradient `dy`, summed over
 /// the batch in image order (each image's part is computed apart, so the sum does not
 /// depend on how the threads shared the work: a run is reproducible).
 pub fn weight_grad(s: &ConvShape, x: &[f32], dy: &[f32]) -> Vec<f32> {
+    weight_grad_by(method(s), s, x, dy)
+}
+
+/// The Winograd transforms of the weights when `m` needs them (once per call).
+fn winograd_kernels(m: Method, s: &ConvShape, w: &[f32]) -> Vec<f32> {
+    assert!(m.applies(s), "{m:?} does not compute {s:?}");
+    if m == Method::Winograd { winograd::kernels(s, w) } else { Vec::new() }
+}
+
+/// [`forward`] by method `m` (which must apply to `s`).
+pub fn forward_by(m: Method, s: &ConvShape, x: &[f32], w: &[f32]) -> Vec<f32> {
+    let (kk, p, wo) = (s.patch(), s.pixels(), s.wo());
+    let u = winograd_kernels(m, s, w);
+    let mut y = zeros(s.batch * s.cout * p);
+    y.par_chunks_mut(s.cout * p).zip(x.par_chunks(s.image())).for_each_init(
+        Scratch::default,
+        |buf, (y, x)| match m {
+            Method::Winograd => winograd::forward(s, x, &u, y, buf),
+            Method::Views => shifted::forward(s, x, w, y, buf),
+            Method::Patches if s.pointwise() => {
+                matmul((s.cout, p, kk), (y, p, 1, false), (w, kk, 1), (x, p, 1))
+            }
+            Method::Patches => {
+                let buf = &mut buf.0;
+                for (r0, r1) in bands(s) {
+                    let n = (r1 - r0) * wo;
+                    buf.resize(kk * n, 0.0);
+                    im2col(s, x, (r0, r1), buf);
+                    matmul((s.cout, n, kk), (&mut y[r0 * wo..], p, 1, false), (w, kk, 1), (buf, n, 1));
+                }
+            }
+        },
+    );
+    y
+}
+
+/// [`input_grad`] by method `m` (which must apply to `s`).
+pub fn input_grad_by(m: Method, s: &ConvShape, w: &[f32], dy: &[f32]) -> Vec<f32> {
+    let (kk, p, wo) = (s.patch(), s.pixels(), s.wo());
+    let u = winograd_kernels(m, s, w);
+    let mut dx = zeros(s.batch * s.image());
+    dx.par_chunks_mut(s.image()).zip(dy.par_chunks(s.cout * p)).for_each_init(
+        Scratch::default,
+        |buf, (dx, dy)| match m {
+            Method::Winograd => winograd::input_grad(s, &u, dy, dx, buf),
+            Method::Views => shifted::input_grad(s, w, dy, dx, buf),
+            Method::Patches if s.pointwise() => {
+                matmul((kk, p, s.cout), (dx, p, 1, false), (w, 1, kk), (dy, p, 1))
+            }
+            Method::Patches => {
+                let buf = &mut buf.0;
+                for (r0, r1) in bands(s) {
+                    let n = (r1 - r0) * wo;
+                    buf.resize(kk * n, 0.0);
+                    matmul((kk, n, s.cout), (buf, n, 1, false), (w, 1, kk), (&dy[r0 * wo..], p, 1));
+                    col2im(s, buf, (r0, r1), dx);
+                }
+            }
+        },
+    );
+    dx
+}
+
+/// [`weight_grad`] by method `m` (which must apply to `s`).
+pub fn weight_grad_by(m: Method, s: &ConvShape, x: &[f32], dy: &[f32]) -> Vec<f32> {
+    assert!(m.applies(s), "{m:?} does not compute {s:?}");
     let (kk, p, wo) = (s.patch(), s.pixels(), s.wo());
     let mut parts = zeros(s.batch * s.cout * kk);
     parts
         .par_chunks_mut(s.cout * kk)
         .zip(x.par_chunks(s.image()).zip(dy.par_chunks(s.cout * p)))
-        .for_each_init(Scratch::default, |buf, (dw, (x, dy))| {
-            if s.pointwise() {
-                return matmul((s.cout, kk, p), (dw, kk, 1, false), (dy, p, 1), (x, 1, p));
+        .for_each_init(Scratch::default, |buf, (dw, (x, dy))| match m {
+            Method::Winograd => winograd::weight_grad(s, x, dy, dw, buf),
+            Method::Views => shifted::weight_grad(s, x, dy, dw, buf),
+            Method::Patches if s.pointwise() => {
+                matmul((s.cout, kk, p), (dw, kk, 1, false), (dy, p, 1), (x, 1, p))
             }
-            if uses_views(s) {
-                return shifted::weight_grad(s, x, dy, dw, buf);
-            }
-            let buf = &mut buf.0;
-            for (i, (r0, r1)) in bands(s).enumerate() {
-                let n = (r1 - r0) * wo;
-                buf.resize(kk * n, 0.0);
-                im2col(s, x, (r0, r1), buf);
-                matmul((s.cout, kk, n), (dw, kk, 1, i > 0), (&dy[r0 * wo..], p, 1), (buf, 1, n));
+            Method::Patches => {
+                let buf = &mut buf.0;
+                for (i, (r0, r1)) in bands(s).enumerate() {
+                    let n = (r1 - r0) * wo;
+                    buf.resize(kk * n, 0.0);
+                    im2col(s, x, (r0, r1), buf);
+                    matmul((s.cout, kk, n), (dw, kk, 1, i > 0), (&dy[r0 * wo..], p, 1), (buf, 1, n));
+                }
             }
         });
     let mut chunks = parts.chunks_exact(s.cout * kk);
@@ -417,10 +478,79 @@ mod tests {
             let x = ints(s.batch * s.image(), seed);
             let w = ints(s.cout * s.patch(), seed ^ 1);
             let dy = ints(s.batch * s.cout * s.pixels(), seed ^ 2);
-            prop_assert_eq!(forward(&s, &x, &w), reference::forward(&s, &x, &w));
-            prop_assert_eq!(input_grad(&s, &w, &dy), reference::input_grad(&s, &w, &dy));
-            prop_assert_eq!(weight_grad(&s, &x, &dy), reference::weight_grad(&s, &x, &dy));
+            for m in [Method::Patches, Method::Views, Method::Winograd].into_iter().filter(|m| m.applies(&s)) {
+                prop_assert_eq!(forward_by(m, &s, &x, &w), reference::forward(&s, &x, &w), "{:?}", m);
+                prop_assert_eq!(input_grad_by(m, &s, &w, &dy), reference::input_grad(&s, &w, &dy), "{:?}", m);
+                prop_assert_eq!(weight_grad_by(m, &s, &x, &dy), reference::weight_grad(&s, &x, &dy), "{:?}", m);
+            }
         }
+
+        /// Winograd's geometries at more channels and sizes (odd sizes leave partial
+        /// tiles; padding 0 to 2).
+        #[test]
+        fn winograd_equals_the_reference_bit_for_bit(
+            batch in 1usize..3, cin in 1usize..20, cout in 1usize..20, h in 1usize..14, w in 1usize..14,
+            pad in 0usize..3, seed in any::<u64>(),
+        ) {
+            let s = ConvShape { batch, cin, h, w, cout, k: 3, stride: 1, dilation: 1, pad };
+            prop_assume!(s.valid());
+            let x = ints(s.batch * s.image(), seed);
+            let wt = ints(s.cout * s.patch(), seed ^ 1);
+            let dy = ints(s.batch * s.cout * s.pixels(), seed ^ 2);
+            let m = Method::Winograd;
+            prop_assert_eq!(forward_by(m, &s, &x, &wt), reference::forward(&s, &x, &wt));
+            prop_assert_eq!(input_grad_by(m, &s, &wt, &dy), reference::input_grad(&s, &wt, &dy));
+            prop_assert_eq!(weight_grad_by(m, &s, &x, &dy), reference::weight_grad(&s, &x, &dy));
+        }
+    }
+
+    #[test]
+    fn each_layer_of_the_network_takes_its_method() {
+        let s = |cin, stride, k, dilation| ConvShape {
+            batch: 1,
+            cin,
+            h: 64,
+            w: 64,
+            cout: 32,
+            k,
+            stride,
+            dilation,
+            pad: dilation * (k / 2),
+        };
+        assert_eq!(method(&s(1, 2, 3, 1)), Method::Patches);
+        assert_eq!(method(&s(8, 2, 3, 1)), Method::Views);
+        assert_eq!(method(&s(16, 1, 3, 1)), Method::Views);
+        let wide = ConvShape { cout: 128, ..s(128, 1, 3, 1) };
+        assert_eq!(method(&wide), Method::Winograd);
+        assert_eq!(method(&ConvShape { cout: 4, ..wide }), Method::Views);
+        assert_eq!(method(&s(32, 1, 3, 2)), Method::Views);
+        assert_eq!(method(&s(32, 1, 1, 1)), Method::Patches);
+    }
+
+    /// On random real values Winograd rounds differently from the direct sum, but stays
+    /// within a few units of the last place of the values' scale.
+    #[test]
+    fn winograd_is_close_on_real_values() {
+        let s = ConvShape { batch: 2, cin: 32, h: 16, w: 16, cout: 32, k: 3, stride: 1, dilation: 1, pad: 1 };
+        let real = |n: usize, seed: u64| {
+            ints(n, seed)
+                .iter()
+                .zip(ints(n, seed ^ 9))
+                .map(|(a, b)| a * 0.37 + b * 0.011)
+                .collect::<Vec<f32>>()
+        };
+        let (x, w, dy) = (
+            real(s.batch * s.image(), 1),
+            real(s.cout * s.patch(), 2),
+            real(s.batch * s.cout * s.pixels(), 3),
+        );
+        let close = |a: Vec<f32>, b: Vec<f32>| {
+            let scale = b.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+            a.iter().zip(&b).all(|(p, q)| (p - q).abs() <= 1e-5 * scale)
+        };
+        assert!(close(forward_by(Method::Winograd, &s, &x, &w), reference::forward(&s, &x, &w)));
+        assert!(close(input_grad_by(Method::Winograd, &s, &w, &dy), reference::input_grad(&s, &w, &dy)));
+        assert!(close(weight_grad_by(Method::Winograd, &s, &x, &dy), reference::weight_grad(&s, &x, &dy)));
     }
 
     #[test]

@@ -121,7 +121,7 @@ impl Grid {
 }
 
 /// `y` (one image, `[C_out, H_o, W_o]`) of input `x`: `y_wide = Σ_taps W_tap · view_tap`.
-pub(super) fn forward(s: &ConvShape, x: &[f32], w: &[f32], y: &mut [f32], (xp, wide): &mut Scratch) {
+pub(super) fn forward(s: &ConvShape, x: &[f32], w: &[f32], y: &mut [f32], (xp, wide, _): &mut Scratch) {
     let (g, kk, taps, wo) = (Grid::new(s), s.patch(), s.k * s.k, s.wo());
     g.pad(s, x, xp);
     wide.resize(s.cout * g.n, 0.0);
@@ -136,7 +136,7 @@ pub(super) fn forward(s: &ConvShape, x: &[f32], w: &[f32], y: &mut [f32], (xp, w
 
 /// `dx` (one image, `[C_in, H, W]`) of output gradient `dy`: each tap's `W_tapᵀ · dy_wide`
 /// added onto its shifted view of the padded input gradient, whose interior is `dx`.
-pub(super) fn input_grad(s: &ConvShape, w: &[f32], dy: &[f32], dx: &mut [f32], (dxp, wide): &mut Scratch) {
+pub(super) fn input_grad(s: &ConvShape, w: &[f32], dy: &[f32], dx: &mut [f32], (dxp, wide, _): &mut Scratch) {
     let (g, kk, taps) = (Grid::new(s), s.patch(), s.k * s.k);
     g.widen(s, dy, wide);
     dxp.clear();
@@ -149,7 +149,7 @@ pub(super) fn input_grad(s: &ConvShape, w: &[f32], dy: &[f32], dx: &mut [f32], (
 }
 
 /// One image's part of `dw` (`[C_out, C_in, k, k]`): tap `t`'s column is `dy_wide · view_tᵀ`.
-pub(super) fn weight_grad(s: &ConvShape, x: &[f32], dy: &[f32], dw: &mut [f32], (xp, wide): &mut Scratch) {
+pub(super) fn weight_grad(s: &ConvShape, x: &[f32], dy: &[f32], dw: &mut [f32], (xp, wide, _): &mut Scratch) {
     let (g, kk, taps) = (Grid::new(s), s.patch(), s.k * s.k);
     g.pad(s, x, xp);
     g.widen(s, dy, wide);
