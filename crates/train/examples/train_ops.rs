@@ -2,6 +2,9 @@
 //! 16 (256x256 input), burn's flex implementation against `milsd_train::ops`, in one run:
 //! convolution forward, input gradient and weight gradient, and batch norm + ReLU forward
 //! and backward, the x2 upsampling forward and backward. Prints milliseconds of both and the ratio burn/ours.
+//! Then the two ways `milsd_train::ops::conv` can compute a 3x3 stride-1 convolution,
+//! shifted views (the baseline) against Winograd's F(2×2, 3×3), for each such layer of the
+//! W=1 and the W=4 network: milliseconds of both and the ratio views/Winograd.
 //!
 //! Usage: cargo run --release -p milsd-train --example train_ops
 
@@ -9,6 +12,7 @@ use burn::backend::{Dispatch, ops::ModuleOps, tensor::FloatTensor};
 use burn::nn::BatchNormConfig;
 use burn::tensor::ops::ConvOptions;
 use burn::tensor::{Device, Distribution, Tensor};
+use milsd_train::ops::conv::{ConvShape, Method, forward_by, input_grad_by, weight_grad_by};
 use milsd_train::ops::{CpuOps, bn_relu_train, conv2d, upsample2x};
 use std::time::Instant;
 
@@ -98,4 +102,45 @@ fn main() {
     let ours = ms(|| step(upsample2x(x.clone())));
     report("upsample x2 8x64² forward+backward", b, ours);
     report("sum (every layer once)", total_burn + b, total_ours + ours);
+    conv_methods(&plain);
+}
+
+/// Views against Winograd on the 3x3 stride-1 layers of the W=1 and W=4 networks: the
+/// three backbone layers at 64² and the head at 128².
+fn conv_methods(device: &Device) {
+    let rnd = |shape: [usize; 4]| {
+        let t = Tensor::<4>::random(shape, Distribution::Normal(0.0, 1.0), device);
+        t.into_data().to_vec::<f32>().unwrap_or_default()
+    };
+    let nets = [
+        (1, [(16, 32, 64), (32, 32, 64), (32, 32, 64), (8, 4, 128)]),
+        (4, [(64, 128, 64), (128, 128, 64), (128, 128, 64), (32, 4, 128)]),
+    ];
+    for (width, layers) in nets {
+        let (mut views, mut wino) = (0.0, 0.0);
+        for (cin, cout, h) in layers {
+            let s = ConvShape { batch: 16, cin, h, w: h, cout, k: 3, stride: 1, dilation: 1, pad: 1 };
+            let (x, w, dy) = (rnd([16, cin, h, h]), rnd([cout, cin, 3, 3]), rnd([16, cout, h, h]));
+            let time = |m: Method| {
+                [
+                    ms(|| drop(forward_by(m, &s, &x, &w))),
+                    ms(|| drop(input_grad_by(m, &s, &w, &dy))),
+                    ms(|| drop(weight_grad_by(m, &s, &x, &dy))),
+                ]
+            };
+            let (v, g) = (time(Method::Views), time(Method::Winograd));
+            for (part, (v, g)) in ["forward", "input grad", "weight grad"].iter().zip(v.iter().zip(&g)) {
+                println!(
+                    "W={width} conv {cin}->{cout} {h}² {part:<12} views {v:8.2} ms   Winograd {g:8.2} ms   ratio {:5.2}",
+                    v / g
+                );
+            }
+            views += v.iter().sum::<f64>();
+            wino += g.iter().sum::<f64>();
+        }
+        println!(
+            "W={width} its 3x3 stride-1 layers, three products each: views {views:.1} ms   Winograd {wino:.1} ms   ratio {:.2}",
+            views / wino
+        );
+    }
 }

@@ -183,7 +183,7 @@ impl Method {
 /// patch matrix's single `K = k²` GEMM (measured per layer with the `train_ops` example);
 /// from 4 on the views, and Winograd where it applies to at least 64 channels in and out
 /// (the W=4 network's stride-1 layers). With fewer, its transforms cost more than the
-/// multiply-adds it saves (the W=1 layers and the 4-map head; `conv_methods` example).
+/// multiply-adds it saves (the W=1 layers and the 4-map head; the `train_ops` example).
 pub fn method(s: &ConvShape) -> Method {
     if s.pointwise() || s.cin < 4 {
         Method::Patches
