@@ -110,7 +110,7 @@ fn main() {
 fn conv_methods(device: &Device) {
     let rnd = |shape: [usize; 4]| {
         let t = Tensor::<4>::random(shape, Distribution::Normal(0.0, 1.0), device);
-        t.into_data().to_vec::<f32>().unwrap_or_default()
+        t.into_data().try_to_vec::<f32>().unwrap_or_default()
     };
     let nets = [
         (1, [(16, 32, 64), (32, 32, 64), (32, 32, 64), (8, 4, 128)]),
