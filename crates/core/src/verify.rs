@@ -7,7 +7,7 @@
 //! consecutive groups. Four geometry values follow: length / grid width, cos 2θ,
 //! sin 2θ and the center score. Every value is quantized symmetric int8 with its own
 //! scale (folded into the MLP's first layer at export). Final score = sigmoid(MLP) ×
-//! center score; the re-scored candidates are sorted best first.
+//! length prior × center score; the re-scored candidates are sorted best first.
 //!
 //! Pooling works on rows as they arrive: a sample is taken when the lower of its two
 //! bilinear rows exists, so the streamed engine pools during a second pass without a
@@ -169,9 +169,25 @@ pub fn features_f32(s: Sampling, seg: &Segment, grids: [&Grid<'_>; 2], out: &mut
     }
 }
 
-/// The verification probability of one candidate. `work` (≥ [`Verifier::work_bytes`])
-/// starts with its pooled int8 features; the geometry is appended and the MLP run
-/// with `scratch` (i16, ≥ the widest layer input).
+/// Candidates shorter than this share of the head grid's width are ranked down by
+/// [`length_prior`]; longer ones keep their score.
+pub const PRIOR_LENGTH: f32 = 1.0 / 8.0;
+
+/// The length prior of the final score, `min(length / (PRIOR_LENGTH · width), 1)^¼`.
+/// The MLP is trained to tell true candidates from false ones, not to rank them, and
+/// its probability does not prefer whole lines to their short pieces. With this prior
+/// the structural lines a user tracks (and York Urban's Manhattan labels) rank higher,
+/// while a short line keeps most of its score (a quarter of the reference length:
+/// 0.71); docs/data.md measures it.
+pub fn length_prior(seg: &Segment, head_width: usize) -> f32 {
+    let share = libm::hypotf(seg.x2 - seg.x1, seg.y2 - seg.y1) / (PRIOR_LENGTH * head_width as f32);
+    libm::sqrtf(libm::sqrtf(share.min(1.0)))
+}
+
+/// The verifier's factor of one candidate's score: its verification probability times
+/// the [`length_prior`]. `work` (≥ [`Verifier::work_bytes`]) starts with its pooled
+/// int8 features; the geometry is appended and the MLP run with `scratch` (i16, ≥ the
+/// widest layer input).
 pub fn score(model: &Model<'_>, v: &Verifier, seg: &Segment, work: &mut [i8], scratch: &mut [i16]) -> f32 {
     let scales = v.feature_scales(model);
     let Some((input, mut hidden)) = work.split_at_mut_checked(v.features) else {
@@ -196,7 +212,7 @@ pub fn score(model: &Model<'_>, v: &Verifier, seg: &Segment, work: &mut [i8], sc
     let Some(layer) = last else { return 0.0 };
     let p = model.params(layer);
     let logit = p.out_scale(0) * (x.first().copied().unwrap_or(-128) as i32 - p.out_zp(0)) as f32;
-    sigmoid(logit)
+    sigmoid(logit) * length_prior(seg, model.head().out_w)
 }
 
 /// Pooled features of one candidate start at the most negative int8.

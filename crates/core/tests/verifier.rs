@@ -5,7 +5,7 @@
 use milsd_core::decode::TtaAccumulator;
 use milsd_core::pipeline::detect;
 use milsd_core::stream::{StreamConfig, StreamEngine, StreamPlan};
-use milsd_core::verify::{GEOMETRY, Sampling, features_f32, quantize};
+use milsd_core::verify::{GEOMETRY, PRIOR_LENGTH, Sampling, features_f32, length_prior, quantize};
 use milsd_core::{DecodeOptions, Engine, Model, Plan, Representation, Segment};
 use milsd_export::{FloatLayer, Pooling, QuantizedModel, quantize_verifier, write_model};
 use support::{dense, frame, random_model};
@@ -157,8 +157,25 @@ fn int8_verifier_tracks_its_float_twin() {
             .iter()
             .find(|s| (s.x1, s.y1, s.x2, s.y2) == (cand.x1, cand.y1, cand.x2, cand.y2))
             .unwrap();
-        worst = worst.max((got.score - p * cand.score).abs());
+        worst = worst.max((got.score - p * length_prior(cand, 128) * cand.score).abs());
     }
     // Three int8 layers: the final score within 0.05 of the float twin's.
     assert!(worst < 0.05, "int8 verifier off by {worst}");
+}
+
+#[test]
+fn the_length_prior_ranks_short_candidates_lower_and_keeps_long_ones() {
+    let seg = |len: f32| Segment { x1: 10.0, y1: 20.0, x2: 10.0 + len, y2: 20.0, score: 0.5 };
+    let reference = PRIOR_LENGTH * 128.0;
+    for len in [reference, reference + 0.5, 100.0, 300.0] {
+        assert_eq!(length_prior(&seg(len), 128), 1.0, "length {len}");
+    }
+    // The fourth root of the share of the reference length.
+    for (len, want) in [(reference / 4.0, 0.5f32.sqrt()), (reference / 16.0, 0.5), (0.0, 0.0)] {
+        assert!((length_prior(&seg(len), 128) - want).abs() < 1e-3, "length {len}");
+    }
+    let priors: Vec<f32> = (0..=64).map(|l| length_prior(&seg(l as f32 * 0.25), 128)).collect();
+    assert!(priors.windows(2).all(|w| w[0] <= w[1]), "monotone in the length");
+    // In cells of the head grid: the same segment on a grid twice as wide is half as long.
+    assert_eq!(length_prior(&seg(reference), 256), length_prior(&seg(reference / 2.0), 128));
 }

@@ -38,7 +38,8 @@ pub struct Args {
     #[arg(long)]
     tta: bool,
     /// Re-score the best candidates with the model's LoI verifier section (see
-    /// `milsd train-verifier`); --threshold then applies to verifier × center score.
+    /// `milsd train-verifier`); --threshold then applies to verifier × length prior ×
+    /// center score.
     #[arg(long)]
     verify: bool,
     /// Minimum final score (a probability). Default 0.25, 0.01 with --format lcnn
