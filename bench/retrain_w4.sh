@@ -2,7 +2,7 @@
 # The W=4 retrain on the recipe docs/data.md chose at W=1: pretraining with the
 # pseudo-labelled photos (their lines of agreement >= 0.6, 60 % of the real samples),
 # then a second cosine cycle on York Urban train and plain synthetic scenes alone, then
-# the LoI verifier. 60 + 240 epochs of 1,024 samples (307,200 in all), batch 16, the last
+# the LoI verifier. 60 + 80 epochs of 1,024 samples (143,360 in all), batch 16, the last
 # 10 York Urban train images held out for model selection (bench/photos.sh), never York
 # Urban test. Each stage checkpoints every epoch, so rerunning the script resumes it.
 #
@@ -28,7 +28,7 @@ train() {
 }
 train pretrain --epochs 60 --qat-epochs 0 --seed 42 \
     --pseudo "$pseudo" --pseudo-min-score 0.6 --pseudo-fraction 0.6
-train finetune --epochs 240 --qat-epochs 8 --seed 43 --init "$out/pretrain"
+train finetune --epochs 80 --qat-epochs 8 --seed 43 --init "$out/pretrain"
 [ -f "$out/with-verifier.milsd" ] ||
     "$bin" train-verifier --model "$out/finetune/model.milsd" --york "$york" --heldout 10 \
         --out "$out/with-verifier.milsd" >>"$out/verifier.log" 2>&1
