@@ -177,8 +177,7 @@ pub const PRIOR_LENGTH: f32 = 1.0 / 8.0;
 /// The MLP is trained to tell true candidates from false ones, not to rank them, and
 /// its probability does not prefer whole lines to their short pieces. With this prior
 /// the structural lines a user tracks (and York Urban's Manhattan labels) rank higher,
-/// while a short line keeps most of its score (a quarter of the reference length:
-/// 0.71); docs/data.md measures it.
+/// while a short line keeps most of its score; docs/data.md measures it.
 pub fn length_prior(seg: &Segment, head_width: usize) -> f32 {
     let share = libm::hypotf(seg.x2 - seg.x1, seg.y2 - seg.y1) / (PRIOR_LENGTH * head_width as f32);
     libm::sqrtf(libm::sqrtf(share.min(1.0)))
