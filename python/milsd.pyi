@@ -14,7 +14,7 @@ class Detector:
     """Parses its model once and keeps its buffers; detect() releases the GIL.
 
     model: a path to a .milsd file, its bytes, or None for the embedded default model.
-    threshold: minimum final score in [0, 1] (with verify: verifier x center score).
+    threshold: minimum final score in [0, 1] (with verify: verifier x length prior x center score).
     top_k: most segments per image, 1 to 16384.
     """
 
