@@ -138,8 +138,8 @@ pub unsafe extern "C" fn milsd_init(
 
 /// Detect line segments in a grayscale frame (`frame_len` bytes, row-major, the
 /// model's input size) into `out` (room for `out_cap`), best first. Returns the count
-/// (≥ 0) or a negative `MilsdStatus`. The model is validated on every call (about
-/// 0.5 M instructions at W=1, 0.2 % of a frame).
+/// (≥ 0) or a negative `MilsdStatus`. The model is validated on every call (a CRC-32
+/// of the file and a walk of its layer table: small beside the inference).
 ///
 /// # Safety
 /// Each pointer is null (reported) or valid for its length: `model` and `frame` for

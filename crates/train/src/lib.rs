@@ -37,7 +37,7 @@ pub fn cpu_device() -> Device {
 /// maximum; the largest W=1 tensor is 8 MiB) and trim the heap only when 1 GiB is free at
 /// its top. A W=1 training step frees and allocates about 100 MB of activations and
 /// gradients; with glibc's defaults most of it goes back to the kernel and is
-/// page-faulted in again on the next step (see the model card for the measured effect).
+/// page-faulted in again on the next step (the README's training section measures it).
 ///
 /// It changes the allocator of the whole process, so the library never calls it: a
 /// program that trains (the `milsd` binary, the examples) does, once, at its start.

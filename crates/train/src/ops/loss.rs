@@ -1,7 +1,7 @@
 //! The MiLSD loss of [`crate::loss`] and its gradient with respect to the prediction, in
 //! one pass over `[batch, maps, plane]` `f32` slices. burn builds the loss from about twenty
-//! whole-tensor operations (each with its own backward); measured on this machine they
-//! took about a tenth of the W=1 training step. Images in parallel, sums in f64 added in
+//! whole-tensor operations (each with its own backward), a large share of a W=1 training
+//! step. Images in parallel, sums in f64 added in
 //! image order (reproducible however the threads shared the work).
 
 use super::zeros;

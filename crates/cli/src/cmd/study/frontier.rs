@@ -88,9 +88,10 @@ pub fn run(study: &Study) -> Result<()> {
     let md = format!(
         "# Frontier\n\n\
          Every int8 per-channel model the studies in this directory trained, scored by the int8 \
-         engine on {} held-out images, one view and with four-view TTA. Compute is the engine's \
-         multiply-accumulates per frame (TTA: four views), not instructions: the Cortex-M7 \
-         instruction counts come from the firmware under QEMU (`firmware/run.sh`). Peaks are \
+         engine on {} held-out images (sub-pixel decoding), one view and with four-view TTA. \
+         Compute is the engine's multiply-accumulates per frame (TTA: four views), not \
+         instructions: the Cortex-M7 instruction counts come from the firmware under QEMU \
+         (`firmware/run.sh`). Peaks are \
          the exact plans of `milsd memory` (arena, frame, decode state for 300 segments; the \
          stack is measured on the target).\n\n{}\n\
          `frontier-sram.png`: sAP10 (x) against the streamed peak in bytes (y), one view blue, \

@@ -141,7 +141,8 @@ macro_rules! dot4_step {
 /// `[p1, kc, lsl #1]`, `p1 = p0 + kc`). Loop bounds live in a small stack frame. Per
 /// four elements and four channels: 1 LDRD, 4 LDR, 8 SXTB16 and 8 SMLAD; the inner
 /// loop test (3 instructions) every 16 elements when `kc` allows, else every 8; about
-/// 20 instructions per block of four channels: ≈1.37 instructions per MAC at kc = 288.
+/// 20 instructions per block of four channels, by count of the code above (the README has
+/// what QEMU measures).
 #[inline(always)]
 pub(super) fn dot_blocks(words: &[u32], w: &[i8], kc: usize, acc: &mut [i32]) {
     let k8 = kc & !7;
@@ -274,8 +275,8 @@ macro_rules! requant_step {
 /// Requantize `acc` (bias not yet added) to `out` with the per-channel `bias`,
 /// `multiplier`, `shift` (little-endian i32 each) and output zero points (`out_q`:
 /// interleaved scale/zero-point pairs, 8 bytes per channel) of the same channels: the
-/// arithmetic of `quant::requantize`, bit for bit, in about 37 instructions per
-/// channel (LLVM's code for the same, within the pixel loop, took about 65).
+/// arithmetic of `quant::requantize`, bit for bit, in fewer instructions than LLVM's code
+/// for the same within the pixel loop (the README's firmware section has both counts).
 #[inline(always)]
 pub(super) fn requant(
     acc: &[i32],
