@@ -1,8 +1,8 @@
 //! The MiLSD loss of [`crate::loss`] and its gradient with respect to the prediction, in
 //! one pass over `[batch, maps, plane]` `f32` slices. burn builds the loss from about twenty
-//! whole-tensor operations (each with its own backward), a large share of a W=1 training
-//! step. Images in parallel, sums in f64 added in
-//! image order (reproducible however the threads shared the work).
+//! whole-tensor operations, each with its own backward pass and temporaries; this is one.
+//! Images in parallel, sums in f64 added in image order (reproducible however the threads
+//! shared the work).
 
 use super::zeros;
 use crate::loss::{GEOMETRY_WEIGHT, MAX_POS_WEIGHT};

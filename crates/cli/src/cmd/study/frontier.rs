@@ -91,9 +91,8 @@ pub fn run(study: &Study) -> Result<()> {
          engine on {} held-out images (sub-pixel decoding), one view and with four-view TTA. \
          Compute is the engine's multiply-accumulates per frame (TTA: four views), not \
          instructions: the Cortex-M7 instruction counts come from the firmware under QEMU \
-         (`firmware/run.sh`). Peaks are \
-         the exact plans of `milsd memory` (arena, frame, decode state for 300 segments; the \
-         stack is measured on the target).\n\n{}\n\
+         (`firmware/run.sh`). Peaks are the exact plans of `milsd memory` (arena, frame, \
+         decode state for 300 segments; the stack is measured on the target).\n\n{}\n\
          `frontier-sram.png`: sAP10 (x) against the streamed peak in bytes (y), one view blue, \
          TTA red, the dashed line at the F746's 320 KB. `frontier-macs.png`: sAP10 against \
          MACs per frame, same colours.\n",
