@@ -647,7 +647,7 @@ fn csv_fields(line: &str) -> Vec<String> {
 
 #[cfg(feature = "train")]
 #[test]
-fn study_quant_figures_and_climb_write_their_tables_and_reuse_their_models() {
+fn study_quant_climb_and_figures_write_their_tables_and_reuse_their_models() {
     let d = tmp("study-quant");
     let scenes = tiny_scenes(&d);
     let out = d.join("study");
@@ -670,16 +670,6 @@ fn study_quant_figures_and_climb_write_their_tables_and_reuse_their_models() {
     assert!(again.status.success());
     assert!(!String::from_utf8_lossy(&again.stderr).contains("training "));
     assert_eq!(csv_rows(&out.join("quant-maps.csv")), maps);
-    // The figures reuse the three float models: ground truth and four columns per row.
-    let photos = shared().join("photos");
-    let figures =
-        study("figures", &scenes, &out, "1", &["--contact", "2", "--photos", photos.to_str().unwrap()]);
-    assert!(figures.status.success(), "{}", String::from_utf8_lossy(&figures.stderr));
-    assert!(!String::from_utf8_lossy(&figures.stderr).contains("training "));
-    let sheet = image::open(out.join("figures.png")).unwrap();
-    assert_eq!((sheet.width(), sheet.height()), (5 * 260 + 4, 2 * 260 + 4));
-    assert!(image::open(out.join("contact.png")).is_ok());
-    assert!(std::fs::read_to_string(out.join("figures.md")).unwrap().contains("v2 int8"));
     // The climb: the three float models again, then three more models and two verifiers.
     let climb = study("climb", &scenes, &out, "1", &[]);
     let err = String::from_utf8_lossy(&climb.stderr);
@@ -708,6 +698,22 @@ fn study_quant_figures_and_climb_write_their_tables_and_reuse_their_models() {
         "{err}"
     );
     assert_eq!(csv_rows(&out.join("climb.csv")), steps);
+    // The figures reuse the float models and the climb's step 8: ground truth and five
+    // columns per row.
+    let photos = shared().join("photos");
+    let figures =
+        study("figures", &scenes, &out, "1", &["--contact", "2", "--photos", photos.to_str().unwrap()]);
+    assert!(figures.status.success(), "{}", String::from_utf8_lossy(&figures.stderr));
+    let err = String::from_utf8_lossy(&figures.stderr);
+    assert!(!err.contains("training ") && !err.contains("candidates from"), "{err}");
+    let sheet = image::open(out.join("figures.png")).unwrap();
+    assert_eq!((sheet.width(), sheet.height()), (6 * 260 + 4, 2 * 260 + 4));
+    assert!(image::open(out.join("contact.png")).is_ok());
+    assert!(
+        std::fs::read_to_string(out.join("figures.md"))
+            .unwrap()
+            .contains("v2 int8, v6 int8, v6 int8 + TTA, the full pipeline")
+    );
 }
 
 #[cfg(feature = "train")]

@@ -35,7 +35,7 @@ use milsd_train::model::{NetConfig, ReprName};
 use milsd_train::verifier::VerifierConfig;
 
 /// The model with an LoI verifier, trained once and kept beside the model's run.
-fn verified(study: &Study, t: &Trained, bytes: &[u8]) -> Result<Vec<u8>> {
+pub fn verified(study: &Study, t: &Trained, bytes: &[u8]) -> Result<Vec<u8>> {
     let path = t.dir.join("with-verifier.milsd");
     if let Ok(b) = std::fs::read(&path) {
         return Ok(b);
@@ -45,6 +45,12 @@ fn verified(study: &Study, t: &Trained, bytes: &[u8]) -> Result<Vec<u8>> {
         with_verifier(&model, &train_verifier_frames(study), &VerifierConfig::for_width(model.width()))?;
     write(&path, &out)?;
     Ok(out)
+}
+
+/// Step 5's model: v6 at W=1, the shipped recipe on twice the study's samples. Steps 6
+/// to 8 run it through more of the pipeline; `study figures` draws step 8.
+pub fn long_schedule(study: &Study) -> Result<Trained> {
+    study.model("climb-v6-long", study.shipped_recipe(NetConfig::paper(1, ReprName::V6), 2))
 }
 
 /// Q1 and Q2 as one cell, in percent; a dash where there is nothing to share out (no
@@ -98,7 +104,7 @@ pub fn run(study: &Study) -> Result<()> {
     let v6 = NetConfig::paper(1, ReprName::V6);
     let qat = study.model("climb-v6-qat", study.shipped_recipe(v6, 1))?;
     step("QAT", "int8 QAT over the last tenth", &qat, &study.int8(&qat)?, centre)?;
-    let long = study.model("climb-v6-long", study.shipped_recipe(v6, 2))?;
+    let long = long_schedule(study)?;
     let bytes = study.int8(&long)?;
     step("long", "long schedule: twice the samples", &long, &bytes, centre)?;
     step("sub-px", "sub-pixel decode", &long, &bytes, Pipeline::default())?;

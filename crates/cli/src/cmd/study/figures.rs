@@ -2,10 +2,12 @@
 //!
 //! - `figures.png`: per held-out image one row, the frame with its ground truth (green),
 //!   then the detections (yellow, score at least 0.25) of the study's v1, v2 and v6 int8
-//!   models (the float models of `study quant`, reused when it ran, exported by PTQ) and
-//!   of the v6 model with four-view TTA;
+//!   models (the float models of `study quant`, reused when it ran, exported by PTQ), of
+//!   the v6 model with four-view TTA, and of the full pipeline: the climb's step 8 (its
+//!   long-schedule model with TTA and the LoI verifier, reused when `study climb` ran);
 //! - `contact.png`: the shipped default model's detections on the `--photos` given.
 
+use super::climb::{long_schedule, verified};
 use super::quant::REPRS;
 use super::{Study, write};
 use crate::cmd::{DEFAULT_MODEL, collect_images};
@@ -14,7 +16,7 @@ use anyhow::{Context, Result};
 use image::imageops::{FilterType, resize};
 use image::{GrayImage, Rgb, RgbImage};
 use milsd_core::{DecodeOptions, Model, Segment};
-use milsd_data::detector::Detector;
+use milsd_data::detector::{Detector, decode_options};
 use milsd_data::draw::{Pen, line};
 use milsd_data::preprocess::{load_image, to_gray};
 use milsd_train::model::NetConfig;
@@ -65,22 +67,27 @@ fn drawn(segs: &[Segment]) -> impl Iterator<Item = [f32; 4]> + '_ {
 
 /// Run the study: `photos` (files or directories) for the contact sheet, at most `count`.
 pub fn run(study: &Study, photos: &[PathBuf], count: usize) -> Result<()> {
-    // (column name, model bytes, TTA)
-    let mut columns: Vec<(String, Vec<u8>, bool)> = Vec::new();
+    // (column name, model bytes, TTA, the LoI verifier)
+    let mut columns: Vec<(String, Vec<u8>, bool, bool)> = Vec::new();
     for repr in REPRS {
         let net = NetConfig::paper(1, repr);
         let name = format!("float-{}", repr.repr().name());
         let t = study.model(&name, study.recipe(net))?;
         let bytes = study.int8(&t)?;
-        columns.push((format!("{} int8", repr.repr().name()), bytes.clone(), false));
+        columns.push((format!("{} int8", repr.repr().name()), bytes.clone(), false, false));
         if repr.repr().name() == "v6" {
-            columns.push(("v6 int8 + TTA".into(), bytes, true));
+            columns.push(("v6 int8 + TTA".into(), bytes, true, false));
         }
     }
+    let long = long_schedule(study)?;
+    let full = verified(study, &long, &study.int8(&long)?)?;
+    columns.push(("the full pipeline (the climb's step 8)".into(), full, true, true));
     let mut detectors = Vec::new();
-    for (_, bytes, tta) in &columns {
-        let opts = DecodeOptions { threshold: 0.25, top_k: 300, ..Default::default() };
-        detectors.push(Detector::new(Model::parse(bytes)?, *tta, opts));
+    for (_, bytes, tta, verify) in &columns {
+        let model = Model::parse(bytes)?;
+        let opts = decode_options(&model, DecodeOptions::default(), *verify, 0.25, 300)
+            .context("the climb's step 8 model has no LoI verifier")?;
+        detectors.push(Detector::new(model, *tta, opts).keep(0.25, 300));
     }
     let mut tiles = Vec::new();
     for f in study.eval.iter().take(ROWS) {
@@ -121,7 +128,9 @@ pub fn run(study: &Study, photos: &[PathBuf], count: usize) -> Result<()> {
         "# Figures\n\n\
          `figures.png`: one row per held-out image ({} of them), the 256² frame the models see. \
          Columns: ground truth (green), then detections scored at least 0.25 (yellow) of {}. \
-         The models are the study's float models (`study quant`), exported by PTQ to int8.\n\n\
+         The first four are the study's float models (`study quant`), exported by PTQ to int8; \
+         the last is the climb's step 8: its long-schedule model (int8 QAT) with four-view TTA \
+         and the LoI verifier.\n\n\
          {}",
         study.eval.len().min(ROWS),
         names.join(", "),

@@ -47,8 +47,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 ///              held-out loss floor, sAP, the loss curves
 ///   frontier   accuracy against peak SRAM and MACs of every int8 model the studies in
 ///              --out trained, one view and with TTA (trains nothing)
-///   figures    ground truth beside v1, v2, v6 and v6 + TTA on held-out images, and a
-///              contact sheet of the default model on --photos
+///   figures    ground truth beside v1, v2, v6, v6 + TTA and the full pipeline (the
+///              climb's step 8) on held-out images, and a contact sheet of the default
+///              model on --photos
 ///
 /// Examples:
 ///   milsd study quant --york ../shared/data/york-urban --out runs/study
