@@ -139,7 +139,7 @@ pub fn run(study: &Study, photos: &[PathBuf], count: usize) -> Result<()> {
         } else {
             format!(
                 "`contact.png`: the shipped default model's detections (score at least 0.25, yellow) \
-                 on {} photos, in file-name order:\n\n{}\n",
+                 on {} photos, in the order given (a directory's in file-name order):\n\n{}\n",
                 contact.len(),
                 images
                     .iter()

@@ -93,7 +93,7 @@ pub struct Args {
     /// Photos (files or directories) for the contact sheet of `figures`.
     #[arg(long, num_args = 1..)]
     photos: Vec<PathBuf>,
-    /// Most photos on the contact sheet (in file-name order).
+    /// Most photos on the contact sheet (in the order given, a directory's in file-name order).
     #[arg(long, default_value_t = 16)]
     contact: usize,
 }
