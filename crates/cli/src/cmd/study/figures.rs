@@ -9,7 +9,7 @@
 
 use super::climb::{long_schedule, verified};
 use super::quant::REPRS;
-use super::{Study, write};
+use super::{Pipeline, Study, write};
 use crate::cmd::{DEFAULT_MODEL, collect_images};
 use crate::plot::save;
 use anyhow::{Context, Result};
@@ -67,27 +67,28 @@ fn drawn(segs: &[Segment]) -> impl Iterator<Item = [f32; 4]> + '_ {
 
 /// Run the study: `photos` (files or directories) for the contact sheet, at most `count`.
 pub fn run(study: &Study, photos: &[PathBuf], count: usize) -> Result<()> {
-    // (column name, model bytes, TTA, the LoI verifier)
-    let mut columns: Vec<(String, Vec<u8>, bool, bool)> = Vec::new();
+    // (column name, model bytes, how the engine runs it)
+    let mut columns: Vec<(String, Vec<u8>, Pipeline)> = Vec::new();
+    let tta = Pipeline { tta: true, ..Pipeline::default() };
     for repr in REPRS {
         let net = NetConfig::paper(1, repr);
         let name = format!("float-{}", repr.repr().name());
         let t = study.model(&name, study.recipe(net))?;
         let bytes = study.int8(&t)?;
-        columns.push((format!("{} int8", repr.repr().name()), bytes.clone(), false, false));
+        columns.push((format!("{} int8", repr.repr().name()), bytes.clone(), Pipeline::default()));
         if repr.repr().name() == "v6" {
-            columns.push(("v6 int8 + TTA".into(), bytes, true, false));
+            columns.push(("v6 int8 + TTA".into(), bytes, tta));
         }
     }
     let long = long_schedule(study)?;
     let full = verified(study, &long, &study.int8(&long)?)?;
-    columns.push(("the full pipeline (the climb's step 8)".into(), full, true, true));
+    columns.push(("the full pipeline (the climb's step 8)".into(), full, Pipeline { verify: true, ..tta }));
     let mut detectors = Vec::new();
-    for (_, bytes, tta, verify) in &columns {
+    for (_, bytes, p) in &columns {
         let model = Model::parse(bytes)?;
-        let opts = decode_options(&model, DecodeOptions::default(), *verify, 0.25, 300)
+        let opts = decode_options(&model, DecodeOptions::default(), p.verify, 0.25, 300)
             .context("the climb's step 8 model has no LoI verifier")?;
-        detectors.push(Detector::new(model, *tta, opts).keep(0.25, 300));
+        detectors.push(Detector::new(model, p.tta, opts).keep(0.25, 300));
     }
     let mut tiles = Vec::new();
     for f in study.eval.iter().take(ROWS) {
