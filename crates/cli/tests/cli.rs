@@ -698,6 +698,16 @@ fn study_quant_climb_and_figures_write_their_tables_and_reuse_their_models() {
         "{err}"
     );
     assert_eq!(csv_rows(&out.join("climb.csv")), steps);
+    // With pseudo-labelled photos (the scenes stand in for them) one step more, one model
+    // more: the other models' recipes do not change.
+    let with_photos = study("climb", &scenes, &out, "1", &["--pseudo", scenes.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&with_photos.stderr);
+    assert!(with_photos.status.success(), "{err}");
+    assert_eq!(err.matches("training ").count(), 1, "{err}");
+    let more = csv_rows(&out.join("climb.csv"));
+    assert_eq!(more[..10], steps[..]);
+    assert!(more[10][2].starts_with("climb-photos-"), "{more:?}");
+    assert_eq!(more[10][1], "real photographs: pseudo-labelled, 30 % of real samples");
     // The figures reuse the float models and the climb's step 8: ground truth and five
     // columns per row.
     let photos = shared().join("photos");

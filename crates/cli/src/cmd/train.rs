@@ -145,6 +145,11 @@ pub struct DataArgs {
 }
 
 impl DataArgs {
+    /// The same sources without the pseudo-labelled photos.
+    pub fn without_pseudo(&self) -> DataArgs {
+        DataArgs { pseudo: None, pseudo_min_score: None, ..self.clone() }
+    }
+
     /// Whether no image source is given.
     fn is_empty(&self) -> bool {
         self.york.is_none() && self.lcnn.is_none() && self.folder.is_none() && self.pseudo.is_none()

@@ -9,15 +9,17 @@
 //! 6. sub-pixel decoding; 7. four-view TTA; 8. the LoI verifier, trained on the model's
 //!    own candidates on the training images;
 //! 9. the long-lines model (dilated backbone `d321`, piece targets and linking) through
-//!    the same pipeline.
+//!    the same pipeline;
+//! 10. with `--pseudo`, real photographs: step 9's model and schedule with pseudo-labelled
+//!    photos as a share of its real samples (`--pseudo-fraction`), its verifier trained
+//!    as step 9's on the labelled images.
 //!
 //! Beside sAP, each step's coverage (Q1) and noise suppression (Q2) at `milsd detect`'s
 //! default score (`milsd_eval::coverage`): so every representation has them.
 //!
 //! The paper's grid-alignment and data + flips steps are built into every step here (the
 //! 128² grid is aligned with the labels at 256² input, and every model trains with
-//! flips on all the study's data), and the photos step is left out: pseudo-labelled
-//! photos do not yet help (docs/data.md).
+//! flips on all the study's data).
 
 use super::quant::REPRS;
 use super::table::{Table, saps};
@@ -32,6 +34,7 @@ use milsd_eval::coverage::{Coverage, coverage};
 use milsd_eval::summary;
 use milsd_export::network::Arch;
 use milsd_train::model::{NetConfig, ReprName};
+use milsd_train::training::TrainConfig;
 use milsd_train::verifier::VerifierConfig;
 
 /// The model with an LoI verifier, trained once and kept beside the model's run.
@@ -121,6 +124,14 @@ pub fn run(study: &Study) -> Result<()> {
         &verified(study, &ll, &ll_bytes)?,
         full,
     )?;
+    let photos = study.with_photos();
+    if let Some(photos) = &photos {
+        let share = photos.train.pseudo_fraction;
+        let recipe = TrainConfig { pseudo_fraction: share, ..study.shipped_recipe(lines, 2) };
+        let ph = photos.model("climb-photos", recipe)?;
+        let change = format!("real photographs: pseudo-labelled, {:.0} % of real samples", 100.0 * share);
+        step("photos", &change, &ph, &verified(study, &ph, &study.int8(&ph)?)?, full)?;
+    }
     let top = steps.iter().flat_map(|s| s.1).fold(1.0f64, f64::max);
     let n = steps.len() as f64;
     let mut plot = Plot::new(
@@ -141,13 +152,20 @@ pub fn run(study: &Study) -> Result<()> {
         plot.series.push(Series::dots("", points, Pen::solid(colour)));
     }
     save(&study.path("climb.png"), &plot.render((720, 420)))?;
+    let photos_note = match &photos {
+        Some(_) => {
+            "the last step adds the pseudo-labelled photos of `--pseudo` to the long-lines \
+                    model's training data"
+        }
+        None => "without `--pseudo` the photos step is left out",
+    };
     let md = format!(
         "# The climb\n\n\
          sAP on {} held-out images, the int8 engine at every step; each step changes one thing \
          from the one before (W=1 throughout). The paper's grid-alignment and data + flips \
          steps are part of every step here (the output grid is aligned with the labels at \
-         256² input and every model trains with flips on all the data); the photos step is \
-         left out. Q1 (coverage): the share of ground-truth line cells of the 128² grid \
+         256² input and every model trains with flips on all the data); {photos_note}. \
+         Q1 (coverage): the share of ground-truth line cells of the 128² grid \
          within 1 cell of a detection scored at least {DEFAULT_SCORE}; Q2 (noise \
          suppression): the share of those detections' cells within 1 cell of ground \
          truth.\n\n{}\n`climb.png`: sAP5, sAP10 and sAP15 per step, left to right.\n",

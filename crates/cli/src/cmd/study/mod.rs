@@ -36,8 +36,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 ///
 /// Studies:
 ///   climb      the paper's climb at W=1 (v1, v2, v6, QAT, long schedule) and ours after
-///              it (sub-pixel, TTA, LoI verifier, the long-lines model), with coverage
-///              (Q1) and noise suppression (Q2) of each step
+///              it (sub-pixel, TTA, LoI verifier, the long-lines model and, with
+///              --pseudo, real photographs), with coverage (Q1) and noise suppression
+///              (Q2) of each step
 ///   quant      v1, v2, v6 x {fp32, int8 PTQ, int8 QAT, int4 PTQ, int4 QAT} x {the paper's
 ///              per-tensor symmetric scheme, the deployed per-channel one}, and which
 ///              head map loses most at 4 bits
@@ -90,6 +91,10 @@ pub struct Args {
     /// Widths the capacity study trains.
     #[arg(long, value_delimiter = ',', default_values_t = capacity::WIDTHS)]
     widths: Vec<usize>,
+    /// Share of the real samples that are --pseudo photos in the climb's photos step (the
+    /// step runs only when --pseudo is given; every other model trains without them).
+    #[arg(long, default_value_t = 0.3)]
+    pseudo_fraction: f64,
     /// Photos (files or directories) for the contact sheet of `figures`.
     #[arg(long, num_args = 1..)]
     photos: Vec<PathBuf>,
@@ -130,6 +135,9 @@ pub struct Study {
     /// The held-out images themselves, for frames of other sizes.
     held_real: Vec<RealImage>,
     data_key: String,
+    /// The training data with the pseudo-labelled photos in it, and its key, when
+    /// `--pseudo` is given: only the climb's photos step trains on it.
+    photos: Option<(Arc<TrainSet>, String)>,
     stop: Arc<AtomicBool>,
 }
 
@@ -148,6 +156,9 @@ impl Study {
         }
         if a.sides.iter().any(|&s| !(64..=1024).contains(&s) || !s.is_multiple_of(4)) {
             bail!("--sides must be multiples of 4 from 64 to 1024");
+        }
+        if !(a.pseudo_fraction > 0.0 && a.pseudo_fraction <= 1.0) {
+            bail!("--pseudo-fraction must lie in (0, 1]");
         }
         let (mut samples, mut skipped) = a.data.samples()?;
         let (pseudo, pseudo_skipped) = a.data.pseudo_samples()?;
@@ -168,7 +179,6 @@ impl Study {
             epoch_samples,
             seed: a.seed,
             real_fraction: if real.is_empty() && pseudo.is_empty() { 0.0 } else { 0.7 },
-            pseudo_fraction: if pseudo.is_empty() { 0.0 } else { 0.5 },
             synth_count: a.synth,
             qat_epochs: 0,
             ..TrainConfig::default()
@@ -184,10 +194,10 @@ impl Study {
         );
         let train = TrainSet {
             real,
-            pseudo,
+            pseudo: Vec::new(),
             synth: render_synth(a.seed, a.synth),
             real_fraction: base.real_fraction,
-            pseudo_fraction: base.pseudo_fraction,
+            pseudo_fraction: 0.0,
             ignore_doubtful: false,
             side: 256,
         };
@@ -196,7 +206,22 @@ impl Study {
         ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))
             .context("cannot install the Ctrl-C handler")?;
         let names = |s: &[milsd_data::labels::Sample]| s.iter().map(|s| s.image.clone()).collect::<Vec<_>>();
-        let data_key = serde_json::to_string(&(names(&samples), names(&held), &a.data, a.synth))?;
+        // The key without the photos, so that giving --pseudo retrains none of the models
+        // that do not learn from them.
+        let key = |data: &DataArgs| serde_json::to_string(&(names(&samples), names(&held), data, a.synth));
+        let data_key = key(&a.data.without_pseudo())?;
+        let photos = if pseudo.is_empty() {
+            None
+        } else {
+            let set = TrainSet {
+                real: train.real.clone(),
+                pseudo,
+                synth: train.synth.clone(),
+                pseudo_fraction: a.pseudo_fraction,
+                ..train
+            };
+            Some((Arc::new(set), key(&a.data)?))
+        };
         Ok(Study {
             out: a.out.clone(),
             heldout: heldout_frames(&held_real, a.seed ^ 0x5EED, a.synth.min(32), 256).into(),
@@ -205,6 +230,7 @@ impl Study {
             train: Arc::new(train),
             base,
             data_key,
+            photos,
             stop,
         })
     }
@@ -216,7 +242,12 @@ impl Study {
 
     /// The directory of model `name` trained by `config` on this study's data.
     fn dir_for(&self, name: &str, config: &TrainConfig) -> Result<PathBuf> {
-        let key = serde_json::to_string(&(config, &self.data_key))?;
+        self.dir_on(&self.data_key, name, config)
+    }
+
+    /// The directory of model `name` trained by `config` on the data of `data_key`.
+    fn dir_on(&self, data_key: &str, name: &str, config: &TrainConfig) -> Result<PathBuf> {
+        let key = serde_json::to_string(&(config, data_key))?;
         Ok(self.out.join("models").join(format!("{name}-{:016x}", fnv1a(key.as_bytes()))))
     }
 
@@ -244,8 +275,27 @@ impl Study {
             eval: self.eval.clone(),
             held_real: self.held_real.clone(),
             data_key: self.data_key.clone(),
+            photos: None,
             stop: self.stop.clone(),
         }
+    }
+
+    /// The study on the training data with the pseudo-labelled photos in it (`None`
+    /// without `--pseudo`): its models are scored, and their verifiers trained, as the
+    /// study's.
+    pub fn with_photos(&self) -> Option<Study> {
+        let (train, data_key) = self.photos.clone()?;
+        Some(Study {
+            out: self.out.clone(),
+            base: self.base.clone(),
+            train,
+            heldout: self.heldout.clone(),
+            eval: self.eval.clone(),
+            held_real: self.held_real.clone(),
+            data_key,
+            photos: None,
+            stop: self.stop.clone(),
+        })
     }
 
     /// The study's recipe with the shipped schedule (the last tenth, at least one epoch,
@@ -327,17 +377,22 @@ impl Study {
     }
 
     /// Every finished model under `OUT/models` that this study's data trained (its
-    /// directory's hash matches) and that the int8 engine runs (int8 per-channel), with
-    /// its name, in name order; a recipe trained under two names counts once.
+    /// directory's hash matches; with the photos too when `--pseudo` is given) and that
+    /// the int8 engine runs (int8 per-channel), with its name, in name order; a recipe
+    /// trained under two names counts once.
     pub fn finished(&self) -> Result<Vec<(String, Trained)>> {
         let mut out = Vec::new();
         let mut hashes = std::collections::HashSet::new();
+        let keys: Vec<&str> = std::iter::once(self.data_key.as_str())
+            .chain(self.photos.as_ref().map(|p| p.1.as_str()))
+            .collect();
         for (dir, name, hash) in self.model_dirs() {
             let Ok(config) = super::run_config(&dir) else { continue };
-            if config.scheme != QuantScheme::DEPLOYED
-                || self.dir_for(&name, &config)? != dir
-                || hashes.contains(&hash)
-            {
+            let mut ours = false;
+            for key in &keys {
+                ours |= self.dir_on(key, &name, &config)? == dir;
+            }
+            if config.scheme != QuantScheme::DEPLOYED || !ours || hashes.contains(&hash) {
                 continue;
             }
             if let Some(t) = Self::finished_run(self.run_for(dir, config))? {
