@@ -11,8 +11,8 @@
 //! 9. the long-lines model (dilated backbone `d321`, piece targets and linking) through
 //!    the same pipeline;
 //! 10. with `--pseudo`, real photographs: step 9's model and schedule with pseudo-labelled
-//!    photos as a share of its real samples (`--pseudo-fraction`), its verifier trained
-//!    as step 9's on the labelled images.
+//!     photos as a share of its real samples (`--pseudo-fraction`), its verifier trained
+//!     as step 9's on the labelled images.
 //!
 //! Beside sAP, each step's coverage (Q1) and noise suppression (Q2) at `milsd detect`'s
 //! default score (`milsd_eval::coverage`): so every representation has them.
