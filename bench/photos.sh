@@ -5,11 +5,12 @@
 #   - the last 10 images of York Urban's train split (`milsd train --heldout 10`), both
 #     label sets, with the per-length recall;
 #   - the held-out scenes of a pseudo-labelled set (its heldout.json: LSD under
-#     homographic adaptation, so this measures agreement with the teacher, not truth).
+#     homographic adaptation, so this measures agreement with the teacher, not truth),
+#     unless PSEUDO_DIR is "-".
 # York Urban test is not used here: it is reported once per shipped model
 # (bench/stages.sh).
 #
-# Usage: bench/photos.sh PSEUDO_DIR NAME=MODEL…   (results in runs/photos-eval/NAME-*.json)
+# Usage: bench/photos.sh PSEUDO_DIR|- NAME=MODEL…   (results in runs/photos-eval/NAME-*.json)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 pseudo=$1
@@ -20,12 +21,14 @@ out=runs/photos-eval
 mkdir -p "$out"
 python3 -c 'import json,sys; s=json.load(open(sys.argv[1])); json.dump(s["train"][-10:], open(sys.argv[2], "w"))' \
     "$york/split.json" "$out/york-heldout.json"
-python3 -c 'import json,sys; json.dump([e["filename"] for e in json.load(open(sys.argv[1]))], open(sys.argv[2], "w"))' \
-    "$pseudo/heldout.json" "$out/pseudo-heldout.json"
+if [ "$pseudo" != - ]; then
+    python3 -c 'import json,sys; json.dump([e["filename"] for e in json.load(open(sys.argv[1]))], open(sys.argv[2], "w"))' \
+        "$pseudo/heldout.json" "$out/pseudo-heldout.json"
+    pseudo_images=$(python3 -c 'import json,sys; print(" ".join(sys.argv[2] + "/images/" + f for f in json.load(open(sys.argv[1]))))' \
+        "$out/pseudo-heldout.json" "$pseudo")
+fi
 york_images=$(python3 -c 'import json,sys; print(" ".join(sys.argv[2] + "/images/" + f for f in json.load(open(sys.argv[1]))))' \
     "$out/york-heldout.json" "$york")
-pseudo_images=$(python3 -c 'import json,sys; print(" ".join(sys.argv[2] + "/images/" + f for f in json.load(open(sys.argv[1]))))' \
-    "$out/pseudo-heldout.json" "$pseudo")
 names=()
 for spec in "$@"; do
     name=${spec%%=*}
@@ -43,14 +46,17 @@ for spec in "$@"; do
             "$bin" eval --gt "$york/$gt.json" --pred "$out/$tag-york.json" --subset "$out/york-heldout.json" \
                 --by-length --json >"$out/$tag-york-$gt.eval.json"
         done
-        # shellcheck disable=SC2086
-        "$bin" detect $pseudo_images --model "$model" "${flags[@]}" --format lcnn --out "$out/$tag-pseudo.json" --force >/dev/null
-        "$bin" eval --gt "$pseudo/heldout.json" --pred "$out/$tag-pseudo.json" --json >"$out/$tag-pseudo.eval.json"
+        rm -f "$out/$tag-pseudo.eval.json"
+        if [ "$pseudo" != - ]; then
+            # shellcheck disable=SC2086
+            "$bin" detect $pseudo_images --model "$model" "${flags[@]}" --format lcnn --out "$out/$tag-pseudo.json" --force >/dev/null
+            "$bin" eval --gt "$pseudo/heldout.json" --pred "$out/$tag-pseudo.json" --json >"$out/$tag-pseudo.eval.json"
+        fi
         names+=("$tag")
     done
 done
 python3 - "$out" "${names[@]}" <<'PY'
-import json, sys
+import json, os, sys
 out, names = sys.argv[1], sys.argv[2:]
 f = lambda r: "%.1f / %.1f / %.1f" % (r["sAP5"], r["sAP10"], r["sAP15"])
 print("| model | York held-out Manhattan | York held-out dense | recall [17,32) / [32,inf), Manhattan | pseudo held-out (teacher agreement) |")
@@ -58,7 +64,8 @@ print("|---|---|---|---|---|")
 for n in names:
     m = json.load(open(f"{out}/{n}-york-manhattan.eval.json"))
     d = json.load(open(f"{out}/{n}-york-line-segment.eval.json"))
-    p = json.load(open(f"{out}/{n}-pseudo.eval.json"))
+    p = f"{out}/{n}-pseudo.eval.json"
+    p = f(json.load(open(p))) if os.path.exists(p) else "–"
     rec = " / ".join("%.0f %%" % (100 * b["recall"][1]) for b in m["by_length"][2:])
-    print(f"| {n} | {f(m)} | {f(d)} | {rec} | {f(p)} |")
+    print(f"| {n} | {f(m)} | {f(d)} | {rec} | {p} |")
 PY
