@@ -105,21 +105,23 @@ fn main() {
     conv_methods(&plain);
 }
 
-/// Views against Winograd on the 3x3 stride-1 layers of the W=1 and W=4 networks: the
-/// three backbone layers at 64² and the head at 128².
+/// Views against Winograd on the 3x3 stride-1 layers of the W=1 and W=4 networks and of
+/// the W=4 long-lines network (`d321`: dilations 3, 2, 1): the three backbone layers at
+/// 64² and the head at 128².
 fn conv_methods(device: &Device) {
     let rnd = |shape: [usize; 4]| {
         let t = Tensor::<4>::random(shape, Distribution::Normal(0.0, 1.0), device);
         t.into_data().try_to_vec::<f32>().unwrap_or_default()
     };
     let nets = [
-        (1, [(16, 32, 64), (32, 32, 64), (32, 32, 64), (8, 4, 128)]),
-        (4, [(64, 128, 64), (128, 128, 64), (128, 128, 64), (32, 4, 128)]),
+        ("W=1", [(16, 32, 64, 1), (32, 32, 64, 1), (32, 32, 64, 1), (8, 4, 128, 1)]),
+        ("W=4", [(64, 128, 64, 1), (128, 128, 64, 1), (128, 128, 64, 1), (32, 4, 128, 1)]),
+        ("W=4 d321", [(64, 128, 64, 3), (128, 128, 64, 2), (128, 128, 64, 1), (32, 4, 128, 1)]),
     ];
-    for (width, layers) in nets {
+    for (net, layers) in nets {
         let (mut views, mut wino) = (0.0, 0.0);
-        for (cin, cout, h) in layers {
-            let s = ConvShape { batch: 16, cin, h, w: h, cout, k: 3, stride: 1, dilation: 1, pad: 1 };
+        for (cin, cout, h, d) in layers {
+            let s = ConvShape { batch: 16, cin, h, w: h, cout, k: 3, stride: 1, dilation: d, pad: d };
             let (x, w, dy) = (rnd([16, cin, h, h]), rnd([cout, cin, 3, 3]), rnd([16, cout, h, h]));
             let time = |m: Method| {
                 [
@@ -131,7 +133,7 @@ fn conv_methods(device: &Device) {
             let (v, g) = (time(Method::Views), time(Method::Winograd));
             for (part, (v, g)) in ["forward", "input grad", "weight grad"].iter().zip(v.iter().zip(&g)) {
                 println!(
-                    "W={width} conv {cin}->{cout} {h}² {part:<12} views {v:8.2} ms   Winograd {g:8.2} ms   ratio {:5.2}",
+                    "{net} conv {cin}->{cout} {h}² dilation {d} {part:<12} views {v:8.2} ms   Winograd {g:8.2} ms   ratio {:5.2}",
                     v / g
                 );
             }
@@ -139,7 +141,7 @@ fn conv_methods(device: &Device) {
             wino += g.iter().sum::<f64>();
         }
         println!(
-            "W={width} its 3x3 stride-1 layers, three products each: views {views:.1} ms   Winograd {wino:.1} ms   ratio {:.2}",
+            "{net} its 3x3 stride-1 layers, three products each: views {views:.1} ms   Winograd {wino:.1} ms   ratio {:.2}",
             views / wino
         );
     }

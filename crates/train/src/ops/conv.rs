@@ -13,11 +13,14 @@
 //! strided views. The patch matrix repeats every input `k²` times; copying it in and
 //! scattering it back took a quarter of the training step. The wide 3x3 stride-1 layers of
 //! the W=4 network, which hold most of its multiply-adds, go through Winograd's
-//! F(2×2, 3×3) instead (module `winograd`): 2.25 times fewer multiply-adds.
+//! F(2×2, 3×3) instead (module `winograd`): 2.25 times fewer multiply-adds; their dilated
+//! counterparts in the long-lines network too, each image's phases stacked into one
+//! undilated image (module `phases`).
 
 use super::zeros;
 use rayon::prelude::*;
 
+mod phases;
 mod shifted;
 mod winograd;
 
@@ -163,18 +166,20 @@ pub enum Method {
     Patches,
     /// `k²` GEMMs on shifted views of the padded, phase-split input (module `shifted`).
     Views,
-    /// Winograd's F(2×2, 3×3): 16 GEMMs over 2×2 output tiles (module `winograd`).
+    /// Winograd's F(2×2, 3×3): 16 GEMMs over 2×2 output tiles (module `winograd`; a
+    /// dilated convolution on its stacked phases, module `phases`).
     Winograd,
 }
 
 impl Method {
     /// Whether this method computes geometry `s`: views any but a 1x1 stride-1
-    /// convolution, Winograd only 3x3 stride-1 undilated ones.
+    /// convolution, Winograd only 3x3 stride-1 ones, undilated or padded by their
+    /// dilation.
     pub fn applies(self, s: &ConvShape) -> bool {
         match self {
             Method::Patches => true,
             Method::Views => !s.pointwise(),
-            Method::Winograd => s.k == 3 && s.stride == 1 && s.dilation == 1,
+            Method::Winograd => s.k == 3 && s.stride == 1 && (s.dilation == 1 || phases::applies(s)),
         }
     }
 }
@@ -293,6 +298,7 @@ pub fn forward_by(m: Method, s: &ConvShape, x: &[f32], w: &[f32]) -> Vec<f32> {
     y.par_chunks_mut(s.cout * p).zip(x.par_chunks(s.image())).for_each_init(
         Scratch::default,
         |buf, (y, x)| match m {
+            Method::Winograd if s.dilation > 1 => phases::forward(s, x, &u, y, buf),
             Method::Winograd => winograd::forward(s, x, &u, y, buf),
             Method::Views => shifted::forward(s, x, w, y, buf),
             Method::Patches if s.pointwise() => {
@@ -320,6 +326,7 @@ pub fn input_grad_by(m: Method, s: &ConvShape, w: &[f32], dy: &[f32]) -> Vec<f32
     dx.par_chunks_mut(s.image()).zip(dy.par_chunks(s.cout * p)).for_each_init(
         Scratch::default,
         |buf, (dx, dy)| match m {
+            Method::Winograd if s.dilation > 1 => phases::input_grad(s, &u, dy, dx, buf),
             Method::Winograd => winograd::input_grad(s, &u, dy, dx, buf),
             Method::Views => shifted::input_grad(s, w, dy, dx, buf),
             Method::Patches if s.pointwise() => {
@@ -348,6 +355,7 @@ pub fn weight_grad_by(m: Method, s: &ConvShape, x: &[f32], dy: &[f32]) -> Vec<f3
         .par_chunks_mut(s.cout * kk)
         .zip(x.par_chunks(s.image()).zip(dy.par_chunks(s.cout * p)))
         .for_each_init(Scratch::default, |buf, (dw, (x, dy))| match m {
+            Method::Winograd if s.dilation > 1 => phases::weight_grad(s, x, dy, dw, buf),
             Method::Winograd => winograd::weight_grad(s, x, dy, dw, buf),
             Method::Views => shifted::weight_grad(s, x, dy, dw, buf),
             Method::Patches if s.pointwise() => {
@@ -504,6 +512,26 @@ mod tests {
         }
     }
 
+    proptest! {
+        /// Dilated geometries through the stacked phases: dilations 2 to 5, sizes that
+        /// are and are not multiples of the dilation (sub-images of unequal sizes).
+        #[test]
+        fn dilated_winograd_equals_the_reference_bit_for_bit(
+            batch in 1usize..3, cin in 1usize..12, cout in 1usize..12, h in 1usize..20, w in 1usize..20,
+            dilation in 2usize..6, seed in any::<u64>(),
+        ) {
+            let s = ConvShape { batch, cin, h, w, cout, k: 3, stride: 1, dilation, pad: dilation };
+            let x = ints(s.batch * s.image(), seed);
+            let wt = ints(s.cout * s.patch(), seed ^ 1);
+            let dy = ints(s.batch * s.cout * s.pixels(), seed ^ 2);
+            let m = Method::Winograd;
+            prop_assert!(m.applies(&s));
+            prop_assert_eq!(forward_by(m, &s, &x, &wt), reference::forward(&s, &x, &wt));
+            prop_assert_eq!(input_grad_by(m, &s, &wt, &dy), reference::input_grad(&s, &wt, &dy));
+            prop_assert_eq!(weight_grad_by(m, &s, &x, &dy), reference::weight_grad(&s, &x, &dy));
+        }
+    }
+
     #[test]
     fn each_layer_of_the_network_takes_its_method() {
         let s = |cin, stride, k, dilation| ConvShape {
@@ -524,6 +552,10 @@ mod tests {
         assert_eq!(method(&wide), Method::Winograd);
         assert_eq!(method(&ConvShape { cout: 4, ..wide }), Method::Views);
         assert_eq!(method(&s(32, 1, 3, 2)), Method::Views);
+        // The W=4 long-lines network's dilated layers (padding = dilation), not a 3x3
+        // whose padding differs from its dilation.
+        assert_eq!(method(&ConvShape { cin: 128, cout: 128, ..s(128, 1, 3, 3) }), Method::Winograd);
+        assert_eq!(method(&ConvShape { cin: 128, cout: 128, pad: 1, ..s(128, 1, 3, 3) }), Method::Views);
         assert_eq!(method(&s(32, 1, 1, 1)), Method::Patches);
     }
 
