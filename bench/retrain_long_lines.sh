@@ -8,10 +8,11 @@
 # The run checkpoints every epoch and on Ctrl-C: rerunning the script resumes it
 # (across working sessions, with bench/carry.sh).
 #
-# Usage: bench/retrain_long_lines.sh WIDTH [PSEUDO_DIR]   (runs in runs/long-wWIDTH/)
+# Usage: bench/retrain_long_lines.sh WIDTH [PSEUDO_DIR]
+#        (runs in runs/long-wWIDTH/, with PSEUDO_DIR in runs/long-wWIDTH-photos/)
 set -euo pipefail
 cd "$(dirname "$0")/.."
-width=$1
+width=${1:-}
 pseudo=${2:-}
 york=../shared/data/york-urban
 # A build with the training stack (cargo build --release -p milsd-cli --features train).
@@ -19,9 +20,9 @@ bin=${MILSD_BIN:-target/release/milsd}
 case $width in
 1) epochs=250 ;;
 4) epochs=300 ;;
-*) echo "WIDTH: 1 or 4" >&2; exit 2 ;;
+*) echo "usage: $0 1|4 [PSEUDO_DIR]" >&2; exit 2 ;;
 esac
-out=runs/long-w$width
+out=runs/long-w$width${pseudo:+-photos}
 run=$out/train
 mkdir -p "$out"
 args=(--york "$york" --heldout 10 --width "$width" --arch d321 --pieces --epochs "$epochs"

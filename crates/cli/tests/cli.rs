@@ -698,6 +698,16 @@ fn study_quant_climb_and_figures_write_their_tables_and_reuse_their_models() {
         "{err}"
     );
     assert_eq!(csv_rows(&out.join("climb.csv")), steps);
+    // A --pseudo dataset none of whose photos decodes is refused before anything trains.
+    let empty = d.join("no-photos");
+    std::fs::create_dir_all(empty.join("images")).unwrap();
+    let entry = r#"[{"filename": "bad.jpg", "lines": [[1, 1, 9, 9]], "width": 10, "height": 10}]"#;
+    std::fs::write(empty.join("train.json"), entry).unwrap();
+    std::fs::write(empty.join("images/bad.jpg"), b"not a JPEG").unwrap();
+    let refused = study("climb", &scenes, &out, "1", &["--pseudo", empty.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success() && err.contains("no pseudo-labelled photo could be loaded"), "{err}");
+    assert!(!err.contains("training "), "{err}");
     // With pseudo-labelled photos (the scenes stand in for them) one step more, one model
     // more: the other models' recipes do not change.
     let with_photos = study("climb", &scenes, &out, "1", &["--pseudo", scenes.to_str().unwrap()]);

@@ -4,7 +4,8 @@
 //! and backward, the x2 upsampling forward and backward. Prints milliseconds of both and the ratio burn/ours.
 //! Then the two ways `milsd_train::ops::conv` can compute a 3x3 stride-1 convolution,
 //! shifted views (the baseline) against Winograd's F(2×2, 3×3), for each such layer of the
-//! W=1 and the W=4 network: milliseconds of both and the ratio views/Winograd.
+//! W=1 and the W=4 network and of the W=4 long-lines network (dilated): milliseconds of
+//! both and the ratio views/Winograd.
 //!
 //! Usage: cargo run --release -p milsd-train --example train_ops
 

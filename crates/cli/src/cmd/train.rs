@@ -8,7 +8,7 @@ use milsd_train::data::{TrainSet, load_real, render_synth_sized, render_textured
 use milsd_train::model::{NetConfig, ReprName};
 use milsd_train::quant::QuantScheme;
 use milsd_train::training::{Run, TrainConfig, heldout_frames};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -145,6 +145,11 @@ pub struct DataArgs {
 }
 
 impl DataArgs {
+    /// The `--pseudo` dataset given, if any.
+    pub fn pseudo_dir(&self) -> Option<&Path> {
+        self.pseudo.as_deref()
+    }
+
     /// The same sources without the pseudo-labelled photos.
     pub fn without_pseudo(&self) -> DataArgs {
         DataArgs { pseudo: None, pseudo_min_score: None, ..self.clone() }

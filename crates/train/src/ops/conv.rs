@@ -554,8 +554,8 @@ mod tests {
         assert_eq!(method(&s(32, 1, 3, 2)), Method::Views);
         // The W=4 long-lines network's dilated layers (padding = dilation), not a 3x3
         // whose padding differs from its dilation.
-        assert_eq!(method(&ConvShape { cin: 128, cout: 128, ..s(128, 1, 3, 3) }), Method::Winograd);
-        assert_eq!(method(&ConvShape { cin: 128, cout: 128, pad: 1, ..s(128, 1, 3, 3) }), Method::Views);
+        assert_eq!(method(&ConvShape { cout: 128, ..s(128, 1, 3, 3) }), Method::Winograd);
+        assert_eq!(method(&ConvShape { cout: 128, pad: 1, ..s(128, 1, 3, 3) }), Method::Views);
         assert_eq!(method(&s(32, 1, 1, 1)), Method::Patches);
     }
 

@@ -127,7 +127,11 @@ pub fn run(study: &Study) -> Result<()> {
     let photos = study.with_photos();
     if let Some(photos) = &photos {
         let share = photos.train.pseudo_fraction;
-        let recipe = TrainConfig { pseudo_fraction: share, ..study.shipped_recipe(lines, 2) };
+        let recipe = TrainConfig {
+            real_fraction: photos.train.real_fraction,
+            pseudo_fraction: share,
+            ..study.shipped_recipe(lines, 2)
+        };
         let ph = photos.model("climb-photos", recipe)?;
         let change = format!("real photographs: pseudo-labelled, {:.0} % of real samples", 100.0 * share);
         step("photos", &change, &ph, &verified(study, &ph, &study.int8(&ph)?)?, full)?;

@@ -125,6 +125,7 @@ impl Trained {
 }
 
 /// The data every model of a study shares, and where its models live.
+#[derive(Clone)]
 pub struct Study {
     out: PathBuf,
     base: TrainConfig,
@@ -140,6 +141,9 @@ pub struct Study {
     photos: Option<(Arc<TrainSet>, String)>,
     stop: Arc<AtomicBool>,
 }
+
+/// Share of real samples in every model's mix (when there are real images to draw).
+const REAL_FRACTION: f64 = 0.7;
 
 /// FNV-1a, 64 bits: a hash that stays the same across builds, for directory names.
 fn fnv1a(bytes: &[u8]) -> u64 {
@@ -171,6 +175,11 @@ impl Study {
         let held_real = load_real(&held, &mut skipped);
         let pseudo = load_real(&pseudo, &mut skipped);
         report_skipped(&skipped);
+        if let Some(dir) = a.data.pseudo_dir()
+            && pseudo.is_empty()
+        {
+            bail!("{}: no pseudo-labelled photo could be loaded", dir.display());
+        }
         let epoch_samples = a.epoch_samples.min(a.samples);
         let base = TrainConfig {
             net: NetConfig::paper(1, ReprName::V6),
@@ -178,7 +187,7 @@ impl Study {
             epochs: a.samples.div_ceil(epoch_samples),
             epoch_samples,
             seed: a.seed,
-            real_fraction: if real.is_empty() && pseudo.is_empty() { 0.0 } else { 0.7 },
+            real_fraction: if real.is_empty() { 0.0 } else { REAL_FRACTION },
             synth_count: a.synth,
             qat_epochs: 0,
             ..TrainConfig::default()
@@ -217,6 +226,7 @@ impl Study {
                 real: train.real.clone(),
                 pseudo,
                 synth: train.synth.clone(),
+                real_fraction: REAL_FRACTION,
                 pseudo_fraction: a.pseudo_fraction,
                 ..train
             };
@@ -268,15 +278,10 @@ impl Study {
         };
         let synth = self.heldout.len() - self.held_real.len();
         Study {
-            out: self.out.clone(),
-            base: self.base.clone(),
             train: Arc::new(train),
             heldout: heldout_frames(&self.held_real, self.base.seed ^ 0x5EED, synth, side).into(),
-            eval: self.eval.clone(),
-            held_real: self.held_real.clone(),
-            data_key: self.data_key.clone(),
             photos: None,
-            stop: self.stop.clone(),
+            ..self.clone()
         }
     }
 
@@ -285,17 +290,7 @@ impl Study {
     /// study's.
     pub fn with_photos(&self) -> Option<Study> {
         let (train, data_key) = self.photos.clone()?;
-        Some(Study {
-            out: self.out.clone(),
-            base: self.base.clone(),
-            train,
-            heldout: self.heldout.clone(),
-            eval: self.eval.clone(),
-            held_real: self.held_real.clone(),
-            data_key,
-            photos: None,
-            stop: self.stop.clone(),
-        })
+        Some(Study { train, data_key, photos: None, ..self.clone() })
     }
 
     /// The study's recipe with the shipped schedule (the last tenth, at least one epoch,
@@ -379,7 +374,9 @@ impl Study {
     /// Every finished model under `OUT/models` that this study's data trained (its
     /// directory's hash matches; with the photos too when `--pseudo` is given) and that
     /// the int8 engine runs (int8 per-channel), with its name, in name order; a recipe
-    /// trained under two names counts once.
+    /// trained under two names counts once. (Builds before the photos step trained every
+    /// model on the photos when `--pseudo` was given, under the photos' data key: such
+    /// models of an older study directory count too.)
     pub fn finished(&self) -> Result<Vec<(String, Trained)>> {
         let mut out = Vec::new();
         let mut hashes = std::collections::HashSet::new();
@@ -388,10 +385,8 @@ impl Study {
             .collect();
         for (dir, name, hash) in self.model_dirs() {
             let Ok(config) = super::run_config(&dir) else { continue };
-            let mut ours = false;
-            for key in &keys {
-                ours |= self.dir_on(key, &name, &config)? == dir;
-            }
+            let dirs = keys.iter().map(|key| self.dir_on(key, &name, &config)).collect::<Result<Vec<_>>>()?;
+            let ours = dirs.contains(&dir);
             if config.scheme != QuantScheme::DEPLOYED || !ours || hashes.contains(&hash) {
                 continue;
             }

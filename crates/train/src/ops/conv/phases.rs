@@ -7,7 +7,8 @@
 //! zero line between neighbours (read as padding by the pixels on both sides of it), make
 //! an undilated convolution with padding 1 whose outputs are the dilated one's, plus the
 //! lines between the sub-images, which are dropped. The gradients follow: the output
-//! gradient is stacked the same way (zero in those rows), the input gradient unstacked.
+//! gradient is stacked the same way (zero on those lines and past the image's edge), the
+//! input gradient unstacked.
 //! That costs one copy of the input and one of the output per image, and lets Winograd's
 //! F(2×2, 3×3) compute the dilated layers of the long-lines network (`d321`) as it does
 //! the undilated ones.
