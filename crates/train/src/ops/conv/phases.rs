@@ -48,7 +48,7 @@ impl Stack {
         let cols = self.size().1;
         for y in 0..s.h {
             let row = ((y % self.d) * (self.hs + 1) + y / self.d) * cols;
-            for px in 0..self.d.min(s.w) {
+            for px in 0..self.d {
                 let start = row + px * (self.ws + 1);
                 for (j, x) in (px..s.w).step_by(self.d).enumerate() {
                     f(y * s.w + x, start + j);
