@@ -366,6 +366,45 @@ fn resume_trains_on_the_images_the_run_started_with() {
     assert!(err.contains("training on 3 labelled images"), "{err}");
 }
 
+#[cfg(feature = "train")]
+#[test]
+fn train_distills_a_teachers_maps_on_photos_and_resumes() {
+    let d = tmp("distill");
+    let run = d.join("run");
+    let teacher = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/milsd-w1-v6.milsd");
+    let train = |out: &Path| {
+        let mut c = milsd();
+        c.args(["train", "--synth", "2", "--epochs", "2", "--epoch-samples", "2", "--batch", "2"])
+            .args(["--qat-epochs", "0", "--heldout", "0", "--distill"])
+            .arg(shared().join("photos"))
+            .arg("--teacher")
+            .arg(&teacher)
+            .arg("--out")
+            .arg(out);
+        c
+    };
+    let start = train(&run).args(["--distill-heldout", "leuven", "--max-steps", "1"]).output().unwrap();
+    let err = String::from_utf8_lossy(&start.stderr);
+    assert!(start.status.success(), "{err}");
+    assert!(err.contains("2 photos with the teacher's maps"), "the leuven photos held out: {err}");
+    let config: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run.join("config.json")).unwrap()).unwrap();
+    assert!(config["distill"]["teacher"].as_str().unwrap().ends_with("milsd-w1-v6.milsd"));
+    assert_eq!(config["distill"]["heldout"][0], "leuven");
+    let resumed = milsd().args(["train", "--resume", "--out"]).arg(&run).output().unwrap();
+    let err = String::from_utf8_lossy(&resumed.stderr);
+    assert!(resumed.status.success(), "{err}");
+    assert!(err.contains("2 photos with the teacher's maps"), "{err}");
+    assert!(run.join("model.milsd").is_file());
+    // A teacher of other targets than the student's, and photos all held out.
+    let mut pieces = train(&d.join("pieces"));
+    pieces.arg("--pieces");
+    assert_one_line_error(pieces, "the distillation teacher's targets: whole lines, the student's: pieces");
+    let mut none = train(&d.join("none"));
+    none.args(["--distill-heldout", "photos__"]);
+    assert_one_line_error(none, "--distill: no photo could be loaded (4 photos, 4 of them held out)");
+}
+
 #[test]
 fn a_truncated_jpeg_is_an_error_and_the_other_images_still_run() {
     let d = tmp("truncated");

@@ -1,8 +1,9 @@
 //! The training mix: real labelled images (random crops covering half to all of each
-//! side, resized to 256²) and synthetic scenes, each flipped at random horizontally and
-//! vertically. Every batch is drawn from a generator seeded by `(seed, step)`, so a run
+//! side, resized to 256²), synthetic scenes and photos with a teacher's maps
+//! ([`crate::distill`]), each flipped at random horizontally and vertically. Every batch is drawn from a generator seeded by `(seed, step)`, so a run
 //! resumed at any step sees exactly the batches of an uninterrupted one.
 
+use crate::distill::{SoftMaps, batch_pos_weight, view_of};
 use crate::model::NetConfig;
 use burn::tensor::{Device, Tensor, TensorData};
 use image::GrayImage;
@@ -12,7 +13,7 @@ use milsd_data::labels::{Sample, Skipped, to_grid};
 use milsd_data::preprocess::{GRID, INPUT_SIZE, load_image, to_frame_sized, to_gray};
 use milsd_data::pseudo::lsd_lines;
 use milsd_data::synth::textures::Textures;
-use milsd_data::targets::{encode, ignore_doubtful, pieces};
+use milsd_data::targets::{MASK_THRESHOLD, encode, ignore_doubtful, pieces};
 use milsd_data::{Line, synth};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -36,6 +37,9 @@ pub struct Frame {
     /// Segments on the grid that may be lines the labels left out: no center loss near
     /// them ([`milsd_data::targets::ignore_doubtful`]). Empty for complete labels.
     pub doubtful: Vec<Line>,
+    /// A teacher's maps on the frame, the targets instead of `lines` (a photo drawn for
+    /// distillation).
+    pub soft: Option<SoftMaps>,
 }
 
 impl Frame {
@@ -53,6 +57,10 @@ pub struct TrainSet {
     pub pseudo: Vec<RealImage>,
     /// Synthetic scenes (rendered once).
     pub synth: Vec<Frame>,
+    /// Photos with a teacher's maps ([`crate::distill::teacher_frames`]).
+    pub distill: Vec<Frame>,
+    /// Probability that a sample is one of `distill` (when there are any).
+    pub distill_fraction: f64,
     /// Probability that a sample is real (when real images exist).
     pub real_fraction: f64,
     /// Probability that a real sample is a pseudo-labelled photo (when both kinds exist).
@@ -113,6 +121,7 @@ fn render(count: usize, side: usize, scene: impl Fn(u64) -> synth::Scene + Sync)
                 pixels: sc.pixels,
                 lines: sc.lines.iter().map(|l| l.map(|v| v * s)).collect(),
                 doubtful: Vec::new(),
+                soft: None,
             }
         })
         .collect()
@@ -129,6 +138,7 @@ pub fn real_frame_sized(r: &RealImage, side: usize) -> Frame {
         pixels: to_frame_sized(&r.gray, (side, side)),
         lines: to_grid(&r.lines, r.gray.width(), r.gray.height()),
         doubtful: Vec::new(),
+        soft: None,
     }
 }
 
@@ -155,9 +165,16 @@ pub fn flips(f: &Frame) -> [Frame; 4] {
 impl TrainSet {
     /// One augmented sample.
     pub fn sample(&self, rng: &mut StdRng) -> Frame {
+        // Without distillation photos no draw is made: older runs resume on the same
+        // batches.
+        let nothing_else = self.real.is_empty() && self.pseudo.is_empty() && self.synth.is_empty();
+        if !self.distill.is_empty() && (nothing_else || rng.random_bool(self.distill_fraction)) {
+            let f = &self.distill[rng.random_range(0..self.distill.len())];
+            return flip_at_random(f.clone(), rng);
+        }
         let any_real = !self.real.is_empty() || !self.pseudo.is_empty();
         let use_real = any_real && (self.synth.is_empty() || rng.random_bool(self.real_fraction));
-        let mut f = if use_real {
+        let f = if use_real {
             // Without pseudo-labelled photos no draw is made: older runs resume on the
             // same batches.
             let pseudo =
@@ -172,22 +189,11 @@ impl TrainSet {
             } else {
                 Vec::new()
             };
-            Frame { pixels, lines: to_grid(&lines, crop.width(), crop.height()), doubtful }
+            Frame { pixels, lines: to_grid(&lines, crop.width(), crop.height()), doubtful, soft: None }
         } else {
             self.synth[rng.random_range(0..self.synth.len())].clone()
         };
-        let side = f.side();
-        if rng.random_bool(0.5) {
-            flip_frame_h(&mut f.pixels, side);
-            flip_lines_h(&mut f.lines, GRID);
-            flip_lines_h(&mut f.doubtful, GRID);
-        }
-        if rng.random_bool(0.5) {
-            flip_frame_v(&mut f.pixels, side);
-            flip_lines_v(&mut f.lines, GRID);
-            flip_lines_v(&mut f.doubtful, GRID);
-        }
-        f
+        flip_at_random(f, rng)
     }
 
     /// The batch of training step `step`.
@@ -195,6 +201,27 @@ impl TrainSet {
         let mut rng = StdRng::seed_from_u64(seed.wrapping_mul(0x2545_F491_4F6C_DD1D) ^ step);
         (0..size).map(|_| self.sample(&mut rng)).collect()
     }
+}
+
+/// `f` flipped at random, left-right then top-bottom, its labels and maps with it.
+fn flip_at_random(mut f: Frame, rng: &mut StdRng) -> Frame {
+    let side = f.side();
+    let h = rng.random_bool(0.5);
+    if h {
+        flip_frame_h(&mut f.pixels, side);
+        flip_lines_h(&mut f.lines, GRID);
+        flip_lines_h(&mut f.doubtful, GRID);
+    }
+    let v = rng.random_bool(0.5);
+    if v {
+        flip_frame_v(&mut f.pixels, side);
+        flip_lines_v(&mut f.lines, GRID);
+        flip_lines_v(&mut f.doubtful, GRID);
+    }
+    if let Some(s) = &mut f.soft {
+        *s = s.flipped(view_of(h, v));
+    }
+    f
 }
 
 /// Input `[B, 1, S, S]` (pixel / 255, `S` = `net.input`) and targets `[B, maps, S/2, S/2]`
@@ -212,18 +239,34 @@ pub fn tensors(frames: &[Frame], net: &NetConfig, device: &Device) -> (Tensor<4>
         let l: Vec<Line> = f.lines.iter().map(|l| l.map(|v| v * k)).collect();
         if net.pieces { pieces(&l, PIECE_LEN) } else { l }
     };
-    let t: Vec<f32> = frames
-        .iter()
-        .flat_map(|f| {
-            let labels = lines(f);
-            let mut t = encode(repr, &labels, grid);
-            if !f.doubtful.is_empty() {
-                let doubtful: Vec<Line> = f.doubtful.iter().map(|l| l.map(|v| v * k)).collect();
-                ignore_doubtful(&mut t.maps[..grid * grid], grid, &labels, &doubtful);
-            }
-            t.maps
-        })
-        .collect();
+    let plane = grid * grid;
+    let mut t = vec![0f32; b * repr.maps() * plane];
+    let per_frame = repr.maps() * plane;
+    let mut labelled_pos = 0;
+    for (f, out) in frames.iter().zip(t.chunks_exact_mut(per_frame)) {
+        if f.soft.is_some() {
+            continue;
+        }
+        let labels = lines(f);
+        let mut e = encode(repr, &labels, grid);
+        if !f.doubtful.is_empty() {
+            let doubtful: Vec<Line> = f.doubtful.iter().map(|l| l.map(|v| v * k)).collect();
+            ignore_doubtful(&mut e.maps[..plane], grid, &labels, &doubtful);
+        }
+        labelled_pos += e.maps[..plane].iter().filter(|&&y| y > MASK_THRESHOLD).count();
+        out.copy_from_slice(&e.maps);
+    }
+    // The teacher's samples: their center targets depend on the batch's positive weight,
+    // which depends on them.
+    let soft: Vec<(usize, &SoftMaps)> =
+        frames.iter().enumerate().filter_map(|(i, f)| f.soft.as_ref().map(|s| (i, s))).collect();
+    if !soft.is_empty() {
+        let p: Vec<Vec<f32>> = soft.iter().map(|(_, s)| s.probabilities()).collect();
+        let pw = batch_pos_weight(labelled_pos, &p, b * plane);
+        for ((i, s), p) in soft.iter().zip(&p) {
+            s.write_targets(p, pw, &mut t[i * per_frame..(i + 1) * per_frame]);
+        }
+    }
     let x = Tensor::from_data(TensorData::new(x, [b, 1, side, side]), device);
     let t = Tensor::from_data(TensorData::new(t, [b, repr.maps(), grid, grid]), device);
     (x, t)
@@ -249,6 +292,8 @@ mod tests {
             real: vec![flat(10)],
             pseudo: vec![flat(200)],
             synth: vec![],
+            distill: vec![],
+            distill_fraction: 0.0,
             real_fraction: 1.0,
             pseudo_fraction,
             ignore_doubtful: false,
@@ -276,6 +321,8 @@ mod tests {
             real: vec![],
             pseudo: vec![RealImage { gray: photo.gray.clone(), lines: vec![] }],
             synth: vec![],
+            distill: vec![],
+            distill_fraction: 0.0,
             real_fraction: 1.0,
             pseudo_fraction: 1.0,
             ignore_doubtful,

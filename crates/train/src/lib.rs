@@ -16,6 +16,7 @@
 //!   and scoring sAP.
 
 pub mod data;
+pub mod distill;
 pub mod evaluate;
 pub mod export;
 pub mod loss;

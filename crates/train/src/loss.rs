@@ -13,6 +13,14 @@ pub const GEOMETRY_WEIGHT: f32 = 2.0;
 /// Cap of the positive weight.
 pub const MAX_POS_WEIGHT: f32 = 50.0;
 
+/// The center BCE's positive weight for `pos` of `cells` cells whose target exceeds
+/// `MASK_THRESHOLD`: `(1 − p)/p` for their share `p` (at least one cell's), at most
+/// [`MAX_POS_WEIGHT`].
+pub fn pos_weight(pos: f32, cells: f32) -> f32 {
+    let p = (pos / cells).max(1.0 / cells);
+    ((1.0 - p) / p).min(MAX_POS_WEIGHT)
+}
+
 /// Loss terms of one batch.
 pub struct LossParts {
     /// Total (differentiable).
@@ -45,8 +53,7 @@ pub fn from_tensor_ops(pred: Tensor<4>, target: Tensor<4>) -> LossParts {
     let mask = y.clone().greater_elem(MASK_THRESHOLD).float();
     let n = (b * h * w) as f32;
     let pos = mask.clone().sum().into_scalar::<f32>();
-    let p = (pos / n).max(1.0 / n);
-    let pw = ((1.0 - p) / p).min(MAX_POS_WEIGHT);
+    let pw = pos_weight(pos, n);
     // Stable BCE with logits and positive weight:
     // (1 − y)·x + (1 + (pw − 1)·y) · (log(1 + e^{−|x|}) + max(−x, 0)).
     let soft = logits.clone().abs().neg().exp().log1p() + logits.clone().neg().clamp_min(0.0);

@@ -5,6 +5,7 @@
 //! model is the trained one.
 
 use crate::data::{Frame, TrainSet, tensors};
+use crate::distill::Distill;
 use crate::export::{calibrate_model, export_model};
 use crate::loss::loss;
 use crate::model::{MilsdNet, NetConfig};
@@ -60,6 +61,10 @@ pub struct TrainConfig {
     /// QAT fine-tuning of a float run: `--init RUN --qat-epochs E --epochs E`.
     #[serde(default)]
     pub init: Option<PathBuf>,
+    /// Photos whose targets are a teacher model's maps (absent from the configs of runs
+    /// without, so their recipe hashes stay as they were).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub distill: Option<Distill>,
 }
 
 impl Default for TrainConfig {
@@ -80,6 +85,7 @@ impl Default for TrainConfig {
             qat_epochs: 10,
             scheme: QuantScheme::DEPLOYED,
             init: None,
+            distill: None,
         }
     }
 }

@@ -114,6 +114,8 @@ fn tiny_run(dir: &std::path::Path) -> Run {
             real: vec![],
             pseudo: vec![],
             synth: render_synth(5, 6),
+            distill: vec![],
+            distill_fraction: 0.0,
             real_fraction: 0.0,
             pseudo_fraction: 0.0,
             ignore_doubtful: false,

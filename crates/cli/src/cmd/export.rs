@@ -146,7 +146,8 @@ fn float_onnx(dir: &Path, frame: Option<&[u8]>) -> Result<(Vec<u8>, Option<RefMa
     let net = milsd_train::export::to_float_network(&model, &config.net);
     let graph = milsd_export::onnx::float(&net)?;
     let maps = frame.map(|f| {
-        let frames = [milsd_train::data::Frame { pixels: f.to_vec(), lines: vec![], doubtful: vec![] }];
+        let frames =
+            [milsd_train::data::Frame { pixels: f.to_vec(), lines: vec![], doubtful: vec![], soft: None }];
         let repr = config.net.repr.repr();
         let device = milsd_train::Device::flex();
         let maps = milsd_train::evaluate::predict(&model, &frames, repr, &device, None).concat();

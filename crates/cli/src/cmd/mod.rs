@@ -88,6 +88,46 @@ pub fn collect_images(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
     Ok(out)
 }
 
+/// A photo and its name in a dataset made of several inputs.
+pub struct NamedPhoto {
+    /// The file.
+    pub path: PathBuf,
+    /// Unique among the photos of the inputs ([`named_photos`]).
+    pub name: String,
+}
+
+/// Every photo with a name unique in the dataset: the path below its input directory
+/// (prefixed by that directory's name) with `/` as `__`; a file given alone keeps its
+/// file name.
+pub fn named_photos(inputs: &[PathBuf]) -> Result<Vec<NamedPhoto>> {
+    let mut out: Vec<NamedPhoto> = Vec::new();
+    for input in inputs {
+        let prefix = input.file_name().and_then(|n| n.to_str()).unwrap_or("photos");
+        for path in collect_images(std::slice::from_ref(input))? {
+            let name = match path.strip_prefix(input) {
+                Ok(rel) if input.is_dir() => {
+                    let rel: Vec<String> = rel.iter().map(|c| c.to_string_lossy().into_owned()).collect();
+                    format!("{prefix}__{}", rel.join("__"))
+                }
+                _ => path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
+            };
+            out.push(NamedPhoto { path, name });
+        }
+    }
+    let mut seen = std::collections::HashMap::new();
+    for p in &out {
+        if let Some(first) = seen.insert(p.name.clone(), &p.path) {
+            bail!(
+                "{} and {}: both would be named {} in the dataset",
+                first.display(),
+                p.path.display(),
+                p.name
+            );
+        }
+    }
+    Ok(out)
+}
+
 use milsd_core::decode::MAX_TOP_K;
 
 /// `--top-k`: a count from 1 to [`MAX_TOP_K`].

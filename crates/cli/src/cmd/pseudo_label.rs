@@ -1,7 +1,7 @@
 //! `milsd pseudo-label`.
 
 use super::detect::{Detector, lsd_segments};
-use super::{collect_images, model_bytes, parse_model};
+use super::{NamedPhoto, model_bytes, named_photos, parse_model};
 use anyhow::{Context, Result, bail};
 use image::GrayImage;
 use milsd_core::DecodeOptions;
@@ -104,44 +104,6 @@ struct Entry {
     seconds: f64,
 }
 
-/// A photo to label: its file and its dataset name.
-struct Photo {
-    path: PathBuf,
-    name: String,
-}
-
-/// Every photo with a name unique in the dataset: the path below its input directory
-/// (prefixed by that directory's name) with `/` as `__`; a file given alone keeps its
-/// file name.
-fn photos(inputs: &[PathBuf]) -> Result<Vec<Photo>> {
-    let mut out: Vec<Photo> = Vec::new();
-    for input in inputs {
-        let prefix = input.file_name().and_then(|n| n.to_str()).unwrap_or("photos");
-        for path in collect_images(std::slice::from_ref(input))? {
-            let name = match path.strip_prefix(input) {
-                Ok(rel) if input.is_dir() => {
-                    let rel: Vec<String> = rel.iter().map(|c| c.to_string_lossy().into_owned()).collect();
-                    format!("{prefix}__{}", rel.join("__"))
-                }
-                _ => path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
-            };
-            out.push(Photo { path, name });
-        }
-    }
-    let mut seen = std::collections::HashMap::new();
-    for p in &out {
-        if let Some(first) = seen.insert(p.name.clone(), &p.path) {
-            bail!(
-                "{} and {}: both would be named {} in the dataset",
-                first.display(),
-                p.path.display(),
-                p.name
-            );
-        }
-    }
-    Ok(out)
-}
-
 /// The fused lines of one photo, best first, and its teacher time.
 fn label(
     a: &Args,
@@ -171,7 +133,12 @@ fn label(
 }
 
 /// Label one photo and copy it into the dataset.
-fn process(a: &Args, photo: &Photo, images: &Path, detector: &mut Option<Detector<'_>>) -> Result<Entry> {
+fn process(
+    a: &Args,
+    photo: &NamedPhoto,
+    images: &Path,
+    detector: &mut Option<Detector<'_>>,
+) -> Result<Entry> {
     let img = load_image(&photo.path)?;
     let gray = to_gray(&img);
     let (lines, seconds) = label(a, &gray, &photo.name, detector)?;
@@ -245,7 +212,7 @@ pub fn run(a: Args) -> Result<()> {
     if a.teacher.len() * a.views as usize > MAX_VIEWS {
         bail!("--views × teachers must be at most {MAX_VIEWS}");
     }
-    let all = photos(&a.inputs)?;
+    let all = named_photos(&a.inputs)?;
     let bytes = model_bytes(a.model.as_deref())?;
     let model = parse_model(&bytes, a.model.as_deref())?;
     // The `model` teacher decodes as `milsd detect` does (its top 300 at --threshold).
@@ -255,7 +222,7 @@ pub fn run(a: Args) -> Result<()> {
     // Only with the inputs and the model checked is the output directory made.
     let mut entries = start_or_resume(&a)?;
     let done: std::collections::HashSet<String> = entries.iter().map(|e| e.labels.filename.clone()).collect();
-    let todo: Vec<&Photo> = all.iter().filter(|p| !done.contains(&p.name)).collect();
+    let todo: Vec<&NamedPhoto> = all.iter().filter(|p| !done.contains(&p.name)).collect();
     let images = a.out.join("images");
     let progress = a.out.join("progress.jsonl");
     let mut log = std::fs::OpenOptions::new()

@@ -4,7 +4,8 @@ use anyhow::{Context, Result, bail};
 use milsd_data::labels::{Sample, Skipped, load_folder, load_lcnn, load_lcnn_scored, load_york};
 use milsd_data::synth::textures::PATCHES_PER_PHOTO;
 use milsd_export::network::Arch;
-use milsd_train::data::{TrainSet, load_real, render_synth_sized, render_textured};
+use milsd_train::data::{Frame, TrainSet, load_real, render_synth_sized, render_textured};
+use milsd_train::distill::{Distill, teacher_frames};
 use milsd_train::model::{NetConfig, ReprName};
 use milsd_train::quant::QuantScheme;
 use milsd_train::training::{Run, TrainConfig, heldout_frames};
@@ -19,6 +20,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 ///   milsd train --lcnn wireframe/train.json --images wireframe/images --out runs/wf
 ///   milsd train --folder my_images/ --width 4 --out runs/mine
 ///   milsd train --out runs/w1 --resume
+///   milsd train --york ../shared/data/york-urban --distill photos/ --teacher models/milsd-w4-v6.milsd \
+///       --teacher-tta --out runs/distilled      a W=1 student of the W=4 model on photos
 ///   milsd train --york ../shared/data/york-urban --init runs/float --epochs 8 --qat-epochs 8 \
 ///       --lr 1e-4 --out runs/qat                  QAT fine-tuning of a float run
 #[derive(clap::Args)]
@@ -37,6 +40,8 @@ pub struct Args {
     init: Option<PathBuf>,
     #[command(flatten)]
     data: DataArgs,
+    #[command(flatten)]
+    distill: DistillArgs,
     /// Real images held out (not trained on) for the held-out loss, taken from the end.
     #[arg(long, default_value_t = 6)]
     heldout: usize,
@@ -112,6 +117,66 @@ pub struct Args {
     /// Stop after this many steps (the run can be resumed).
     #[arg(long)]
     max_steps: Option<u64>,
+}
+
+/// Distillation: photos whose targets are a teacher model's maps.
+#[derive(clap::Args)]
+pub struct DistillArgs {
+    /// Photos (files or directories) without labels whose targets are the --teacher's
+    /// head maps (the student learns what the teacher sees in them).
+    #[arg(long, num_args = 1.., requires = "teacher")]
+    distill: Vec<PathBuf>,
+    /// The distillation teacher: an int8 .milsd model with the student's --repr, --input
+    /// and --pieces (typically a wider one).
+    #[arg(long, requires = "distill")]
+    teacher: Option<PathBuf>,
+    /// The teacher runs with four-view flip TTA.
+    #[arg(long, requires = "distill")]
+    teacher_tta: bool,
+    /// --distill photos whose name (path below the input, `/` as `__`, as in `milsd
+    /// pseudo-label`) contains this text are left out (held-out scenes; repeatable).
+    #[arg(long, requires = "distill")]
+    distill_heldout: Vec<String>,
+    /// Probability that a training sample is one of the --distill photos.
+    #[arg(long, default_value_t = 0.3, requires = "distill")]
+    distill_fraction: f64,
+}
+
+impl DistillArgs {
+    /// The distillation of a new run, if asked for.
+    fn config(&self) -> Result<Option<Distill>> {
+        let Some(teacher) = &self.teacher else { return Ok(None) };
+        if !(self.distill_fraction > 0.0 && self.distill_fraction <= 1.0) {
+            bail!("--distill-fraction must be in (0, 1]");
+        }
+        Ok(Some(Distill {
+            teacher: teacher.clone(),
+            tta: self.teacher_tta,
+            photos: self.distill.clone(),
+            heldout: self.distill_heldout.clone(),
+            fraction: self.distill_fraction,
+        }))
+    }
+}
+
+/// The photos of `d` and their teacher's maps (the held-out scenes left out).
+fn distill_frames(d: &Distill, net: &NetConfig, skipped: &mut Vec<Skipped>) -> Result<Vec<Frame>> {
+    let teacher =
+        std::fs::read(&d.teacher).with_context(|| format!("{}: cannot read", d.teacher.display()))?;
+    let all = super::named_photos(&d.photos)?;
+    let given = all.len();
+    let photos: Vec<PathBuf> = all
+        .into_iter()
+        .filter(|p| !d.heldout.iter().any(|k| p.name.contains(k.as_str())))
+        .map(|p| p.path)
+        .collect();
+    let held = given - photos.len();
+    let frames = teacher_frames(&teacher, net, d.tta, &photos, skipped)
+        .with_context(|| d.teacher.display().to_string())?;
+    if frames.is_empty() {
+        bail!("--distill: no photo could be loaded ({given} photos, {held} of them held out)");
+    }
+    Ok(frames)
 }
 
 /// The labelled training images, from any of the supported layouts. A run keeps them
@@ -281,6 +346,7 @@ pub fn run(a: Args) -> Result<()> {
             qat_epochs: a.qat_epochs.min(a.epochs),
             scheme: QuantScheme { bits: a.bits, deployed: !a.per_tensor },
             init: a.init.clone(),
+            distill: a.distill.config()?,
         }
     };
     let device = milsd_train::device(&a.device)?;
@@ -288,19 +354,25 @@ pub fn run(a: Args) -> Result<()> {
     let (mut samples, mut skipped) = data.samples()?;
     let (pseudo_samples, pseudo_skipped) = data.pseudo_samples()?;
     skipped.extend(pseudo_skipped);
-    if samples.is_empty() && pseudo_samples.is_empty() && config.synth_count == 0 {
-        bail!("no training data: give --york, --lcnn/--images, --folder, --pseudo or --synth N");
+    if samples.is_empty() && pseudo_samples.is_empty() && config.synth_count == 0 && config.distill.is_none()
+    {
+        bail!("no training data: give --york, --lcnn/--images, --folder, --pseudo, --distill or --synth N");
     }
     let held_samples = split_heldout(&mut samples, a.heldout);
     let real = load_real(&samples, &mut skipped);
     let held_real = load_real(&held_samples, &mut skipped);
     let pseudo = load_real(&pseudo_samples, &mut skipped);
+    let distill = match &config.distill {
+        Some(d) => distill_frames(d, &config.net, &mut skipped)?,
+        None => Vec::new(),
+    };
     report_skipped(&skipped);
     eprintln!(
-        "training on {} labelled images ({} held out), {} pseudo-labelled photos and {} synthetic scenes ({} textured)",
+        "training on {} labelled images ({} held out), {} pseudo-labelled photos, {} photos with the teacher's maps and {} synthetic scenes ({} textured)",
         real.len(),
         held_real.len(),
         pseudo.len(),
+        distill.len(),
         config.synth_count + config.textured_count,
         config.textured_count
     );
@@ -320,6 +392,8 @@ pub fn run(a: Args) -> Result<()> {
             real,
             pseudo,
             synth,
+            distill,
+            distill_fraction: config.distill.as_ref().map_or(0.0, |d| d.fraction),
             real_fraction: config.real_fraction,
             pseudo_fraction: config.pseudo_fraction,
             ignore_doubtful: config.ignore_doubtful,

@@ -41,6 +41,25 @@ impl View {
         let sx = if self.flips_x() { w - 1 - x } else { x };
         (sy, sx)
     }
+    /// The map of the view's maps that lands in map `m` of the original frame's (v2
+    /// swaps its endpoints under an x flip).
+    pub fn map_source(self, repr: Representation, m: usize) -> usize {
+        match (repr, self.flips_x(), m) {
+            (Representation::CenterDisplacement, true, 1..=2) => m + 2,
+            (Representation::CenterDisplacement, true, 3..=4) => m - 2,
+            _ => m,
+        }
+    }
+    /// Whether map `m` changes sign between the view and the original frame.
+    pub fn negates(self, repr: Representation, m: usize) -> bool {
+        match repr {
+            Representation::FClip => m == 3 && self.flips_x() != self.flips_y(),
+            Representation::CenterDisplacement => {
+                (self.flips_x() && (m == 1 || m == 3)) || (self.flips_y() && (m == 2 || m == 4))
+            }
+            Representation::Heatmap => false,
+        }
+    }
 }
 
 /// Sums of `(q − zp)` over views, un-flipped; a [`MapSource`] with scale `s / views`.
@@ -113,10 +132,10 @@ impl<'a> TtaAccumulator<'a> {
                 return;
             };
             for (m, d) in dst.iter_mut().enumerate() {
-                let src_m = source_map(repr, view, m);
+                let src_m = view.map_source(repr, m);
                 let (q, zp) = (src.get(src_m).copied().unwrap_or(0), quant.get(src_m).map_or(0, |q| q.1));
                 let v = q as i16 - zp as i16;
-                *d += if negates(repr, view, m) { -v } else { v };
+                *d += if view.negates(repr, m) { -v } else { v };
             }
         }
     }
@@ -129,26 +148,6 @@ impl<'a> TtaAccumulator<'a> {
     /// Views added so far.
     pub fn views(&self) -> usize {
         self.views
-    }
-}
-
-/// Map of the view that lands in map `m` (v2 swaps endpoints under an x flip).
-fn source_map(repr: Representation, view: View, m: usize) -> usize {
-    match (repr, view.flips_x(), m) {
-        (Representation::CenterDisplacement, true, 1..=2) => m + 2,
-        (Representation::CenterDisplacement, true, 3..=4) => m - 2,
-        _ => m,
-    }
-}
-
-/// Whether map `m` changes sign under `view`.
-fn negates(repr: Representation, view: View, m: usize) -> bool {
-    match repr {
-        Representation::FClip => m == 3 && view.flips_x() != view.flips_y(),
-        Representation::CenterDisplacement => {
-            (view.flips_x() && (m == 1 || m == 3)) || (view.flips_y() && (m == 2 || m == 4))
-        }
-        Representation::Heatmap => false,
     }
 }
 

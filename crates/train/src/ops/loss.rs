@@ -5,7 +5,7 @@
 //! shared the work).
 
 use super::zeros;
-use crate::loss::{GEOMETRY_WEIGHT, MAX_POS_WEIGHT};
+use crate::loss::{GEOMETRY_WEIGHT, pos_weight};
 use milsd_data::targets::{IGNORE, MASK_THRESHOLD};
 use rayon::prelude::*;
 
@@ -50,8 +50,7 @@ pub fn loss_and_grad(s: &Maps, pred: &[f32], target: &[f32]) -> (Terms, Vec<f32>
     let pos: usize =
         target.par_chunks(image).map(|t| t[..s.plane].iter().filter(|&&y| y > MASK_THRESHOLD).count()).sum();
     let (n, pos) = ((s.batch * s.plane) as f32, pos as f32);
-    let p = (pos / n).max(1.0 / n);
-    let pw = ((1.0 - p) / p).min(MAX_POS_WEIGHT);
+    let pw = pos_weight(pos, n);
     let geo_scale = GEOMETRY_WEIGHT / pos.max(1.0);
     let mut grad = zeros(pred.len());
     let sums: Vec<(f64, f64)> = grad

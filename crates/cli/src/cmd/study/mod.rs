@@ -205,6 +205,8 @@ impl Study {
             real,
             pseudo: Vec::new(),
             synth: render_synth(a.seed, a.synth),
+            distill: Vec::new(),
+            distill_fraction: 0.0,
             real_fraction: base.real_fraction,
             pseudo_fraction: 0.0,
             ignore_doubtful: false,
@@ -226,6 +228,7 @@ impl Study {
                 real: train.real.clone(),
                 pseudo,
                 synth: train.synth.clone(),
+                distill: Vec::new(),
                 real_fraction: REAL_FRACTION,
                 pseudo_fraction: a.pseudo_fraction,
                 ..train
@@ -273,6 +276,7 @@ impl Study {
             real: t.real.clone(),
             pseudo: t.pseudo.clone(),
             synth: render_synth_sized(self.base.seed, t.synth.len(), side),
+            distill: Vec::new(),
             side,
             ..*t.as_ref()
         };
