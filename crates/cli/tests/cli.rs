@@ -371,7 +371,9 @@ fn resume_trains_on_the_images_the_run_started_with() {
 fn train_distills_a_teachers_maps_on_photos_and_resumes() {
     let d = tmp("distill");
     let run = d.join("run");
-    let teacher = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/milsd-w1-v6.milsd");
+    let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models");
+    let teacher = d.join("teacher.milsd");
+    std::fs::copy(models.join("milsd-w1-v6.milsd"), &teacher).unwrap();
     let train = |out: &Path| {
         let mut c = milsd();
         c.args(["train", "--synth", "2", "--epochs", "2", "--epoch-samples", "2", "--batch", "2"])
@@ -389,8 +391,17 @@ fn train_distills_a_teachers_maps_on_photos_and_resumes() {
     assert!(err.contains("2 photos with the teacher's maps"), "the leuven photos held out: {err}");
     let config: serde_json::Value =
         serde_json::from_slice(&std::fs::read(run.join("config.json")).unwrap()).unwrap();
-    assert!(config["distill"]["teacher"].as_str().unwrap().ends_with("milsd-w1-v6.milsd"));
+    assert!(config["distill"]["teacher"].as_str().unwrap().ends_with("teacher.milsd"));
     assert_eq!(config["distill"]["heldout"][0], "leuven");
+    // Other distillation options on resume are refused, as is a teacher that changed.
+    let mut other = train(&run);
+    other.arg("--resume");
+    assert_one_line_error(other, "this run distills from other photos or another teacher");
+    std::fs::copy(models.join("milsd-w1-v6-long.milsd"), &teacher).unwrap();
+    let mut changed = milsd();
+    changed.args(["train", "--resume", "--out"]).arg(&run);
+    assert_one_line_error(changed, "the teacher changed since the run started");
+    std::fs::copy(models.join("milsd-w1-v6.milsd"), &teacher).unwrap();
     let resumed = milsd().args(["train", "--resume", "--out"]).arg(&run).output().unwrap();
     let err = String::from_utf8_lossy(&resumed.stderr);
     assert!(resumed.status.success(), "{err}");

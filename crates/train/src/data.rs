@@ -7,6 +7,7 @@ use crate::distill::{SoftMaps, batch_pos_weight, view_of};
 use crate::model::NetConfig;
 use burn::tensor::{Device, Tensor, TensorData};
 use image::GrayImage;
+use milsd_core::decode::View;
 use milsd_core::decode::link::PIECE_LEN;
 use milsd_data::augment::{flip_frame_h, flip_frame_v, flip_lines_h, flip_lines_v, random_crop};
 use milsd_data::labels::{Sample, Skipped, to_grid};
@@ -142,19 +143,23 @@ pub fn real_frame_sized(r: &RealImage, side: usize) -> Frame {
     }
 }
 
-/// A frame and its three flips (h, v, both), labels moved with the pixels.
+/// A frame and its three flips (h, v, both), labels and maps moved with the pixels.
 pub fn flips(f: &Frame) -> [Frame; 4] {
     let side = f.side();
     let h = |f: &Frame| {
         let mut g = f.clone();
         flip_frame_h(&mut g.pixels, side);
         flip_lines_h(&mut g.lines, GRID);
+        flip_lines_h(&mut g.doubtful, GRID);
+        g.soft = g.soft.map(|s| s.flipped(View::FlipH));
         g
     };
     let v = |f: &Frame| {
         let mut g = f.clone();
         flip_frame_v(&mut g.pixels, side);
         flip_lines_v(&mut g.lines, GRID);
+        flip_lines_v(&mut g.doubtful, GRID);
+        g.soft = g.soft.map(|s| s.flipped(View::FlipV));
         g
     };
     let fh = h(f);

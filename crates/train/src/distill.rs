@@ -30,6 +30,9 @@ pub struct Distill {
     /// The teacher, an int8 `.milsd` model of the student's representation, input size
     /// and piece targets.
     pub teacher: PathBuf,
+    /// The CRC-32 of the teacher's file when the run started: a resumed run refuses a
+    /// teacher that changed.
+    pub teacher_crc: u32,
     /// The teacher runs with four-view flip TTA.
     pub tta: bool,
     /// Photos (files or directories).
@@ -66,9 +69,13 @@ impl SoftMaps {
 
     /// The maps of the frame flipped by `view`, from these: each cell reads its mirror
     /// cell, and a map whose meaning a flip changes (sin 2θ, v2's displacements) is
-    /// moved and negated as the TTA accumulator does it.
+    /// moved and negated as the TTA accumulator does it; a moved map keeps its scale.
     pub fn flipped(&self, view: View) -> SoftMaps {
         let (n, c, repr) = (self.side, self.maps, self.representation);
+        let mut scale = self.scale;
+        for (m, s) in scale.iter_mut().enumerate().take(c) {
+            *s = self.scale[view.map_source(repr, m)];
+        }
         let mut sums = vec![0i16; self.sums.len()];
         for (cell, out) in sums.chunks_exact_mut(c.max(1)).enumerate() {
             let (sy, sx) = view.source(cell / n, cell % n, n, n);
@@ -78,7 +85,7 @@ impl SoftMaps {
                 *o = if view.negates(repr, m) { v.saturating_neg() } else { v };
             }
         }
-        SoftMaps { sums, ..*self }
+        SoftMaps { sums, scale, ..*self }
     }
 
     /// The teacher's center probability of every cell.
@@ -110,16 +117,22 @@ pub fn soft_center(p: f32, pw: f32) -> f32 {
 
 /// The loss's positive weight for a batch of `cells` center cells of which `fixed` (the
 /// labelled samples' targets) exceed [`MASK_THRESHOLD`], plus the soft samples' cells
-/// whose [`soft_center`] does at that weight: a fixed point, found in a few rounds.
+/// whose [`soft_center`] does at that weight: the weight the loss then computes from
+/// the targets. A larger weight lowers the soft targets and their count, which raises
+/// the weight: the rounds move one way, and stop when the count does.
 pub fn batch_pos_weight(fixed: usize, soft: &[Vec<f32>], cells: usize) -> f32 {
-    let count = |pw: f32| soft.iter().flatten().filter(|&&p| soft_center(p, pw) > MASK_THRESHOLD).count();
-    let mut pw = pos_weight((fixed + count(1.0)) as f32, cells as f32);
-    for _ in 0..8 {
-        let next = pos_weight((fixed + count(pw)) as f32, cells as f32);
-        if next == pw {
+    let count =
+        |pw: f32| fixed + soft.iter().flatten().filter(|&&p| soft_center(p, pw) > MASK_THRESHOLD).count();
+    let mut pos = count(1.0);
+    let mut pw = pos_weight(pos as f32, cells as f32);
+    // A bound on the rounds for safety only: they end after a handful.
+    for _ in 0..100 {
+        let now = count(pw);
+        if now == pos {
             break;
         }
-        pw = next;
+        pos = now;
+        pw = pos_weight(pos as f32, cells as f32);
     }
     pw
 }
@@ -148,6 +161,11 @@ impl<'m> Teacher<'m> {
         if model.input_size() != (net.input, net.input) {
             let (h, w) = model.input_size();
             return Err(mismatch("input", format!("{w}x{h}"), format!("{0}x{0}", net.input)));
+        }
+        let head = model.head();
+        if (head.out_h, head.out_w) != (net.input / 2, net.input / 2) {
+            let grid = |h: usize, w: usize| format!("{w}x{h}");
+            return Err(mismatch("grid", grid(head.out_h, head.out_w), grid(net.input / 2, net.input / 2)));
         }
         if model.links_pieces() != net.pieces {
             let pieces = |p: bool| if p { "pieces" } else { "whole lines" }.to_string();
@@ -202,12 +220,12 @@ pub fn teacher_frames(
         .map_init(
             || Teacher::new(teacher, net, tta),
             |t, path| {
+                bar.inc(1);
                 let skip = |reason: String| Skipped { path: path.display().to_string(), reason };
                 let t = t.as_mut().map_err(|e| skip(e.to_string()))?;
                 let gray = to_gray(&load_image(path).map_err(|e| skip(e.to_string()))?);
                 let pixels = to_frame_sized(&gray, (net.input, net.input));
                 let soft = t.maps(&pixels).map_err(|e| skip(e.to_string()))?;
-                bar.inc(1);
                 Ok(Frame { pixels, lines: Vec::new(), doubtful: Vec::new(), soft: Some(soft) })
             },
         )
@@ -241,21 +259,22 @@ mod tests {
     use crate::ops::loss::{Maps, loss_and_grad};
     use burn::tensor::Device;
     use milsd_data::augment::{flip_frame_h, flip_frame_v};
+    use milsd_export::network::Arch;
 
     fn shipped() -> Vec<u8> {
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/milsd-w1-v6.milsd");
         std::fs::read(path).expect("the shipped W=1 model")
     }
 
-    /// A 256² frame with a few bright bars (lines for the teacher to see).
+    /// A 256² frame of bright dashes, vertical, horizontal and diagonal: many lines for
+    /// the teacher to see.
     fn frame() -> Vec<u8> {
         let mut f = vec![60u8; 256 * 256];
         for y in 0..256 {
             for x in 0..256 {
-                if (x > 40 && x < 44 && y > 30 && y < 200)
-                    || (y > 120 && y < 124 && x > 60)
-                    || (x + y) % 97 < 2
-                {
+                let vertical = x % 24 < 2 && (y / 40) % 2 == 0;
+                let horizontal = y % 32 < 2 && (x / 48) % 2 == 1;
+                if vertical || horizontal || (x + y) % 97 < 2 {
                     f[y * 256 + x] = 220;
                 }
             }
@@ -303,33 +322,32 @@ mod tests {
         assert_eq!(maps.flipped(View::FlipHV).flipped(View::FlipHV), maps);
     }
 
-    /// A student whose maps equal the teacher's is at the loss's minimum: the center's
-    /// gradient vanishes there (the positive weight found for the batch is the one the
-    /// loss computes), and is far from zero a logit away.
+    /// v2 swaps its endpoints' maps under an x flip, each map in its own scale: flipped
+    /// maps keep each moved map's scale, so they are the teacher's maps of the flipped
+    /// frame up to the accumulator's rounding of the moved maps (a step of the scale in
+    /// each of two views, on either side).
     #[test]
-    fn a_student_equal_to_the_teacher_has_no_gradient() {
-        let bytes = shipped();
-        let net = NetConfig::paper(1, ReprName::V6);
-        let soft = Teacher::new(&bytes, &net, true).unwrap().maps(&frame()).unwrap();
-        let (side, maps) = (soft.side(), 4);
-        let plane = side * side;
-        let p = soft.probabilities();
-        let pw = batch_pos_weight(0, std::slice::from_ref(&p), plane);
-        assert!(pw > 1.0, "{pw}");
-        let mut target = vec![0f32; maps * plane];
-        soft.write_targets(&p, pw, &mut target);
-        let mut pred: Vec<f32> = (0..plane).map(|c| soft.real(c, 0)).collect();
-        pred.extend_from_slice(&target[plane..]);
-        let s = Maps { batch: 1, maps, plane };
-        let worst = |pred: &[f32]| {
-            let (_, g) = loss_and_grad(&s, pred, &target);
-            g.iter().fold(0f32, |a, &b| a.max(b.abs()))
-        };
-        let at_teacher = worst(&pred);
-        let moved: Vec<f32> =
-            pred.iter().enumerate().map(|(i, &v)| if i < plane { v + 1.0 } else { v }).collect();
-        let away = worst(&moved);
-        assert!(at_teacher < away * 1e-3, "gradient {at_teacher} at the teacher, {away} a logit away");
+    fn v2_maps_flip_with_their_scales() {
+        let net =
+            milsd_export::FloatNetwork::milsd_random(1, Representation::CenterDisplacement, Arch::Paper, 3);
+        let f = frame();
+        let bytes =
+            milsd_export::write_model(&milsd_export::quantize(&net, std::slice::from_ref(&f), "v2").unwrap())
+                .unwrap();
+        let mut t = Teacher::new(&bytes, &NetConfig::paper(1, ReprName::V2), true).unwrap();
+        let maps = t.maps(&f).unwrap();
+        let (x1, x2) = (maps.scale[1], maps.scale[3]);
+        assert!((x1 / x2 - 1.0).abs() > 0.1, "the endpoints' scales differ: {x1} {x2}");
+        let mut g = f.clone();
+        flip_frame_h(&mut g, 256);
+        let (direct, flipped) = (t.maps(&g).unwrap(), maps.flipped(View::FlipH));
+        for m in 0..5 {
+            let step = 2.0 * direct.scale[m].max(flipped.scale[m]) * 1.001;
+            for cell in 0..128 * 128 {
+                let (a, b) = (direct.real(cell, m), flipped.real(cell, m));
+                assert!((a - b).abs() <= step, "map {m} cell {cell}: {a} against {b}");
+            }
+        }
     }
 
     /// A set of one photo with its teacher's maps (TTA) beside two synthetic scenes.
@@ -369,33 +387,55 @@ mod tests {
         assert!(never.iter().all(|f| f.soft.is_none()));
     }
 
-    /// In a batch of a photo and a labelled scene, the photo's targets are the teacher's
-    /// geometry and its corrected center at the positive weight the scene's labels and
-    /// the photo's maps give together; the scene's are its labels'.
+    /// In a batch of a photo and a labelled scene (as `tensors` makes it), a student whose
+    /// maps on the photo equal the teacher's is at the loss's minimum there: the
+    /// photo's gradient vanishes (its targets were made at the positive weight the loss
+    /// computes for the whole batch), and is far from zero a logit away; the scene's
+    /// targets are its labels'.
     #[test]
-    fn a_photos_targets_are_the_teachers_maps_beside_a_labelled_scene() {
+    fn a_student_equal_to_the_teacher_has_no_gradient_on_its_photo() {
         let bytes = shipped();
         let net = NetConfig::paper(1, ReprName::V6);
-        let mut t = Teacher::new(&bytes, &net, false).unwrap();
+        let mut t = Teacher::new(&bytes, &net, true).unwrap();
         let set = photo_set(&mut t, 0.5);
-        let frames = [set.distill[0].clone(), set.synth[0].clone()];
+        // A scene labelled as densely as York Urban's images are, so that the batch's
+        // weight is well under the cap.
+        let lines = (0..144).map(|k| {
+            let (x, y) = ((k % 12) as f32 * 10.0 + 4.0, (k / 12) as f32 * 10.0 + 4.0);
+            [x, y, x + 6.0, y + 3.0]
+        });
+        let scene = Frame { lines: lines.collect(), ..set.synth[0].clone() };
+        let frames = [set.distill[0].clone(), scene];
         let (_, target) = tensors(&frames, &net, &Device::flex());
         let target = target.into_data().try_to_vec::<f32>().unwrap();
-        let plane = 128 * 128;
-        let (photo, scene) = target.split_at(4 * plane);
+        let (maps, plane) = (4, 128 * 128);
         let labels = milsd_data::targets::encode(net.repr.repr(), &frames[1].lines, 128);
-        assert_eq!(scene, &labels.maps[..]);
+        assert_eq!(&target[maps * plane..], &labels.maps[..]);
         let soft = frames[0].soft.as_ref().unwrap();
-        let p = soft.probabilities();
-        let labelled = labels.maps[..plane].iter().filter(|&&y| y > MASK_THRESHOLD).count();
-        assert!(labelled > 0);
-        let pw = batch_pos_weight(labelled, std::slice::from_ref(&p), 2 * plane);
-        for cell in 0..plane {
-            assert_eq!(photo[cell], soft_center(p[cell], pw));
-            for m in 1..4 {
-                assert_eq!(photo[m * plane + cell], soft.real(cell, m));
-            }
+        for m in 1..maps {
+            assert!((0..plane).all(|c| target[m * plane + c] == soft.real(c, m)), "geometry map {m}");
         }
+        // The batch's weight is under the cap, where a wrong count would show.
+        let pos = target.chunks_exact(plane).step_by(maps).flatten().filter(|&&y| y > MASK_THRESHOLD).count();
+        let pw = pos_weight(pos as f32, (2 * plane) as f32);
+        assert!(pw < crate::loss::MAX_POS_WEIGHT / 2.0, "{pw}");
+        // The student: the teacher's logits and geometry on the photo, zeros on the scene.
+        let mut pred = vec![0f32; target.len()];
+        for (c, p) in pred[..plane].iter_mut().enumerate() {
+            *p = soft.real(c, 0);
+        }
+        pred[plane..maps * plane].copy_from_slice(&target[plane..maps * plane]);
+        let s = Maps { batch: 2, maps, plane };
+        let worst = |pred: &[f32]| {
+            let (_, g) = loss_and_grad(&s, pred, &target);
+            g[..maps * plane].iter().fold(0f32, |a, &b| a.max(b.abs()))
+        };
+        let at_teacher = worst(&pred);
+        for v in &mut pred[..plane] {
+            *v += 1.0;
+        }
+        let away = worst(&pred);
+        assert!(at_teacher < away * 1e-3, "gradient {at_teacher} at the teacher, {away} a logit away");
     }
 
     /// The study names its models by a hash of their configs: a run without distillation
@@ -407,6 +447,7 @@ mod tests {
         assert!(plain.get("distill").is_none(), "{plain}");
         let distill = Distill {
             teacher: "w4.milsd".into(),
+            teacher_crc: 7,
             tta: true,
             photos: vec!["photos".into()],
             heldout: vec!["Kitchen_".into()],

@@ -1,6 +1,8 @@
 //! `milsd train`.
 
 use anyhow::{Context, Result, bail};
+use milsd_core::format::crc32;
+use milsd_core::format::layout::CRC_LEN;
 use milsd_data::labels::{Sample, Skipped, load_folder, load_lcnn, load_lcnn_scored, load_york};
 use milsd_data::synth::textures::PATCHES_PER_PHOTO;
 use milsd_export::network::Arch;
@@ -151,6 +153,7 @@ impl DistillArgs {
         }
         Ok(Some(Distill {
             teacher: teacher.clone(),
+            teacher_crc: teacher_crc(&read_teacher(teacher)?),
             tta: self.teacher_tta,
             photos: self.distill.clone(),
             heldout: self.distill_heldout.clone(),
@@ -159,10 +162,22 @@ impl DistillArgs {
     }
 }
 
+/// The CRC-32 of a teacher's bytes but its last `CRC_LEN`: for a model file, the CRC it
+/// records (a CRC over a whole file that ends in its own CRC is the same for every file).
+fn teacher_crc(bytes: &[u8]) -> u32 {
+    crc32(&bytes[..bytes.len().saturating_sub(CRC_LEN)])
+}
+
+fn read_teacher(path: &Path) -> Result<Vec<u8>> {
+    std::fs::read(path).with_context(|| format!("{}: cannot read the teacher", path.display()))
+}
+
 /// The photos of `d` and their teacher's maps (the held-out scenes left out).
 fn distill_frames(d: &Distill, net: &NetConfig, skipped: &mut Vec<Skipped>) -> Result<Vec<Frame>> {
-    let teacher =
-        std::fs::read(&d.teacher).with_context(|| format!("{}: cannot read", d.teacher.display()))?;
+    let teacher = read_teacher(&d.teacher)?;
+    if teacher_crc(&teacher) != d.teacher_crc {
+        bail!("{}: the teacher changed since the run started; start a new run", d.teacher.display());
+    }
     let all = super::named_photos(&d.photos)?;
     let given = all.len();
     let photos: Vec<PathBuf> = all
@@ -305,7 +320,15 @@ pub fn run(a: Args) -> Result<()> {
     let config = if a.resume {
         let p = a.out.join("config.json");
         let text = std::fs::read_to_string(&p).with_context(|| format!("{}: cannot resume", p.display()))?;
-        serde_json::from_str(&text).with_context(|| format!("{}: invalid run config", p.display()))?
+        let config: TrainConfig =
+            serde_json::from_str(&text).with_context(|| format!("{}: invalid run config", p.display()))?;
+        if a.distill.teacher.is_some() && a.distill.config()? != config.distill {
+            bail!(
+                "{}: this run distills from other photos or another teacher; resume without distillation options, or start a new run",
+                a.out.display()
+            );
+        }
+        config
     } else {
         if a.out.join("checkpoint").exists() {
             bail!(
@@ -351,7 +374,14 @@ pub fn run(a: Args) -> Result<()> {
     };
     let device = milsd_train::device(&a.device)?;
     let data = run_data(&a)?;
-    let (mut samples, mut skipped) = data.samples()?;
+    // The teacher's maps first: a teacher unlike the student fails before anything loads.
+    let mut skipped = Vec::new();
+    let distill = match &config.distill {
+        Some(d) => distill_frames(d, &config.net, &mut skipped)?,
+        None => Vec::new(),
+    };
+    let (mut samples, labelled_skipped) = data.samples()?;
+    skipped.extend(labelled_skipped);
     let (pseudo_samples, pseudo_skipped) = data.pseudo_samples()?;
     skipped.extend(pseudo_skipped);
     if samples.is_empty() && pseudo_samples.is_empty() && config.synth_count == 0 && config.distill.is_none()
@@ -362,10 +392,6 @@ pub fn run(a: Args) -> Result<()> {
     let real = load_real(&samples, &mut skipped);
     let held_real = load_real(&held_samples, &mut skipped);
     let pseudo = load_real(&pseudo_samples, &mut skipped);
-    let distill = match &config.distill {
-        Some(d) => distill_frames(d, &config.net, &mut skipped)?,
-        None => Vec::new(),
-    };
     report_skipped(&skipped);
     eprintln!(
         "training on {} labelled images ({} held out), {} pseudo-labelled photos, {} photos with the teacher's maps and {} synthetic scenes ({} textured)",

@@ -134,6 +134,54 @@ fn tta_of_flipped_copies_equals_the_original() {
     assert_eq!((na, &a[..na]), (nb, &b[..nb]));
 }
 
+/// v2 swaps its endpoints' maps under an x flip, and each head map has its own scale:
+/// a view's x2 displacement lands in the original's x1 in x1's scale. Four views of one
+/// segment (values that both scales hold exactly) decode to the segment itself.
+#[test]
+fn v2_tta_adds_a_swapped_map_in_the_scale_it_lands_in() {
+    let r = Representation::CenterDisplacement;
+    let mut quant = [(0.05f32, 0i32); 8];
+    quant[0] = (0.1, 0);
+    quant[3] = (0.08, 0);
+    quant[4] = (0.02, 0);
+    // Center logit 2.5; displacements (x1, y1, x2, y2) / 16 cells.
+    let real = [2.5f32, -0.4, 0.2, 0.4, -0.2];
+    let at = |v: &mut [i8], y: usize, x: usize, vals: [f32; 5]| {
+        for (m, r) in vals.iter().enumerate() {
+            v[(y * W + x) * 5 + m] = libm::roundf(r / quant[m].0) as i8;
+        }
+    };
+    fn map(data: &[i8], quant: [(f32, i32); 8]) -> HeadMaps<'_> {
+        let representation = Representation::CenterDisplacement;
+        HeadMaps { data, rows: H, height: H, width: W, maps: 5, quant, representation }
+    }
+    let mut d = blank(r);
+    at(&mut d, 6, 7, real);
+    let mut buf = vec![0i16; TtaAccumulator::len_for(H, W, 5)];
+    let mut acc = TtaAccumulator::new(&mut buf, &map(&d, quant)).unwrap();
+    for view in View::ALL {
+        // The view sees the segment mirrored: each of its maps is the original's map
+        // that lands in it, negated as the flip asks.
+        let mut vals = [0f32; 5];
+        for (m, v) in vals.iter_mut().enumerate() {
+            let src = view.map_source(r, m);
+            *v = if view.negates(r, m) { -real[src] } else { real[src] };
+        }
+        let (y, x) = view.source(6, 7, H, W);
+        let mut v = blank(r);
+        at(&mut v, y, x, vals);
+        assert!(acc.add(view, &map(&v, quant)));
+    }
+    for (m, want) in real.iter().enumerate() {
+        assert!((acc.real(6, 7, m) - want).abs() < 1e-6, "map {m}: {} against {want}", acc.real(6, 7, m));
+    }
+    let opts = DecodeOptions { subpixel: false, ..Default::default() };
+    let (mut a, mut b) = ([Segment::default(); 4], [Segment::default(); 4]);
+    let na = decode(&acc, &opts, &mut a);
+    let nb = decode(&map(&d, quant), &opts, &mut b);
+    assert_eq!((na, &a[..na]), (nb, &b[..nb]));
+}
+
 #[test]
 fn heatmap_linker_fits_a_line_of_cells() {
     let r = Representation::Heatmap;

@@ -133,9 +133,16 @@ impl<'a> TtaAccumulator<'a> {
             };
             for (m, d) in dst.iter_mut().enumerate() {
                 let src_m = view.map_source(repr, m);
-                let (q, zp) = (src.get(src_m).copied().unwrap_or(0), quant.get(src_m).map_or(0, |q| q.1));
-                let v = q as i16 - zp as i16;
-                *d += if view.negates(repr, m) { -v } else { v };
+                let (q, (scale, zp)) =
+                    (src.get(src_m).copied().unwrap_or(0), quant.get(src_m).copied().unwrap_or_default());
+                let mut v = q as i16 - zp as i16;
+                // A map that lands in another (v2's endpoints under an x flip) is added
+                // in the scale of the one it lands in: each head map has its own.
+                if src_m != m {
+                    let to = quant.get(m).map_or(scale, |q| q.0);
+                    v = libm::roundf(v as f32 * scale / to) as i16;
+                }
+                *d = d.saturating_add(if view.negates(repr, m) { v.saturating_neg() } else { v });
             }
         }
     }
