@@ -186,11 +186,17 @@ fn distill_frames(d: &Distill, net: &NetConfig, skipped: &mut Vec<Skipped>) -> R
         .map(|p| p.path)
         .collect();
     let held = given - photos.len();
+    let start = std::time::Instant::now();
     let frames = teacher_frames(&teacher, net, d.tta, &photos, skipped)
         .with_context(|| d.teacher.display().to_string())?;
     if frames.is_empty() {
         bail!("--distill: no photo could be loaded ({given} photos, {held} of them held out)");
     }
+    eprintln!(
+        "the teacher's maps of {} photos ({held} held out) in {:.1} s",
+        frames.len(),
+        start.elapsed().as_secs_f64()
+    );
     Ok(frames)
 }
 
