@@ -118,7 +118,7 @@ pub fn geometry(seg: &Segment, head_width: usize) -> [f32; GEOMETRY] {
     let (dx, dy) = (seg.x2 - seg.x1, seg.y2 - seg.y1);
     let l2 = dx * dx + dy * dy;
     let (c, s) = if l2 > 0.0 { ((dx * dx - dy * dy) / l2, 2.0 * dx * dy / l2) } else { (0.0, 0.0) };
-    [libm::sqrtf(l2) / head_width as f32, c, s, seg.score]
+    [seg.length() / head_width as f32, c, s, seg.score]
 }
 
 /// Symmetric int8 of `real` at `scale` (round half away from zero, clamp ±127).
@@ -179,7 +179,7 @@ pub const PRIOR_LENGTH: f32 = 1.0 / 8.0;
 /// the structural lines a user tracks (and York Urban's Manhattan labels) rank higher,
 /// while a short line keeps most of its score; docs/data.md measures it.
 pub fn length_prior(seg: &Segment, head_width: usize) -> f32 {
-    let share = libm::hypotf(seg.x2 - seg.x1, seg.y2 - seg.y1) / (PRIOR_LENGTH * head_width as f32);
+    let share = seg.length() / (PRIOR_LENGTH * head_width as f32);
     libm::sqrtf(libm::sqrtf(share.min(1.0)))
 }
 

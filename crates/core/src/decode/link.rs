@@ -37,7 +37,7 @@ struct Axis {
 impl Axis {
     fn of(s: &Segment) -> Option<Axis> {
         let (dx, dy) = (s.x2 - s.x1, s.y2 - s.y1);
-        let len = libm::sqrtf(dx * dx + dy * dy);
+        let len = s.length();
         (len > 0.0 && len.is_finite()).then(|| Axis { x: s.x1, y: s.y1, ux: dx / len, uy: dy / len, len })
     }
     /// Position of `(px, py)` along the axis and its distance from the axis's line.

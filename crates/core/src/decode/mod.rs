@@ -42,6 +42,14 @@ pub struct Segment {
     pub score: f32,
 }
 
+impl Segment {
+    /// Length, `√(Δx² + Δy²)` in `libm` (the same bits on host and MCU).
+    pub fn length(&self) -> f32 {
+        let (dx, dy) = (self.x2 - self.x1, self.y2 - self.y1);
+        libm::sqrtf(dx * dx + dy * dy)
+    }
+}
+
 /// The most segments a decoder is asked for: one per cell of the 128² head grid. Callers
 /// (the CLI, the C interface) refuse larger counts; the planners clamp to the head's
 /// cells, which bound the number of peaks.
