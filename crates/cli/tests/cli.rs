@@ -414,6 +414,30 @@ fn train_distills_a_teachers_maps_on_photos_and_resumes() {
     let mut none = train(&d.join("none"));
     none.args(["--distill-heldout", "photos__"]);
     assert_one_line_error(none, "--distill: no photo could be loaded (4 photos, 4 of them held out)");
+    // A run without distillation does not take it on when resumed.
+    let plain = d.join("plain");
+    let started = milsd()
+        .args([
+            "train",
+            "--synth",
+            "2",
+            "--epochs",
+            "1",
+            "--epoch-samples",
+            "2",
+            "--batch",
+            "2",
+            "--max-steps",
+            "1",
+        ])
+        .arg("--out")
+        .arg(&plain)
+        .output()
+        .unwrap();
+    assert!(started.status.success(), "{}", String::from_utf8_lossy(&started.stderr));
+    let mut later = train(&plain);
+    later.arg("--resume");
+    assert_one_line_error(later, "this run trains without distillation");
 }
 
 #[test]

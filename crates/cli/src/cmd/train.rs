@@ -172,12 +172,25 @@ fn read_teacher(path: &Path) -> Result<Vec<u8>> {
     std::fs::read(path).with_context(|| format!("{}: cannot read the teacher", path.display()))
 }
 
-/// The photos of `d` and their teacher's maps (the held-out scenes left out).
-fn distill_frames(d: &Distill, net: &NetConfig, skipped: &mut Vec<Skipped>) -> Result<Vec<Frame>> {
+/// The teacher of `d`, refused if it changed since the run started or is unlike the
+/// student: checked before anything else loads.
+fn checked_teacher(d: &Distill, net: &NetConfig) -> Result<Vec<u8>> {
     let teacher = read_teacher(&d.teacher)?;
     if teacher_crc(&teacher) != d.teacher_crc {
         bail!("{}: the teacher changed since the run started; start a new run", d.teacher.display());
     }
+    milsd_train::distill::Teacher::new(&teacher, net, d.tta)
+        .with_context(|| d.teacher.display().to_string())?;
+    Ok(teacher)
+}
+
+/// The photos of `d` and `teacher`'s maps of them (the held-out scenes left out).
+fn distill_frames(
+    d: &Distill,
+    teacher: &[u8],
+    net: &NetConfig,
+    skipped: &mut Vec<Skipped>,
+) -> Result<Vec<Frame>> {
     let all = super::named_photos(&d.photos)?;
     let given = all.len();
     let photos: Vec<PathBuf> = all
@@ -187,7 +200,7 @@ fn distill_frames(d: &Distill, net: &NetConfig, skipped: &mut Vec<Skipped>) -> R
         .collect();
     let held = given - photos.len();
     let start = std::time::Instant::now();
-    let frames = teacher_frames(&teacher, net, d.tta, &photos, skipped)
+    let frames = teacher_frames(teacher, net, d.tta, &photos, skipped)
         .with_context(|| d.teacher.display().to_string())?;
     if frames.is_empty() {
         bail!("--distill: no photo could be loaded ({given} photos, {held} of them held out)");
@@ -328,6 +341,12 @@ pub fn run(a: Args) -> Result<()> {
         let text = std::fs::read_to_string(&p).with_context(|| format!("{}: cannot resume", p.display()))?;
         let config: TrainConfig =
             serde_json::from_str(&text).with_context(|| format!("{}: invalid run config", p.display()))?;
+        if a.distill.teacher.is_some() && config.distill.is_none() {
+            bail!(
+                "{}: this run trains without distillation; resume without distillation options",
+                a.out.display()
+            );
+        }
         if a.distill.teacher.is_some() && a.distill.config()? != config.distill {
             bail!(
                 "{}: this run distills from other photos or another teacher; resume without distillation options, or start a new run",
@@ -380,14 +399,8 @@ pub fn run(a: Args) -> Result<()> {
     };
     let device = milsd_train::device(&a.device)?;
     let data = run_data(&a)?;
-    // The teacher's maps first: a teacher unlike the student fails before anything loads.
-    let mut skipped = Vec::new();
-    let distill = match &config.distill {
-        Some(d) => distill_frames(d, &config.net, &mut skipped)?,
-        None => Vec::new(),
-    };
-    let (mut samples, labelled_skipped) = data.samples()?;
-    skipped.extend(labelled_skipped);
+    let teacher = config.distill.as_ref().map(|d| checked_teacher(d, &config.net)).transpose()?;
+    let (mut samples, mut skipped) = data.samples()?;
     let (pseudo_samples, pseudo_skipped) = data.pseudo_samples()?;
     skipped.extend(pseudo_skipped);
     if samples.is_empty() && pseudo_samples.is_empty() && config.synth_count == 0 && config.distill.is_none()
@@ -398,6 +411,10 @@ pub fn run(a: Args) -> Result<()> {
     let real = load_real(&samples, &mut skipped);
     let held_real = load_real(&held_samples, &mut skipped);
     let pseudo = load_real(&pseudo_samples, &mut skipped);
+    let distill = match (&config.distill, &teacher) {
+        (Some(d), Some(t)) => distill_frames(d, t, &config.net, &mut skipped)?,
+        _ => Vec::new(),
+    };
     report_skipped(&skipped);
     eprintln!(
         "training on {} labelled images ({} held out), {} pseudo-labelled photos, {} photos with the teacher's maps and {} synthetic scenes ({} textured)",
