@@ -77,7 +77,7 @@ pub struct TtaAccumulator<'a> {
 impl<'a> TtaAccumulator<'a> {
     /// Elements of `i16` the accumulator needs for maps of this shape.
     pub fn len_for(height: usize, width: usize, maps: usize) -> usize {
-        height.saturating_mul(width).saturating_mul(maps)
+        height * width * maps
     }
 
     /// An empty accumulator over `buf` for maps shaped like `like`; `None` if `buf`
@@ -136,7 +136,7 @@ impl<'a> TtaAccumulator<'a> {
                 let src_m = view.map_source(repr, m);
                 let (q, (scale, zp)) =
                     (src.get(src_m).copied().unwrap_or(0), quant.get(src_m).copied().unwrap_or_default());
-                let mut v = (q as i32 - zp).clamp(i16::MIN.into(), i16::MAX.into()) as i16;
+                let mut v = q as i16 - zp as i16;
                 // A map that lands in another (v2's endpoints under an x flip) is added
                 // in the scale of the one it lands in: each head map has its own.
                 if src_m != m {
