@@ -1,9 +1,10 @@
 //! The training mix: real labelled images (random crops covering half to all of each
 //! side, resized to 256²), synthetic scenes and photos with a teacher's maps
-//! ([`crate::distill`]), each flipped at random horizontally and vertically. Every batch is drawn from a generator seeded by `(seed, step)`, so a run
+//! ([`crate::distill`]), each flipped at random horizontally and vertically. Every batch
+//! is drawn from a generator seeded by `(seed, step)`, so a run
 //! resumed at any step sees exactly the batches of an uninterrupted one.
 
-use crate::distill::{SoftMaps, batch_pos_weight, view_of};
+use crate::distill::{SoftMaps, batch_pos_weight};
 use crate::model::NetConfig;
 use burn::tensor::{Device, Tensor, TensorData};
 use image::GrayImage;
@@ -145,26 +146,27 @@ pub fn real_frame_sized(r: &RealImage, side: usize) -> Frame {
 
 /// A frame and its three flips (h, v, both), labels and maps moved with the pixels.
 pub fn flips(f: &Frame) -> [Frame; 4] {
+    View::ALL.map(|view| flip(f.clone(), view))
+}
+
+/// `f` mirrored as `view` mirrors the frame (left-right, then top-bottom): its pixels,
+/// labels and maps.
+pub fn flip(mut f: Frame, view: View) -> Frame {
     let side = f.side();
-    let h = |f: &Frame| {
-        let mut g = f.clone();
-        flip_frame_h(&mut g.pixels, side);
-        flip_lines_h(&mut g.lines, GRID);
-        flip_lines_h(&mut g.doubtful, GRID);
-        g.soft = g.soft.map(|s| s.flipped(View::FlipH));
-        g
-    };
-    let v = |f: &Frame| {
-        let mut g = f.clone();
-        flip_frame_v(&mut g.pixels, side);
-        flip_lines_v(&mut g.lines, GRID);
-        flip_lines_v(&mut g.doubtful, GRID);
-        g.soft = g.soft.map(|s| s.flipped(View::FlipV));
-        g
-    };
-    let fh = h(f);
-    let fhv = v(&fh);
-    [f.clone(), fh, v(f), fhv]
+    if view.flips_x() {
+        flip_frame_h(&mut f.pixels, side);
+        flip_lines_h(&mut f.lines, GRID);
+        flip_lines_h(&mut f.doubtful, GRID);
+    }
+    if view.flips_y() {
+        flip_frame_v(&mut f.pixels, side);
+        flip_lines_v(&mut f.lines, GRID);
+        flip_lines_v(&mut f.doubtful, GRID);
+    }
+    if let Some(s) = &mut f.soft {
+        *s = s.flipped(view);
+    }
+    f
 }
 
 impl TrainSet {
@@ -208,25 +210,17 @@ impl TrainSet {
     }
 }
 
-/// `f` flipped at random, left-right then top-bottom, its labels and maps with it.
-fn flip_at_random(mut f: Frame, rng: &mut StdRng) -> Frame {
-    let side = f.side();
-    let h = rng.random_bool(0.5);
-    if h {
-        flip_frame_h(&mut f.pixels, side);
-        flip_lines_h(&mut f.lines, GRID);
-        flip_lines_h(&mut f.doubtful, GRID);
-    }
-    let v = rng.random_bool(0.5);
-    if v {
-        flip_frame_v(&mut f.pixels, side);
-        flip_lines_v(&mut f.lines, GRID);
-        flip_lines_v(&mut f.doubtful, GRID);
-    }
-    if let Some(s) = &mut f.soft {
-        *s = s.flipped(view_of(h, v));
-    }
-    f
+/// `f` flipped at random: left-right with probability ½, then top-bottom (the draws in
+/// that order, as runs before distillation made them).
+fn flip_at_random(f: Frame, rng: &mut StdRng) -> Frame {
+    let (h, v) = (rng.random_bool(0.5), rng.random_bool(0.5));
+    let view = match (h, v) {
+        (false, false) => View::Original,
+        (true, false) => View::FlipH,
+        (false, true) => View::FlipV,
+        (true, true) => View::FlipHV,
+    };
+    flip(f, view)
 }
 
 /// Input `[B, 1, S, S]` (pixel / 255, `S` = `net.input`) and targets `[B, maps, S/2, S/2]`

@@ -241,16 +241,6 @@ pub fn teacher_frames(
     Ok(frames)
 }
 
-/// The view that flips x when `h` and y when `v`.
-pub fn view_of(h: bool, v: bool) -> View {
-    match (h, v) {
-        (false, false) => View::Original,
-        (true, false) => View::FlipH,
-        (false, true) => View::FlipV,
-        (true, true) => View::FlipHV,
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -304,15 +294,15 @@ mod tests {
         let f = frame();
         let maps = t.maps(&f).unwrap();
         assert!(maps.probabilities().iter().any(|&p| p > 0.5), "the teacher sees the bars");
-        for (h, v) in [(true, false), (false, true), (true, true)] {
+        for view in [View::FlipH, View::FlipV, View::FlipHV] {
             let mut g = f.clone();
-            if h {
+            if view.flips_x() {
                 flip_frame_h(&mut g, 256);
             }
-            if v {
+            if view.flips_y() {
                 flip_frame_v(&mut g, 256);
             }
-            assert_eq!(t.maps(&g).unwrap(), maps.flipped(view_of(h, v)), "flips {h} {v}");
+            assert_eq!(t.maps(&g).unwrap(), maps.flipped(view), "{view:?}");
         }
         // One view is not equivariant, and the flips are not the identity.
         let mut one = Teacher::new(&bytes, &net, false).unwrap();

@@ -172,15 +172,14 @@ fn read_teacher(path: &Path) -> Result<Vec<u8>> {
     std::fs::read(path).with_context(|| format!("{}: cannot read the teacher", path.display()))
 }
 
-/// The teacher of `d`, refused if it changed since the run started or is unlike the
-/// student: checked before anything else loads.
-fn checked_teacher(d: &Distill, net: &NetConfig) -> Result<Vec<u8>> {
+/// The teacher of `d`, refused if it changed since the run started: read before
+/// anything else loads (`teacher_frames` refuses a teacher unlike the student before
+/// its first photo).
+fn checked_teacher(d: &Distill) -> Result<Vec<u8>> {
     let teacher = read_teacher(&d.teacher)?;
     if teacher_crc(&teacher) != d.teacher_crc {
         bail!("{}: the teacher changed since the run started; start a new run", d.teacher.display());
     }
-    milsd_train::distill::Teacher::new(&teacher, net, d.tta)
-        .with_context(|| d.teacher.display().to_string())?;
     Ok(teacher)
 }
 
@@ -399,7 +398,7 @@ pub fn run(a: Args) -> Result<()> {
     };
     let device = milsd_train::device(&a.device)?;
     let data = run_data(&a)?;
-    let teacher = config.distill.as_ref().map(|d| checked_teacher(d, &config.net)).transpose()?;
+    let teacher = config.distill.as_ref().map(checked_teacher).transpose()?;
     let (mut samples, mut skipped) = data.samples()?;
     let (pseudo_samples, pseudo_skipped) = data.pseudo_samples()?;
     skipped.extend(pseudo_skipped);
