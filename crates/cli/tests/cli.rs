@@ -389,6 +389,8 @@ fn train_distills_a_teachers_maps_on_photos_and_resumes() {
     let err = String::from_utf8_lossy(&start.stderr);
     assert!(start.status.success(), "{err}");
     assert!(err.contains("2 photos with the teacher's maps"), "the leuven photos held out: {err}");
+    assert!(err.contains("(2 held out) computed"), "{err}");
+    assert!(run.join("teacher-maps.bin").is_file());
     let config: serde_json::Value =
         serde_json::from_slice(&std::fs::read(run.join("config.json")).unwrap()).unwrap();
     assert!(config["distill"]["teacher"].as_str().unwrap().ends_with("teacher.milsd"));
@@ -406,6 +408,7 @@ fn train_distills_a_teachers_maps_on_photos_and_resumes() {
     let err = String::from_utf8_lossy(&resumed.stderr);
     assert!(resumed.status.success(), "{err}");
     assert!(err.contains("2 photos with the teacher's maps"), "{err}");
+    assert!(err.contains("(2 held out) read from"), "the maps of the run's start: {err}");
     assert!(run.join("model.milsd").is_file());
     // A teacher of other targets than the student's, and photos all held out.
     let mut pieces = train(&d.join("pieces"));

@@ -16,13 +16,16 @@ use crate::model::NetConfig;
 use indicatif::{ProgressBar, ProgressStyle};
 use milsd_core::decode::{MapSource, TtaAccumulator, View, sigmoid};
 use milsd_core::engine::{Engine, HeadMaps};
-use milsd_core::format::{Model, Representation};
+use milsd_core::format::layout::CRC_LEN;
+use milsd_core::format::{Model, Representation, crc32};
 use milsd_core::plan::Plan;
 use milsd_data::labels::Skipped;
 use milsd_data::preprocess::{load_image, to_frame_sized, to_gray};
 use milsd_data::targets::MASK_THRESHOLD;
 use serde::{Deserialize, Serialize};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+
+pub mod cache;
 
 /// A run's distillation: where its photos and teacher are, and how often it draws them.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -42,6 +45,12 @@ pub struct Distill {
     pub heldout: Vec<String>,
     /// Probability that a training sample is one of the photos.
     pub fraction: f64,
+}
+
+/// The CRC-32 of a teacher's bytes but its last `CRC_LEN`: for a model file, the CRC it
+/// records (a CRC over a whole file that ends in its own CRC is the same for every file).
+pub fn teacher_crc(bytes: &[u8]) -> u32 {
+    crc32(&bytes[..bytes.len().saturating_sub(CRC_LEN)])
 }
 
 /// A teacher's maps on one frame: per cell `(y, x)` and map `m` (`[y][x][m]`) the sum of
@@ -201,16 +210,55 @@ impl<'m> Teacher<'m> {
 
 /// Each photo as a frame of `net`'s input size with the teacher's maps, in parallel (a
 /// teacher per thread), with a progress bar; photos that cannot be read are reported
-/// in `skipped`.
+/// in `skipped`. With `cache` (a file in the run's directory), maps stored there for the
+/// same teacher, TTA, input size and photos are read back instead, and maps computed
+/// are stored there ([`cache`]; a cache that cannot be written is reported, not fatal).
+/// Also returns whether the maps were read from the cache.
 pub fn teacher_frames(
     teacher: &[u8],
     net: &NetConfig,
     tta: bool,
     photos: &[PathBuf],
+    cache: Option<&Path>,
     skipped: &mut Vec<Skipped>,
-) -> Result<Vec<Frame>, TrainError> {
-    use rayon::prelude::*;
+) -> Result<(Vec<Frame>, bool), TrainError> {
     Teacher::new(teacher, net, tta)?;
+    let key = cache::key(teacher, tta, net.input, photos);
+    let stored = cache.and_then(|c| cache::load(c, &key));
+    let read = stored.is_some();
+    let results = match stored {
+        Some(results) => results,
+        None => {
+            let results = compute_frames(teacher, net, tta, photos);
+            if let Some(c) = cache
+                && let Err(e) = cache::save(c, &key, &results)
+            {
+                eprintln!(
+                    "{}: the teacher's maps not stored ({e}); a resume computes them again",
+                    c.display()
+                );
+            }
+            results
+        }
+    };
+    let mut frames = Vec::with_capacity(results.len());
+    for r in results {
+        match r {
+            Ok(f) => frames.push(f),
+            Err(s) => skipped.push(s),
+        }
+    }
+    Ok((frames, read))
+}
+
+/// The teacher's maps of each photo, or why it was skipped, in the photos' order.
+fn compute_frames(
+    teacher: &[u8],
+    net: &NetConfig,
+    tta: bool,
+    photos: &[PathBuf],
+) -> Vec<Result<Frame, Skipped>> {
+    use rayon::prelude::*;
     let bar = ProgressBar::new(photos.len() as u64).with_message("teacher maps");
     if let Ok(style) = ProgressStyle::with_template("{msg} {bar:30} {pos}/{len} photos, {eta} left") {
         bar.set_style(style);
@@ -231,14 +279,7 @@ pub fn teacher_frames(
         )
         .collect();
     bar.finish_and_clear();
-    let mut frames = Vec::with_capacity(results.len());
-    for r in results {
-        match r {
-            Ok(f) => frames.push(f),
-            Err(s) => skipped.push(s),
-        }
-    }
-    Ok(frames)
+    results
 }
 
 #[cfg(test)]
@@ -251,14 +292,14 @@ mod tests {
     use milsd_data::augment::{flip_frame_h, flip_frame_v};
     use milsd_export::network::Arch;
 
-    fn shipped() -> Vec<u8> {
+    pub(super) fn shipped() -> Vec<u8> {
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/milsd-w1-v6.milsd");
         std::fs::read(path).expect("the shipped W=1 model")
     }
 
     /// A 256² frame of bright dashes, vertical, horizontal and diagonal: many lines for
     /// the teacher to see.
-    fn frame() -> Vec<u8> {
+    pub(super) fn frame() -> Vec<u8> {
         let mut f = vec![60u8; 256 * 256];
         for y in 0..256 {
             for x in 0..256 {

@@ -1,13 +1,11 @@
 //! `milsd train`.
 
 use anyhow::{Context, Result, bail};
-use milsd_core::format::crc32;
-use milsd_core::format::layout::CRC_LEN;
 use milsd_data::labels::{Sample, Skipped, load_folder, load_lcnn, load_lcnn_scored, load_york};
 use milsd_data::synth::textures::PATCHES_PER_PHOTO;
 use milsd_export::network::Arch;
 use milsd_train::data::{Frame, TrainSet, load_real, render_synth_sized, render_textured};
-use milsd_train::distill::{Distill, teacher_frames};
+use milsd_train::distill::{Distill, cache, teacher_crc, teacher_frames};
 use milsd_train::model::{NetConfig, ReprName};
 use milsd_train::quant::QuantScheme;
 use milsd_train::training::{Run, TrainConfig, heldout_frames};
@@ -162,12 +160,6 @@ impl DistillArgs {
     }
 }
 
-/// The CRC-32 of a teacher's bytes but its last `CRC_LEN`: for a model file, the CRC it
-/// records (a CRC over a whole file that ends in its own CRC is the same for every file).
-fn teacher_crc(bytes: &[u8]) -> u32 {
-    crc32(&bytes[..bytes.len().saturating_sub(CRC_LEN)])
-}
-
 fn read_teacher(path: &Path) -> Result<Vec<u8>> {
     std::fs::read(path).with_context(|| format!("{}: cannot read the teacher", path.display()))
 }
@@ -183,11 +175,13 @@ fn checked_teacher(d: &Distill) -> Result<Vec<u8>> {
     Ok(teacher)
 }
 
-/// The photos of `d` and `teacher`'s maps of them (the held-out scenes left out).
+/// The photos of `d` and `teacher`'s maps of them (the held-out scenes left out), kept
+/// in the run directory `out` for a resume.
 fn distill_frames(
     d: &Distill,
     teacher: &[u8],
     net: &NetConfig,
+    out: &Path,
     skipped: &mut Vec<Skipped>,
 ) -> Result<Vec<Frame>> {
     let all = super::named_photos(&d.photos)?;
@@ -199,13 +193,15 @@ fn distill_frames(
         .collect();
     let held = given - photos.len();
     let start = std::time::Instant::now();
-    let frames = teacher_frames(teacher, net, d.tta, &photos, skipped)
+    let cache = out.join(cache::FILE);
+    let (frames, read) = teacher_frames(teacher, net, d.tta, &photos, Some(&cache), skipped)
         .with_context(|| d.teacher.display().to_string())?;
     if frames.is_empty() {
         bail!("--distill: no photo could be loaded ({given} photos, {held} of them held out)");
     }
+    let how = if read { format!("read from {}", cache.display()) } else { "computed".into() };
     eprintln!(
-        "the teacher's maps of {} photos ({held} held out) in {:.1} s",
+        "the teacher's maps of {} photos ({held} held out) {how} in {:.1} s",
         frames.len(),
         start.elapsed().as_secs_f64()
     );
@@ -411,7 +407,7 @@ pub fn run(a: Args) -> Result<()> {
     let held_real = load_real(&held_samples, &mut skipped);
     let pseudo = load_real(&pseudo_samples, &mut skipped);
     let distill = match (&config.distill, &teacher) {
-        (Some(d), Some(t)) => distill_frames(d, t, &config.net, &mut skipped)?,
+        (Some(d), Some(t)) => distill_frames(d, t, &config.net, &a.out, &mut skipped)?,
         _ => Vec::new(),
     };
     report_skipped(&skipped);
