@@ -182,6 +182,31 @@ fn v2_tta_adds_a_swapped_map_in_the_scale_it_lands_in() {
     assert_eq!((na, &a[..na]), (nb, &b[..nb]));
 }
 
+/// `HeadMaps`' fields are public: zero points no parsed model has (far outside i8's
+/// range) and extreme values accumulate and decode without a panic, in this debug
+/// build too.
+#[test]
+fn tta_of_maps_with_zero_points_out_of_range_does_not_panic() {
+    for r in [Representation::FClip, Representation::CenterDisplacement] {
+        let c = if r == Representation::FClip { 4 } else { 5 };
+        let mut quant = [(0.05f32, 0i32); 8];
+        quant[0] = (0.1, i32::MIN);
+        quant[1] = (0.05, 32_767);
+        quant[2] = (0.05, -32_768);
+        quant[3] = (1e-30, i32::MAX);
+        let d: Vec<i8> = (0..H * W * c).map(|i| if i % 3 == 0 { i8::MIN } else { i8::MAX }).collect();
+        let m = HeadMaps { data: &d, rows: H, height: H, width: W, maps: c, quant, representation: r };
+        let mut buf = vec![0i16; TtaAccumulator::len_for(H, W, c)];
+        let mut acc = TtaAccumulator::new(&mut buf, &m).unwrap();
+        for view in View::ALL {
+            assert!(acc.add(view, &m));
+        }
+        let mut out = [Segment::default(); 8];
+        let n = decode(&acc, &DecodeOptions::default(), &mut out);
+        assert!(out[..n].iter().all(|s| [s.x1, s.y1, s.x2, s.y2].iter().all(|v| !v.is_nan())), "{r:?}");
+    }
+}
+
 #[test]
 fn heatmap_linker_fits_a_line_of_cells() {
     let r = Representation::Heatmap;

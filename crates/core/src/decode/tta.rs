@@ -136,7 +136,9 @@ impl<'a> TtaAccumulator<'a> {
                 let src_m = view.map_source(repr, m);
                 let (q, (scale, zp)) =
                     (src.get(src_m).copied().unwrap_or(0), quant.get(src_m).copied().unwrap_or_default());
-                let mut v = q as i16 - zp as i16;
+                // Wrapping: `HeadMaps`' public fields allow a zero point outside i8's
+                // range (the parser never yields one); the release build wraps alike.
+                let mut v = (q as i16).wrapping_sub(zp as i16);
                 // A map that lands in another (v2's endpoints under an x flip) is added
                 // in the scale of the one it lands in: each head map has its own.
                 if src_m != m {
