@@ -507,5 +507,12 @@ mod tests {
         );
         let e = Teacher::new(&bytes[..100], &NetConfig::paper(1, ReprName::V6), false).err().unwrap();
         assert!(e.to_string().contains("the distillation teacher"), "{e}");
+        // A head that reads its input without upsampling: maps at a quarter of the input.
+        let mut net = milsd_export::FloatNetwork::milsd_random(1, Representation::FClip, Arch::Paper, 3);
+        net.layers.last_mut().unwrap().spec.upsample = false;
+        let quarter =
+            milsd_export::write_model(&milsd_export::quantize(&net, &[frame()], "v6").unwrap()).unwrap();
+        let e = Teacher::new(&quarter, &NetConfig::paper(1, ReprName::V6), false).err().expect("refused");
+        assert!(e.to_string().contains("grid: 64x64, the student's: 128x128"), "{e}");
     }
 }
