@@ -74,7 +74,7 @@ impl HeadMaps<'_> {
     #[inline(always)]
     pub fn real(&self, y: usize, x: usize, m: usize) -> f32 {
         let (s, zp) = self.quant.get(m).copied().unwrap_or((0.0, 0));
-        s * (self.q(y, x, m) as i32 - zp) as f32
+        s * (self.q(y, x, m) as i32).wrapping_sub(zp) as f32
     }
 }
 

@@ -223,21 +223,26 @@ pub fn teacher_frames(
     skipped: &mut Vec<Skipped>,
 ) -> Result<(Vec<Frame>, bool), TrainError> {
     Teacher::new(teacher, net, tta)?;
-    let key = cache::key(teacher, tta, net.input, photos);
-    let stored = cache.and_then(|c| cache::load(c, &key));
+    let key = cache.map(|_| cache::key(teacher, tta, net.input, photos));
+    let store = |results: &[Result<Frame, Skipped>]| {
+        if let (Some(c), Some(k)) = (cache, &key)
+            && let Err(e) = cache::save(c, k, results)
+        {
+            eprintln!("{}: the teacher's maps not stored ({e}); a resume computes them again", c.display());
+        }
+    };
+    let stored = cache.zip(key.as_deref()).and_then(|(c, k)| cache::load(c, k));
     let read = stored.is_some();
     let results = match stored {
-        Some(results) => results,
+        Some(mut results) => {
+            if retry_skipped(&mut results, teacher, net, tta, photos) {
+                store(&results);
+            }
+            results
+        }
         None => {
             let results = compute_frames(teacher, net, tta, photos);
-            if let Some(c) = cache
-                && let Err(e) = cache::save(c, &key, &results)
-            {
-                eprintln!(
-                    "{}: the teacher's maps not stored ({e}); a resume computes them again",
-                    c.display()
-                );
-            }
+            store(&results);
             results
         }
     };
@@ -249,6 +254,25 @@ pub fn teacher_frames(
         }
     }
     Ok((frames, read))
+}
+
+/// The photos skipped when the maps were stored, tried again (what kept them out may be
+/// gone); whether one of them loaded now.
+fn retry_skipped(
+    results: &mut [Result<Frame, Skipped>],
+    teacher: &[u8],
+    net: &NetConfig,
+    tta: bool,
+    photos: &[PathBuf],
+) -> bool {
+    let again: Vec<usize> = (0..results.len()).filter(|&i| results[i].is_err()).collect();
+    let paths: Vec<PathBuf> = again.iter().filter_map(|&i| photos.get(i).cloned()).collect();
+    let mut loaded = false;
+    for (i, r) in again.into_iter().zip(compute_frames(teacher, net, tta, &paths)) {
+        loaded |= r.is_ok();
+        results[i] = r;
+    }
+    loaded
 }
 
 /// The teacher's maps of each photo, or why it was skipped, in the photos' order.

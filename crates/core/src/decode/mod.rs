@@ -110,11 +110,12 @@ pub trait MapSource {
     fn value(&self, y: usize, x: usize, m: usize) -> i32;
     /// `(scale, zero point)` of map `m`.
     fn quant(&self, m: usize) -> (f32, i32);
-    /// Real value of map `m` at `(y, x)`.
+    /// Real value of map `m` at `(y, x)` (wrapping: `HeadMaps`' public fields allow a
+    /// zero point no parsed model has, and a debug build must not panic on it).
     #[inline(always)]
     fn real(&self, y: usize, x: usize, m: usize) -> f32 {
         let (s, zp) = self.quant(m);
-        s * (self.value(y, x, m) - zp) as f32
+        s * self.value(y, x, m).wrapping_sub(zp) as f32
     }
 }
 

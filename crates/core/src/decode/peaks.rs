@@ -31,7 +31,7 @@ pub(crate) fn min_value<M: MapSource>(maps: &M, threshold: f32, lo: i32, hi: i32
     let (mut a, mut b) = (lo, hi + 1);
     while a < b {
         let mid = a + (b - a) / 2;
-        if sigmoid(s * (mid - zp) as f32) >= threshold { b = mid } else { a = mid + 1 }
+        if sigmoid(s * mid.wrapping_sub(zp) as f32) >= threshold { b = mid } else { a = mid + 1 }
     }
     a
 }

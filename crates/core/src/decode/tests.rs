@@ -202,8 +202,14 @@ fn tta_of_maps_with_zero_points_out_of_range_does_not_panic() {
             assert!(acc.add(view, &m));
         }
         let mut out = [Segment::default(); 8];
-        let n = decode(&acc, &DecodeOptions::default(), &mut out);
-        assert!(out[..n].iter().all(|s| [s.x1, s.y1, s.x2, s.y2].iter().all(|v| !v.is_nan())), "{r:?}");
+        for n in [
+            decode(&m, &DecodeOptions::default(), &mut out),
+            decode(&acc, &DecodeOptions::default(), &mut out),
+        ] {
+            assert!(out[..n].iter().all(|s| [s.x1, s.y1, s.x2, s.y2].iter().all(|v| !v.is_nan())), "{r:?}");
+        }
+        // Cell (0, 1) holds 127 in map 0, whose zero point is i32::MIN.
+        assert!(m.real(0, 1, 0).is_finite() && MapSource::real(&m, 0, 1, 0).is_finite());
     }
 }
 

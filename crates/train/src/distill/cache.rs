@@ -9,15 +9,17 @@
 
 use super::{SoftMaps, teacher_crc};
 use crate::data::Frame;
-use milsd_core::format::{Representation, crc32};
+use milsd_core::format::Representation;
 use milsd_data::labels::Skipped;
-use std::io::{self, Write};
+use std::io::{self, Read, Write};
 use std::path::{Path, PathBuf};
 use std::time::UNIX_EPOCH;
 
 /// The file's name in a run directory.
 pub const FILE: &str = "teacher-maps.bin";
 
+/// Change it whenever a frame's conversion or the maps' sums change: stored maps of
+/// another build are then not read.
 const MAGIC: &[u8; 8] = b"MILSDTM1";
 
 /// What the maps depend on: the teacher's bytes, TTA, the frames' side and each photo.
@@ -35,13 +37,21 @@ pub fn key(teacher: &[u8], tta: bool, input: usize, photos: &[PathBuf]) -> Strin
 }
 
 /// Write `photos` (a frame with its maps, or why the photo was skipped) under `key`, to
-/// a temporary file renamed over `path` once complete.
+/// a temporary file renamed over `path` once complete (and removed if writing fails).
 pub fn save(path: &Path, key: &str, photos: &[Result<Frame, Skipped>]) -> io::Result<()> {
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir)?;
     }
     let tmp = path.with_extension("bin.tmp");
-    let mut w = Crc { inner: io::BufWriter::new(std::fs::File::create(&tmp)?), hasher: Default::default() };
+    let written = write(&tmp, key, photos).and_then(|_| std::fs::rename(&tmp, path));
+    if written.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    written
+}
+
+fn write(tmp: &Path, key: &str, photos: &[Result<Frame, Skipped>]) -> io::Result<()> {
+    let mut w = Crc { inner: io::BufWriter::new(std::fs::File::create(tmp)?), hasher: Default::default() };
     w.write_all(MAGIC)?;
     write_bytes(&mut w, key.as_bytes())?;
     w.write_all(&(photos.len() as u64).to_le_bytes())?;
@@ -69,40 +79,41 @@ pub fn save(path: &Path, key: &str, photos: &[Result<Frame, Skipped>]) -> io::Re
     let crc = w.hasher.clone().finalize();
     let mut file = w.inner.into_inner().map_err(|e| e.into_error())?;
     file.write_all(&crc.to_le_bytes())?;
-    file.sync_all()?;
-    std::fs::rename(&tmp, path)
+    file.sync_all()
 }
 
 /// The photos stored in `path` under `key`; `None` if there is no such file, its key
-/// differs, or it is short or damaged.
+/// differs, or it is short or damaged. Read record by record (the file is about the
+/// size of the maps it holds), its CRC checked at the end.
 pub fn load(path: &Path, key: &str) -> Option<Vec<Result<Frame, Skipped>>> {
-    let bytes = std::fs::read(path).ok()?;
-    let (body, crc) = bytes.split_at_checked(bytes.len().checked_sub(4)?)?;
-    if crc32(body).to_le_bytes() != crc {
+    let file = std::fs::File::open(path).ok()?;
+    let len = file.metadata().ok()?.len();
+    let mut r =
+        Reader { inner: io::BufReader::new(file), hasher: Default::default(), left: len.checked_sub(4)? };
+    if r.take(MAGIC.len())? != MAGIC || r.bytes()? != key.as_bytes() {
         return None;
     }
-    let mut r = Reader(body.strip_prefix(MAGIC)?);
-    if r.bytes()? != key.as_bytes() {
-        return None;
-    }
-    let count = usize::try_from(r.u64()?).ok()?;
-    let mut photos = Vec::with_capacity(count.min(1 << 20));
+    let count = r.u64()?;
+    let mut photos = Vec::new();
     for _ in 0..count {
         photos.push(match r.take(1)?[0] {
             0 => Ok(read_frame(&mut r)?),
             1 => {
-                let text = |b: &[u8]| String::from_utf8(b.to_vec()).ok();
+                let text = |b: Vec<u8>| String::from_utf8(b).ok();
                 Err(Skipped { path: text(r.bytes()?)?, reason: text(r.bytes()?)? })
             }
             _ => return None,
         });
     }
-    r.0.is_empty().then_some(photos)
+    let crc = r.hasher.clone().finalize();
+    let mut stored = [0u8; 4];
+    r.inner.read_exact(&mut stored).ok()?;
+    (r.left == 0 && u32::from_le_bytes(stored) == crc).then_some(photos)
 }
 
-fn read_frame(r: &mut Reader<'_>) -> Option<Frame> {
+fn read_frame(r: &mut Reader) -> Option<Frame> {
     let representation = Representation::from_code(r.take(1)?[0])?;
-    let pixels = r.bytes()?.to_vec();
+    let pixels = r.bytes()?;
     let side = usize::try_from(r.u64()?).ok()?;
     let maps = usize::try_from(r.u64()?).ok()?;
     let mut scale = [0f32; 8];
@@ -139,19 +150,26 @@ impl<W: Write> Write for Crc<W> {
     }
 }
 
-/// Reads the file's fields from the front of a slice.
-struct Reader<'a>(&'a [u8]);
+/// Reads the file's fields, hashing them, and never more than the `left` bytes before
+/// the CRC (a damaged length asks for no more memory than the file holds).
+struct Reader {
+    inner: io::BufReader<std::fs::File>,
+    hasher: crc32fast::Hasher,
+    left: u64,
+}
 
-impl<'a> Reader<'a> {
-    fn take(&mut self, n: usize) -> Option<&'a [u8]> {
-        let (head, rest) = self.0.split_at_checked(n)?;
-        self.0 = rest;
-        Some(head)
+impl Reader {
+    fn take(&mut self, n: usize) -> Option<Vec<u8>> {
+        self.left = self.left.checked_sub(n as u64)?;
+        let mut buf = vec![0u8; n];
+        self.inner.read_exact(&mut buf).ok()?;
+        self.hasher.update(&buf);
+        Some(buf)
     }
     fn u64(&mut self) -> Option<u64> {
         Some(u64::from_le_bytes(self.take(8)?.try_into().ok()?))
     }
-    fn bytes(&mut self) -> Option<&'a [u8]> {
+    fn bytes(&mut self) -> Option<Vec<u8>> {
         let n = usize::try_from(self.u64()?).ok()?;
         self.take(n)
     }
@@ -163,6 +181,7 @@ mod tests {
     use super::super::{Teacher, teacher_frames};
     use super::*;
     use crate::model::{NetConfig, ReprName};
+    use std::time::Duration;
 
     fn scratch(name: &str) -> PathBuf {
         let d = std::env::temp_dir().join(format!("milsd-maps-{}-{name}", std::process::id()));
@@ -176,20 +195,23 @@ mod tests {
         photos.iter().map(|p| p.clone().map(|f| (f.pixels, f.soft.unwrap()))).collect()
     }
 
-    fn photos(t: &mut Teacher<'_>) -> Vec<Result<Frame, Skipped>> {
-        let pixels = frame();
-        let soft = Some(t.maps(&pixels).unwrap());
-        let skipped = Skipped { path: "a/b.jpg".into(), reason: "not an image".into() };
-        vec![Ok(Frame { pixels, lines: vec![], doubtful: vec![], soft }), Err(skipped)]
+    fn photo(pixels: Vec<u8>, soft: SoftMaps) -> Result<Frame, Skipped> {
+        Ok(Frame { pixels, lines: vec![], doubtful: vec![], soft: Some(soft) })
+    }
+
+    fn skipped(path: &Path) -> Result<Frame, Skipped> {
+        Err(Skipped { path: path.display().to_string(), reason: "not an image".into() })
     }
 
     #[test]
     fn stored_maps_read_back_only_under_their_key_and_intact() {
         let bytes = shipped();
         let mut t = Teacher::new(&bytes, &NetConfig::paper(1, ReprName::V6), true).unwrap();
-        let stored = photos(&mut t);
-        let path = scratch("round-trip").join("run").join(FILE);
+        let stored = vec![photo(frame(), t.maps(&frame()).unwrap()), skipped(Path::new("a/b.jpg"))];
+        let dir = scratch("round-trip");
+        let path = dir.join("run").join(FILE);
         save(&path, "key", &stored).unwrap();
+        assert!(!path.with_extension("bin.tmp").exists());
         assert_eq!(parts(&load(&path, "key").unwrap()), parts(&stored));
         assert!(load(&path, "another key").is_none());
         let good = std::fs::read(&path).unwrap();
@@ -203,44 +225,81 @@ mod tests {
             std::fs::write(&path, &good[..len]).unwrap();
             assert!(load(&path, "key").is_none(), "{len} bytes");
         }
+        // Well written (its CRC right) but inconsistent: maps that do not fill the grid,
+        // more maps than a head has.
+        let soft = t.maps(&frame()).unwrap();
+        for odd in [
+            SoftMaps { side: 127, ..soft.clone() },
+            SoftMaps { maps: 9, sums: vec![0; 128 * 128 * 9], ..soft },
+        ] {
+            save(&path, "key", &[photo(frame(), odd)]).unwrap();
+            assert!(load(&path, "key").is_none());
+        }
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+
+    #[test]
+    fn the_key_names_the_teacher_tta_input_and_each_photo() {
+        let dir = scratch("key");
+        let (a, b) = (dir.join("a.png"), dir.join("b.png"));
+        std::fs::write(&a, b"a").unwrap();
+        let (w1, long) = (
+            shipped(),
+            std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/milsd-w1-v6-long.milsd"))
+                .unwrap(),
+        );
+        let key1 = key(&w1, true, 256, std::slice::from_ref(&a));
+        assert_eq!(key1, key(&w1, true, 256, std::slice::from_ref(&a)));
+        assert_ne!(key1, key(&long, true, 256, std::slice::from_ref(&a)));
+        assert_ne!(key1, key(&w1, false, 256, std::slice::from_ref(&a)));
+        assert_ne!(key1, key(&w1, true, 128, std::slice::from_ref(&a)));
+        assert_ne!(key1, key(&w1, true, 256, &[a.clone(), b.clone()]));
+        std::fs::write(&a, b"ab").unwrap();
+        assert_ne!(key1, key(&w1, true, 256, std::slice::from_ref(&a)), "a photo of another size");
+        std::fs::remove_dir_all(dir).unwrap();
     }
 
     /// `teacher_frames` reads the maps its cache holds for the same teacher, TTA, input
-    /// and photos, and computes them again (and stores them) when a photo changed.
+    /// and photos, tries the photos skipped then again, and computes every map again
+    /// (and stores them) when a photo changed.
     #[test]
     fn teacher_frames_read_their_cache_until_a_photo_changes() {
         let dir = scratch("teacher-frames");
-        let photo = dir.join("bars.png");
-        let save_photo =
-            |f: &[u8]| image::GrayImage::from_raw(256, 256, f.to_vec()).unwrap().save(&photo).unwrap();
-        save_photo(&frame());
+        let photos = [dir.join("bars.png"), dir.join("reversed.png")];
+        let reversed: Vec<u8> = frame().into_iter().rev().collect();
+        let save_photo = |path: &Path, f: &[u8], at: u64| {
+            image::GrayImage::from_raw(256, 256, f.to_vec()).unwrap().save(path).unwrap();
+            let t = UNIX_EPOCH + Duration::from_secs(at);
+            std::fs::File::options().write(true).open(path).unwrap().set_modified(t).unwrap();
+        };
+        save_photo(&photos[0], &frame(), 1_000_000);
+        save_photo(&photos[1], &reversed, 1_000_000);
         let (bytes, net, cache) = (shipped(), NetConfig::paper(1, ReprName::V6), dir.join(FILE));
         let run = |skipped: &mut Vec<Skipped>, from_cache: bool| {
-            let (frames, read) =
-                teacher_frames(&bytes, &net, true, std::slice::from_ref(&photo), Some(&cache), skipped)
-                    .unwrap();
+            let (frames, read) = teacher_frames(&bytes, &net, true, &photos, Some(&cache), skipped).unwrap();
             assert_eq!(read, from_cache);
             frames
         };
         let computed = run(&mut vec![], false);
-        assert_eq!(computed.len(), 1);
-        let key = key(&bytes, true, 256, std::slice::from_ref(&photo));
-        assert_eq!(parts(&load(&cache, &key).unwrap()), parts(&[Ok(computed[0].clone())]));
-        // Maps stored under the same key are what a second call returns.
-        let mut t = Teacher::new(&bytes, &net, false).unwrap();
-        save(&cache, &key, &photos(&mut t)).unwrap();
-        let mut skipped = vec![];
-        let read = run(&mut skipped, true);
-        assert_eq!(skipped.len(), 1, "the stored skip is reported");
-        assert_ne!(read[0].soft, computed[0].soft, "one view's maps, as stored");
-        assert_eq!(read[0].soft, t.maps(&frame()).ok());
-        // A changed photo is seen again.
-        let mut other = frame();
-        other.reverse();
-        save_photo(&other);
+        assert_eq!(computed.len(), 2);
+        let key = key(&bytes, true, 256, &photos);
+        let computed: Vec<_> = computed.into_iter().map(Ok).collect();
+        assert_eq!(parts(&load(&cache, &key).unwrap()), parts(&computed));
+        // What is stored under the same key is what a second call returns, but for the
+        // photo skipped then, which loads now (and is stored).
+        let mut one = Teacher::new(&bytes, &net, false).unwrap();
+        save(&cache, &key, &[photo(frame(), one.maps(&frame()).unwrap()), skipped(&photos[1])]).unwrap();
+        let mut skips = vec![];
+        let read = run(&mut skips, true);
+        assert!(skips.is_empty(), "{skips:?}");
+        assert_eq!(read[0].soft, one.maps(&frame()).ok(), "one view's maps, as stored");
+        assert_eq!(read[1].soft, computed[1].as_ref().unwrap().soft, "the retried photo, with TTA");
+        assert!(load(&cache, &key).unwrap()[1].is_ok());
+        // A changed photo: all maps are computed again.
+        save_photo(&photos[0], &reversed, 2_000_000);
         let again = run(&mut vec![], false);
-        assert_eq!(again[0].pixels, other);
-        let mut four = Teacher::new(&bytes, &net, true).unwrap();
-        assert_eq!(again[0].soft, four.maps(&other).ok());
+        assert_eq!(again[0].pixels, reversed);
+        assert_eq!(again[0].soft, computed[1].as_ref().unwrap().soft);
+        std::fs::remove_dir_all(dir).unwrap();
     }
 }
