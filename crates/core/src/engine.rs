@@ -63,12 +63,21 @@ impl HeadMaps<'static> {
     }
 }
 
+/// Index of channel `c` at `(y, x)` of a `[y][x][c]` raster `width` wide with `channels`
+/// channels. Wrapping: the shapes of `HeadMaps` and of the verifier's grids are public
+/// fields, and an index that overflows reads past the data (as missing) instead of
+/// panicking a debug build; the release build wraps alike.
+#[inline(always)]
+pub(crate) fn raster_index(y: usize, x: usize, c: usize, width: usize, channels: usize) -> usize {
+    y.wrapping_mul(width).wrapping_add(x).wrapping_mul(channels).wrapping_add(c)
+}
+
 impl HeadMaps<'_> {
     /// Map `m` at cell `(y, x)` as stored (int8).
     #[inline(always)]
     pub fn q(&self, y: usize, x: usize, m: usize) -> i8 {
         let y = if y < self.rows { y } else { y % self.rows.max(1) };
-        self.data.get((y * self.width + x) * self.maps + m).copied().unwrap_or(i8::MIN)
+        self.data.get(raster_index(y, x, m, self.width, self.maps)).copied().unwrap_or(i8::MIN)
     }
     /// Map `m` at cell `(y, x)` dequantized.
     #[inline(always)]

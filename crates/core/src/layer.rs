@@ -38,9 +38,11 @@ pub struct Context {
 
 impl Context {
     /// The output of layer `layer` (below [`crate::format::MAX_LAYERS`]), upsampled by
-    /// `2^shift` (at most [`MAX_CONTEXT_SHIFT`]), of `channels` channels (at most
+    /// `2^shift` (at most [`MAX_CONTEXT_SHIFT`]; a larger shift is taken as that, so
+    /// that no shift by it overflows), of `channels` channels (at most
     /// [`crate::format::MAX_CHANNELS`]).
     pub const fn new(layer: usize, shift: usize, channels: usize) -> Self {
+        let shift = if shift > MAX_CONTEXT_SHIFT { MAX_CONTEXT_SHIFT } else { shift };
         Context { layer: layer as u8, shift: shift as u8, channels: channels as u16 }
     }
     /// The layer whose output is read.

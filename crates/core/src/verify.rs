@@ -14,6 +14,7 @@
 //! whole feature map, and the plain engine pools over whole maps with the same code.
 
 use crate::decode::{Segment, sigmoid};
+use crate::engine::raster_index;
 use crate::format::{Layer, Model, Verifier};
 use crate::kernels::optimized;
 use core::ops::Range;
@@ -44,7 +45,7 @@ pub struct Grid<'a> {
 impl Grid<'_> {
     #[inline(always)]
     fn q(&self, y: usize, x: usize, c: usize) -> f32 {
-        let i = ((y % self.ring_rows.max(1)) * self.width + x) * self.channels + c;
+        let i = raster_index(y % self.ring_rows.max(1), x, c, self.width, self.channels);
         self.data.get(i).copied().unwrap_or(0) as f32
     }
     fn quant(&self, c: usize) -> (f32, i32) {
@@ -91,7 +92,7 @@ fn samples_on(
     // lower bilinear row of any sample is within one row of its endpoints' rows).
     let row_of = |y: f32| (y * unit - 0.5).clamp(0.0, (h - 1) as f32) as usize;
     let (ra, rb) = (row_of(seg.y1), row_of(seg.y2));
-    if ra.min(rb) > rows.end || ra.max(rb) + 1 < rows.start {
+    if ra.min(rb) > rows.end || ra.max(rb).wrapping_add(1) < rows.start {
         return;
     }
     for k in 0..s.samples {
@@ -99,7 +100,7 @@ fn samples_on(
         let u = ((seg.x1 + t * (seg.x2 - seg.x1)) * unit - 0.5).clamp(0.0, (w - 1) as f32);
         let v = ((seg.y1 + t * (seg.y2 - seg.y1)) * unit - 0.5).clamp(0.0, (h - 1) as f32);
         let (x0, y0) = (u as usize, v as usize);
-        let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+        let (x1, y1) = (x0.wrapping_add(1).min(w - 1), y0.wrapping_add(1).min(h - 1));
         if !rows.contains(&y1) {
             continue;
         }
@@ -138,31 +139,31 @@ pub fn pool_int8(
     scale: &dyn Fn(usize) -> f32,
     pooled: &mut [i8],
 ) {
-    let mut offset = 0;
+    let mut offset = 0usize;
     for (g, r) in grids.into_iter().zip(rows) {
         samples_on(s, seg, g, r, |c, bin, real| {
-            let j = (offset + c) * s.bins + bin;
+            let j = offset.wrapping_add(c).wrapping_mul(s.bins).wrapping_add(bin);
             if let Some(p) = pooled.get_mut(j) {
                 *p = (*p).max(quantize(real, scale(j)));
             }
         });
-        offset += g.channels;
+        offset = offset.wrapping_add(g.channels);
     }
 }
 
 /// The real-valued features of `seg` on whole grids: pooled maxima then the
 /// geometry (for calibrating the scales and training the MLP on the host).
 pub fn features_f32(s: Sampling, seg: &Segment, grids: [&Grid<'_>; 2], out: &mut [f32]) {
-    let pooled = (grids[0].channels + grids[1].channels) * s.bins;
+    let pooled = grids[0].channels.wrapping_add(grids[1].channels).wrapping_mul(s.bins);
     out.fill(f32::NEG_INFINITY);
-    let mut offset = 0;
+    let mut offset = 0usize;
     for g in grids {
         samples_on(s, seg, g, &(0..g.height), |c, bin, real| {
-            if let Some(o) = out.get_mut((offset + c) * s.bins + bin) {
+            if let Some(o) = out.get_mut(offset.wrapping_add(c).wrapping_mul(s.bins).wrapping_add(bin)) {
                 *o = o.max(real);
             }
         });
-        offset += g.channels;
+        offset = offset.wrapping_add(g.channels);
     }
     for (o, v) in out.iter_mut().skip(pooled).zip(geometry(seg, s.head_width)) {
         *o = v;
@@ -192,7 +193,7 @@ pub fn score(model: &Model<'_>, v: &Verifier, seg: &Segment, work: &mut [i8], sc
     let Some((input, mut hidden)) = work.split_at_mut_checked(v.features) else {
         return 0.0;
     };
-    let n_pooled = v.features - GEOMETRY;
+    let Some(n_pooled) = v.features.checked_sub(GEOMETRY) else { return 0.0 };
     for (j, g) in geometry(seg, model.head().out_w).into_iter().enumerate() {
         if let Some(slot) = input.get_mut(n_pooled + j) {
             *slot = quantize(g, scales.get(n_pooled + j));

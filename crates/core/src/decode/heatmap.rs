@@ -25,7 +25,7 @@ pub fn decode_heatmap<M: MapSource>(
     out: &mut [Segment],
 ) -> usize {
     let (h, w) = (maps.height(), maps.width());
-    let cells = h * w;
+    let cells = h.saturating_mul(w);
     if w == 0 || cells > u16::MAX as usize + 1 {
         return 0;
     }

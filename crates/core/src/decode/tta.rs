@@ -7,7 +7,7 @@
 //! the canonical endpoint order; a vertical flip negates the y displacements.
 
 use super::MapSource;
-use crate::engine::HeadMaps;
+use crate::engine::{HeadMaps, raster_index};
 use crate::format::Representation;
 
 /// One of the four TTA views.
@@ -37,8 +37,9 @@ impl View {
     /// Source index in an `h × w` raster for destination `(y, x)` (flips are involutions).
     #[inline]
     pub fn source(self, y: usize, x: usize, h: usize, w: usize) -> (usize, usize) {
-        let sy = if self.flips_y() { h - 1 - y } else { y };
-        let sx = if self.flips_x() { w - 1 - x } else { x };
+        // Wrapping: an empty raster (h or w 0) has no source, and must not panic.
+        let sy = if self.flips_y() { h.wrapping_sub(1).wrapping_sub(y) } else { y };
+        let sx = if self.flips_x() { w.wrapping_sub(1).wrapping_sub(x) } else { x };
         (sy, sx)
     }
     /// The map of the view's maps that lands in map `m` of the original frame's (v2
@@ -75,9 +76,10 @@ pub struct TtaAccumulator<'a> {
 }
 
 impl<'a> TtaAccumulator<'a> {
-    /// Elements of `i16` the accumulator needs for maps of this shape.
+    /// Elements of `i16` the accumulator needs for maps of this shape (`usize::MAX`, which
+    /// no buffer has, if the product overflows).
     pub fn len_for(height: usize, width: usize, maps: usize) -> usize {
-        height * width * maps
+        height.saturating_mul(width).saturating_mul(maps)
     }
 
     /// An empty accumulator over `buf` for maps shaped like `like`; `None` if `buf`
@@ -108,7 +110,7 @@ impl<'a> TtaAccumulator<'a> {
         {
             return false;
         }
-        let row = self.width * self.maps;
+        let row = self.width.wrapping_mul(self.maps);
         for (y, data) in maps.data.chunks_exact(row.max(1)).take(self.height).enumerate() {
             self.add_row(view, y, data);
         }
@@ -176,7 +178,7 @@ impl MapSource for TtaAccumulator<'_> {
     }
     #[inline(always)]
     fn value(&self, y: usize, x: usize, m: usize) -> i32 {
-        self.sums.get((y * self.width + x) * self.maps + m).copied().unwrap_or(i16::MIN) as i32
+        self.sums.get(raster_index(y, x, m, self.width, self.maps)).copied().unwrap_or(i16::MIN) as i32
     }
     fn quant(&self, m: usize) -> (f32, i32) {
         let s = self.quant.get(m).map(|q| q.0).unwrap_or(1.0);

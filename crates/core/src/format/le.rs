@@ -42,7 +42,7 @@ impl<'a> LeI32s<'a> {
     /// Element `i` (0 past the end; validated models never read past it).
     #[inline(always)]
     pub fn get(&self, i: usize) -> i32 {
-        i32_at(self.0, i * 4)
+        i32_at(self.0, i.wrapping_mul(4))
     }
     /// The little-endian bytes (four per element).
     // The vector requantizations (Cortex-M7, AVX-512) read them raw.
@@ -72,7 +72,7 @@ impl<'a> LeF32s<'a> {
     /// Element `i` (0.0 past the end).
     #[inline(always)]
     pub fn get(&self, i: usize) -> f32 {
-        f32_at(self.0, i * 4)
+        f32_at(self.0, i.wrapping_mul(4))
     }
     /// Number of elements.
     pub fn len(&self) -> usize {

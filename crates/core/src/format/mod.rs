@@ -152,11 +152,11 @@ pub struct LayerParams<'a> {
 impl<'a> LayerParams<'a> {
     /// Output scale of channel `c`.
     pub fn out_scale(&self, c: usize) -> f32 {
-        le::f32_at(self.out_q, c * 8)
+        le::f32_at(self.out_q, c.wrapping_mul(8))
     }
     /// Output zero point of channel `c`.
     pub fn out_zp(&self, c: usize) -> i32 {
-        le::i32_at(self.out_q, c * 8 + 4)
+        le::i32_at(self.out_q, c.wrapping_mul(8).wrapping_add(4))
     }
     /// The interleaved output `(scale f32, zero point i32)` pairs, little-endian.
     // The vector requantizations (Cortex-M7, AVX-512) read them raw.
@@ -207,7 +207,8 @@ pub struct Verifier {
 impl Verifier {
     /// Scale of MLP input `j` (the real feature is `scale · q`, symmetric int8).
     pub fn feature_scales<'a>(&self, model: &Model<'a>) -> LeF32s<'a> {
-        LeF32s::new(model.bytes.get(self.scales..self.scales + 4 * self.features).unwrap_or(&[]))
+        let end = self.features.checked_mul(4).and_then(|n| n.checked_add(self.scales));
+        LeF32s::new(end.and_then(|end| model.bytes.get(self.scales..end)).unwrap_or(&[]))
     }
     /// The MLP's layers in order; the last has one output, the verification logit.
     pub fn layers(&self) -> impl Iterator<Item = &Layer> + Clone + '_ {

@@ -1,0 +1,106 @@
+//! The core never panics on any input: values the public types allow (their fields are
+//! public, and not only what `Model::parse` yields) reach the decoder, the TTA
+//! accumulator, the verifier and the parameter readers without a panic. The test build
+//! checks integer overflow, which the release build (proven panic-free on the
+//! Cortex-M7) does not.
+
+use milsd_core::decode::{TtaAccumulator, View, decode_heatmap};
+use milsd_core::verify::{Grid, Sampling, features_f32, pool_int8, score};
+use milsd_core::{Context, DecodeOptions, HeadMaps, Model, Representation, Segment, decode};
+
+fn maps(data: &[i8], (height, width, maps): (usize, usize, usize), r: Representation) -> HeadMaps<'_> {
+    HeadMaps { data, rows: height.min(2), height, width, maps, quant: [(0.1, 0); 8], representation: r }
+}
+
+#[test]
+fn head_maps_of_any_shape_decode_without_a_panic() {
+    let mut out = [Segment::default(); 4];
+    let opts = DecodeOptions::default();
+    // Shapes whose arithmetic overflows in few cells (the decoder visits every cell).
+    for shape in [(2, 2, usize::MAX), (2, usize::MAX / 2, 4), (0, 0, 0), (3, 0, 4)] {
+        let m = maps(&[], shape, Representation::FClip);
+        if shape.1 < 16 {
+            decode(&m, &opts, &mut out);
+        }
+        assert_eq!(m.q(1, usize::MAX, 3), i8::MIN, "read past the data as missing");
+    }
+    for shape in [(usize::MAX, 2, 1), (2, 2, usize::MAX), (0, 0, 1)] {
+        let heat = maps(&[], shape, Representation::Heatmap);
+        assert_eq!(decode_heatmap(&heat, &opts, &mut [0u16; 64], &mut out), 0);
+    }
+}
+
+#[test]
+fn tta_accumulators_of_any_shape_take_maps_without_a_panic() {
+    assert_eq!(TtaAccumulator::len_for(usize::MAX, 2, 2), usize::MAX);
+    for view in View::ALL {
+        assert!(matches!(view.source(0, 0, 0, 0), (_, _)));
+    }
+    let quant = [(0.1, 0); 8];
+    for shape in [(1, 0, 4), (0, usize::MAX, 2), (2, 2, 0)] {
+        let mut buf = [0i16; 16];
+        let Some(mut acc) = TtaAccumulator::with_shape(&mut buf, shape, quant, Representation::FClip) else {
+            continue;
+        };
+        for view in View::ALL {
+            acc.add_row(view, 0, &[]);
+            acc.add(view, &maps(&[], shape, Representation::FClip));
+        }
+    }
+    assert!(
+        TtaAccumulator::with_shape(&mut [0i16; 16], (usize::MAX, 2, 2), quant, Representation::FClip)
+            .is_none()
+    );
+}
+
+#[test]
+fn the_verifier_pools_any_grid_and_scores_any_verifier_without_a_panic() {
+    let data = [1i8; 64];
+    let grid = |height: usize, width: usize, channels: usize| Grid {
+        data: &data,
+        ring_rows: height.min(4),
+        height,
+        width,
+        channels,
+        quant: [(0.1, 0); 8],
+        uniform: true,
+    };
+    let segs = [
+        Segment { x1: 0.0, y1: 0.0, x2: 127.0, y2: 127.0, score: 0.5 },
+        Segment { x1: f32::INFINITY, y1: 1e30, x2: f32::NAN, y2: -1e30, score: f32::NAN },
+    ];
+    let samplings = [
+        Sampling { samples: 8, bins: usize::MAX, head_width: 128 },
+        Sampling { samples: 8, bins: 4, head_width: 0 },
+    ];
+    // Few channels each where rows are sampled (every channel of a sample is visited).
+    let grids = [grid(4, usize::MAX / 2, 2), grid(2, usize::MAX, 2), grid(0, 4, usize::MAX), grid(4, 4, 2)];
+    for s in samplings {
+        for seg in &segs {
+            for pair in grids.windows(2) {
+                let mut pooled = [0i8; 32];
+                pool_int8(s, seg, [&pair[0], &pair[1]], [&(0..4), &(0..usize::MAX)], &|_| 0.1, &mut pooled);
+                features_f32(s, seg, [&pair[0], &pair[1]], &mut [0f32; 32]);
+            }
+        }
+    }
+    let bytes =
+        std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/milsd-w1-v6.milsd")).unwrap();
+    let model = Model::parse(&bytes).unwrap();
+    let mut v = *model.verifier().expect("the default model has a verifier");
+    for features in [0, 3, usize::MAX] {
+        v.features = features;
+        let p = score(&model, &v, &segs[0], &mut [0i8; 256], &mut [0i16; 256]);
+        assert!(p.is_finite());
+    }
+    let head = model.params(model.head());
+    assert_eq!((head.out_zp(usize::MAX), head.out_scale(usize::MAX)), (0, 0.0));
+    assert_eq!((head.bias.get(usize::MAX), head.weight_scale.get(usize::MAX)), (0, 0.0));
+}
+
+#[test]
+fn a_context_shift_past_the_largest_is_the_largest() {
+    let c = Context::new(0, 64, 1);
+    assert_eq!(c.shift(), milsd_core::layer::MAX_CONTEXT_SHIFT);
+    assert_eq!(c.coarse(17), 3);
+}
