@@ -1,8 +1,8 @@
 //! The training mix: real labelled images (random crops covering half to all of each
 //! side, resized to 256²), synthetic scenes and photos with a teacher's maps
 //! ([`crate::distill`]), each flipped at random horizontally and vertically. Every batch
-//! is drawn from a generator seeded by `(seed, step)`, so a run
-//! resumed at any step sees exactly the batches of an uninterrupted one.
+//! is drawn from a generator seeded by `(seed, step)`, so a run resumed at any step sees
+//! exactly the batches of an uninterrupted one.
 
 use crate::distill::{SoftMaps, batch_pos_weight};
 use crate::model::NetConfig;

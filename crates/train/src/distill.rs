@@ -266,6 +266,9 @@ fn retry_skipped(
     photos: &[PathBuf],
 ) -> bool {
     let again: Vec<usize> = (0..results.len()).filter(|&i| results[i].is_err()).collect();
+    if again.is_empty() {
+        return false;
+    }
     let paths: Vec<PathBuf> = again.iter().filter_map(|&i| photos.get(i).cloned()).collect();
     let mut loaded = false;
     for (i, r) in again.into_iter().zip(compute_frames(teacher, net, tta, &paths)) {

@@ -130,7 +130,7 @@ impl<'a> TtaAccumulator<'a> {
         let (dy, _) = view.source(y, 0, h, w);
         for x in 0..w {
             let (_, sx) = view.source(dy, x, h, w);
-            let at = (dy * w + x) * c;
+            let at = raster_index(dy, x, 0, w, c);
             let (Some(dst), Some(src)) = (self.sums.get_mut(at..at + c), data.get(sx * c..sx * c + c)) else {
                 return;
             };
