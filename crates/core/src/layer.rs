@@ -121,7 +121,8 @@ impl LayerSpec {
     /// This 1x1 layer with `channels` more input channels: the output of layer `layer`,
     /// nearest-upsampled by `2^shift`.
     pub const fn with_context(self, layer: usize, shift: usize, channels: usize) -> Self {
-        LayerSpec { in_c: self.in_c + channels, context: Some(Context::new(layer, shift, channels)), ..self }
+        let in_c = self.in_c.saturating_add(channels);
+        LayerSpec { in_c, context: Some(Context::new(layer, shift, channels)), ..self }
     }
     /// Channels of the main input (`in_c` without the context's).
     pub const fn main_c(&self) -> usize {
@@ -156,25 +157,29 @@ impl LayerSpec {
             LayerKind::Conv1x1 => 0,
         }
     }
-    /// Weights per output channel (`k·k·in_c`).
+    /// Weights per output channel (`k·k·in_c`). Sizes here saturate: a spec whose fields
+    /// were set by hand beyond what a model file holds gets a size that fits no buffer.
     pub const fn weights_per_channel(&self) -> usize {
-        self.kernel() * self.kernel() * self.in_c
+        (self.kernel() * self.kernel()).saturating_mul(self.in_c)
     }
     /// Weights and biases.
     pub const fn parameters(&self) -> usize {
-        self.out_c * (self.weights_per_channel() + 1)
+        self.out_c.saturating_mul(self.weights_per_channel().saturating_add(1))
     }
     /// Output `(height, width)` for a stored input of `(h, w)`: `ceil(h·up / stride)`.
     pub const fn out_size(&self, (h, w): (usize, usize)) -> (usize, usize) {
         let up = if self.upsample { 2 } else { 1 };
         // A parsed layer's stride is 1 or 2; never a division by zero.
         let stride = if self.stride == 0 { 1 } else { self.stride };
-        ((h * up).div_ceil(stride), (w * up).div_ceil(stride))
+        (h.saturating_mul(up).div_ceil(stride), w.saturating_mul(up).div_ceil(stride))
     }
     /// Multiply-accumulates for a stored input of `(h, w)` (u64: a large layer
     /// overflows a 32-bit `usize`).
     pub const fn macs(&self, input: (usize, usize)) -> u64 {
         let (oh, ow) = self.out_size(input);
-        oh as u64 * ow as u64 * self.out_c as u64 * self.weights_per_channel() as u64
+        (oh as u64)
+            .saturating_mul(ow as u64)
+            .saturating_mul(self.out_c as u64)
+            .saturating_mul(self.weights_per_channel() as u64)
     }
 }

@@ -12,6 +12,9 @@
 //!
 //! With an LoI verifier, the last two buffers (the sampled feature map and the head
 //! maps) outlive the run, and the verifier's working vectors go between them.
+//!
+//! Sizes saturate: sizes and layer descriptions given by hand beyond what a model file
+//! holds plan an arena no buffer fits ([`crate::EngineError::ArenaTooSmall`]).
 
 use crate::format::{LayerSpec, MAX_LAYERS, Model};
 use crate::kernels::scratch_len_of;
@@ -28,7 +31,7 @@ pub struct Span {
 impl Span {
     /// One past the last byte.
     pub fn end(&self) -> usize {
-        self.offset + self.len
+        self.offset.saturating_add(self.len)
     }
 }
 
@@ -58,7 +61,7 @@ impl VerifierNeeds {
     /// writer (before a model exists) both plan with it.
     pub fn of<'s>(features: usize, mlp: impl Iterator<Item = &'s LayerSpec> + Clone) -> VerifierNeeds {
         VerifierNeeds {
-            work_bytes: features + mlp.clone().map(|l| l.out_c).sum::<usize>(),
+            work_bytes: mlp.clone().fold(features, |sum, l| sum.saturating_add(l.out_c)),
             scratch: mlp.map(scratch_len_of).max().unwrap_or(0),
         }
     }
@@ -102,19 +105,23 @@ impl Plan {
         let mut base = 0;
         for ((b, &len), _) in buffers.iter_mut().zip(&sizes).zip(&held).take(n).filter(|(_, h)| **h) {
             *b = Span { offset: base, len };
-            base = (base + len).next_multiple_of(4);
+            base = align4(base.saturating_add(len));
         }
         let pp = |i: usize| if held.get(i) == Some(&false) { sizes.get(i).copied().unwrap_or(0) } else { 0 };
-        let mut rest = (0..n.saturating_sub(1)).map(|i| pp(i) + pp(i + 1)).max().unwrap_or(pp(0));
+        let mut rest =
+            (0..n.saturating_sub(1)).map(|i| pp(i).saturating_add(pp(i + 1))).max().unwrap_or(pp(0));
         // The verifier's vectors sit above the lower of the last two buffers.
         let lower = pp(if n.is_multiple_of(2) { n.wrapping_sub(2) } else { n - 1 });
         let mut verifier_span = Span::default();
         if let Some(v) = verifier.filter(|_| n >= 2) {
-            verifier_span = Span { offset: (base + lower).next_multiple_of(4), len: v.work_bytes };
-            rest = rest.max(verifier_span.end() - base + pp(n - 1) + pp(n - 2) - lower);
+            verifier_span = Span { offset: align4(base.saturating_add(lower)), len: v.work_bytes };
+            // From the region's base: the verifier's vectors and the two buffers beside them
+            // (the lower one lies below the vectors, inside `offset − base`).
+            let above = verifier_span.end().saturating_sub(base).saturating_sub(lower);
+            rest = rest.max(above.saturating_add(pp(n - 1)).saturating_add(pp(n - 2)));
             scratch_elems = scratch_elems.max(v.scratch);
         }
-        let activations = base + rest;
+        let activations = base.saturating_add(rest);
         for (i, (b, (&len, _))) in buffers
             .iter_mut()
             .zip(sizes.iter().zip(&held))
@@ -122,16 +129,17 @@ impl Plan {
             .take(n)
             .filter(|(_, (_, (_, h)))| !**h)
         {
-            let offset = if i % 2 == 0 { base } else { activations - len };
+            let offset = if i % 2 == 0 { base } else { activations.saturating_sub(len) };
             *b = Span { offset, len };
         }
-        let scratch = Span { offset: activations.next_multiple_of(4), len: scratch_elems * 2 };
+        let scratch = Span { offset: align4(activations), len: scratch_elems.saturating_mul(2) };
         Plan { buffers, n_buffers: n, activations, scratch, verifier: verifier_span }
     }
 
     /// Total arena bytes.
     pub fn arena_bytes(&self) -> usize {
-        if self.scratch.len == 0 { self.activations } else { self.scratch.end() }
+        // The scratch follows the activations (`max`: their end as a saturated size).
+        if self.scratch.len == 0 { self.activations } else { self.scratch.end().max(self.activations) }
     }
     /// Bytes of the activation region (input frame, intermediate tensors, head maps).
     pub fn activation_bytes(&self) -> usize {
@@ -153,4 +161,9 @@ impl Plan {
     pub fn verifier(&self) -> Span {
         self.verifier
     }
+}
+
+/// `v` rounded up to a multiple of 4, saturating (to the largest multiple of 4).
+fn align4(v: usize) -> usize {
+    v.checked_next_multiple_of(4).unwrap_or(usize::MAX & !3)
 }

@@ -1,12 +1,14 @@
 //! The core never panics on any input: values the public types allow (their fields are
 //! public, and not only what `Model::parse` yields) reach the decoder, the TTA
-//! accumulator, the verifier and the parameter readers without a panic. The test build
+//! accumulator, the verifier, the parameter readers and the arena planner without a
+//! panic (the kernels' entry refuses such layers: `kernels/conformance.rs`). The test build
 //! checks integer overflow, which the release build (proven panic-free on the
 //! Cortex-M7) does not.
 
 use milsd_core::decode::{TtaAccumulator, View, decode_heatmap};
+use milsd_core::plan::VerifierNeeds;
 use milsd_core::verify::{Grid, Sampling, features_f32, pool_int8, score};
-use milsd_core::{Context, DecodeOptions, HeadMaps, Model, Representation, Segment, decode};
+use milsd_core::{Context, DecodeOptions, HeadMaps, LayerSpec, Model, Plan, Representation, Segment, decode};
 
 fn maps(data: &[i8], (height, width, maps): (usize, usize, usize), r: Representation) -> HeadMaps<'_> {
     HeadMaps { data, rows: height.min(2), height, width, maps, quant: [(0.1, 0); 8], representation: r }
@@ -103,4 +105,35 @@ fn a_context_shift_past_the_largest_is_the_largest() {
     let c = Context::new(0, 64, 1);
     assert_eq!(c.shift(), milsd_core::layer::MAX_CONTEXT_SHIFT);
     assert_eq!(c.coarse(17), 3);
+}
+
+#[test]
+fn layer_descriptions_of_any_size_plan_without_a_panic() {
+    // Sizes saturate: no buffer fits a plan of sizes beyond what a model file holds.
+    let huge =
+        LayerSpec { in_c: usize::MAX, out_c: usize::MAX, ..LayerSpec::conv3x3(1, 1, 0, true).upsampled() };
+    assert_eq!((huge.weights_per_channel(), huge.parameters()), (usize::MAX, usize::MAX));
+    assert_eq!(huge.out_size((usize::MAX, 3)), (usize::MAX, 6));
+    assert_eq!(huge.macs((usize::MAX, 3)), u64::MAX);
+    assert_eq!(LayerSpec::conv1x1(usize::MAX, 1, false).with_context(0, 9, 5).in_c, usize::MAX);
+    let branch = LayerSpec::conv1x1(1, 1, false).reading(0).with_context(1, 1, 1);
+    let layers = [(&huge, usize::MAX), (&branch, usize::MAX), (&huge, usize::MAX - 1), (&branch, 3)];
+    let needs = VerifierNeeds::of(usize::MAX, [huge, branch].iter());
+    assert_eq!(needs, VerifierNeeds { work_bytes: usize::MAX, scratch: usize::MAX });
+    for n in 0..=layers.len() {
+        for verifier in [None, Some(needs)] {
+            let plan = Plan::from_sizes(usize::MAX - 2, layers.iter().copied().take(n), verifier);
+            assert!(plan.arena_bytes() >= usize::MAX - 2, "{n} layers");
+            assert!((0..plan.buffer_count()).all(|i| plan.buffer(i).end() <= plan.arena_bytes()));
+        }
+    }
+    // A parsed layer whose public shape fields were changed.
+    let bytes =
+        std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/milsd-w1-v6.milsd")).unwrap();
+    let model = Model::parse(&bytes).unwrap();
+    let mut layer = *model.layer(5).expect("the default model's 1x1 reduce");
+    (layer.in_h, layer.in_w, layer.out_h, layer.out_w) = (usize::MAX, 2, 3, usize::MAX);
+    layer.spec = layer.spec.with_context(0, 0, usize::MAX);
+    assert_eq!((layer.input_bytes(), layer.output_bytes()), (usize::MAX, usize::MAX));
+    assert_eq!((layer.context_bytes(), layer.macs()), (usize::MAX, u64::MAX));
 }

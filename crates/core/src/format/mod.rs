@@ -111,20 +111,20 @@ impl Layer {
     }
     /// Bytes of the stored (main) input tensor, `[in_h, in_w, main_c]` int8.
     pub fn input_bytes(&self) -> usize {
-        self.in_h * self.in_w * self.spec.main_c()
+        self.in_h.saturating_mul(self.in_w).saturating_mul(self.spec.main_c())
     }
     /// Bytes of the context tensor, `[ceil(in_h / 2^s), ceil(in_w / 2^s), channels]`
     /// int8 (0 without one).
     pub fn context_bytes(&self) -> usize {
-        self.spec.context.map_or(0, |c| c.coarse(self.in_h) * self.context_row_bytes())
+        self.spec.context.map_or(0, |c| c.coarse(self.in_h).saturating_mul(self.context_row_bytes()))
     }
     /// Bytes of one row of the context tensor, `[ceil(in_w / 2^s), channels]` (0 without one).
     pub fn context_row_bytes(&self) -> usize {
-        self.spec.context.map_or(0, |c| c.coarse(self.in_w) * c.channels())
+        self.spec.context.map_or(0, |c| c.coarse(self.in_w).saturating_mul(c.channels()))
     }
     /// Bytes of the output tensor, `[out_h, out_w, out_c]` int8.
     pub fn output_bytes(&self) -> usize {
-        self.out_h * self.out_w * self.spec.out_c
+        self.out_h.saturating_mul(self.out_w).saturating_mul(self.spec.out_c)
     }
     /// Weights per output channel (`k·k·in_c`).
     pub fn weights_per_channel(&self) -> usize {
@@ -554,26 +554,7 @@ fn parse_layer(f: &File<'_>, i: usize, default: Tensor, earlier: &Earlier<'_>) -
     if flags & !known_flags != 0 {
         return Err(bad);
     }
-    let dilation_ok = match kind {
-        LayerKind::Conv3x3 => (1..=MAX_DILATION).contains(&spec.dilation),
-        LayerKind::Conv1x1 => spec.dilation == 1,
-    };
-    if !(1..=2).contains(&spec.stride)
-        || !dilation_ok
-        || (kind == LayerKind::Conv1x1 && (spec.stride != 1 || spec.upsample))
-    {
-        return Err(bad);
-    }
-    let dims_ok = |v: usize, max: usize| (1..=max).contains(&v);
-    if !dims_ok(spec.in_c, MAX_CHANNELS)
-        || !dims_ok(spec.main_c(), MAX_CHANNELS)
-        || !dims_ok(spec.out_c, MAX_CHANNELS)
-        || !dims_ok(in_h, MAX_DIM)
-        || !dims_ok(in_w, MAX_DIM)
-    {
-        return Err(bad);
-    }
-    if (out_h, out_w) != spec.out_size((in_h, in_w)) || out_h > MAX_DIM || out_w > MAX_DIM {
+    if !shape_ok(&spec, (in_h, in_w), (out_h, out_w)) {
         return Err(bad);
     }
     if (in_h, in_w, spec.main_c()) != (input.h, input.w, input.c) {
@@ -667,6 +648,32 @@ fn parse_verifier(f: &File<'_>, backbone: &[Option<Layer>]) -> Result<Verifier, 
         return Err(bad);
     }
     Ok(Verifier { candidates, samples, bins, source_layer, features, scales, layers, n: m })
+}
+
+/// Whether `spec` on a stored input of `(in_h, in_w)` computes an output of
+/// `(out_h, out_w)`, with a stride, dilation, channel counts and sizes a model file may
+/// hold: the parser's check of every layer, and `kernels::run_layer`'s of a layer it is
+/// given (a [`Layer`]'s fields are public). Within these limits no size overflows.
+pub(crate) fn shape_ok(
+    spec: &LayerSpec,
+    (in_h, in_w): (usize, usize),
+    (out_h, out_w): (usize, usize),
+) -> bool {
+    let kind_ok = match spec.kind {
+        LayerKind::Conv3x3 => (1..=MAX_DILATION).contains(&spec.dilation) && spec.context.is_none(),
+        LayerKind::Conv1x1 => spec.dilation == 1 && spec.stride == 1 && !spec.upsample,
+    };
+    let dims_ok = |v: usize, max: usize| (1..=max).contains(&v);
+    kind_ok
+        && (1..=2).contains(&spec.stride)
+        && dims_ok(spec.in_c, MAX_CHANNELS)
+        && dims_ok(spec.main_c(), MAX_CHANNELS)
+        && dims_ok(spec.out_c, MAX_CHANNELS)
+        && dims_ok(in_h, MAX_DIM)
+        && dims_ok(in_w, MAX_DIM)
+        && (out_h, out_w) == spec.out_size((in_h, in_w))
+        && out_h <= MAX_DIM
+        && out_w <= MAX_DIM
 }
 
 fn layer_params_of<'a>(b: &'a [u8], l: &Layer) -> LayerParams<'a> {

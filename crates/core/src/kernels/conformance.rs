@@ -5,7 +5,7 @@
 use super::{KernelSet, reference, run_layer, scratch_len};
 use crate::error::EngineError;
 use crate::format::testing::OwnedLayer;
-use crate::format::{LayerKind, LayerSpec};
+use crate::format::{Layer, LayerKind, LayerSpec};
 use proptest::prelude::*;
 use std::vec;
 use std::vec::Vec;
@@ -54,7 +54,15 @@ fn case() -> impl Strategy<Value = Case> {
                     proptest::collection::vec(any::<i8>(), h * w * c),
                     proptest::collection::vec(any::<i8>(), ctx_len),
                     proptest::collection::vec(any::<i8>(), out_c * spec.weights_per_channel()),
-                    proptest::collection::vec(-(1i32 << 17)..(1 << 17), out_c),
+                    // A file's bias may be any i32: near either end the sums wrap.
+                    proptest::collection::vec(
+                        prop_oneof![
+                            4 => -(1i32 << 17)..(1 << 17),
+                            1 => (i32::MAX - (1 << 20))..=i32::MAX,
+                            1 => i32::MIN..=(i32::MIN + (1 << 20)),
+                        ],
+                        out_c,
+                    ),
                     proptest::collection::vec((1i32 << 30)..=i32::MAX, out_c),
                     proptest::collection::vec(-14i32..=1, out_c),
                     proptest::collection::vec(-128i32..=127, out_c),
@@ -208,4 +216,37 @@ fn run_layer_refuses_buffers_smaller_than_the_layer() {
     assert!(
         run_layer(KernelSet::Optimized, &l.layer, &l.params(), (&input, &[]), &mut out, &mut scratch).is_ok()
     );
+}
+
+/// A layer whose public fields were changed beyond what the parser accepts is refused,
+/// by either kernel set, before any size is computed from its fields (such sizes could
+/// overflow) and before anything is written.
+#[test]
+fn run_layer_refuses_layers_no_model_file_holds() {
+    let spec = LayerSpec::conv3x3(3, 4, 1, true);
+    let l = OwnedLayer::new(spec, (5, 6), 0, &[1; 4 * 27], (&[0; 4], &[1 << 30; 4], &[0; 4], &[0; 4]));
+    let edits: [fn(&mut Layer); 12] = [
+        |l| l.in_h = usize::MAX,
+        |l| l.in_w = 0,
+        |l| l.out_w = usize::MAX / 2,
+        |l| l.out_h = 4, // stride 1 gives 5
+        |l| l.spec.stride = 0,
+        |l| l.spec.stride = usize::MAX,
+        |l| l.spec.dilation = usize::MAX,
+        |l| l.spec.in_c = usize::MAX,
+        |l| l.spec.out_c = 0,
+        |l| l.in_zp = i32::MIN,
+        |l| l.spec = l.spec.with_context(0, 1, 2), // only a 1x1 reads a context
+        |l| l.spec = LayerSpec { kind: LayerKind::Conv1x1, stride: 2, ..l.spec },
+    ];
+    let (input, mut out, mut scratch) = (vec![1i8; 5 * 6 * 3], vec![7i8; 5 * 6 * 4], vec![0i16; 27]);
+    for (i, edit) in edits.iter().enumerate() {
+        let mut layer = l.layer;
+        edit(&mut layer);
+        for set in [KernelSet::Reference, KernelSet::Optimized] {
+            let got = run_layer(set, &layer, &l.params(), (&input, &[]), &mut out, &mut scratch);
+            assert_eq!(got, Err(EngineError::LayerShape), "edit {i}");
+        }
+    }
+    assert!(out.iter().all(|&v| v == 7));
 }

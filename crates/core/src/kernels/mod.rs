@@ -4,15 +4,18 @@
 //!
 //! Layouts: activations `[H, W, C]` int8, weights `[out_c][ky][kx][in_c]` int8.
 //! Padding is with the input zero point, i.e. real zero, as in TFLite.
+//!
+//! [`run_layer`] is the one public entry: it checks the layer it is given (a [`Layer`]'s
+//! fields are public) before the kernels, which trust their shapes, run.
 
-pub mod optimized;
-pub mod reference;
+pub(crate) mod optimized;
+pub(crate) mod reference;
 
 #[cfg(test)]
 mod conformance;
 
 use crate::error::EngineError;
-use crate::format::{Layer, LayerKind, LayerParams, LayerSpec};
+use crate::format::{Layer, LayerKind, LayerParams, LayerSpec, shape_ok};
 use crate::quant::requantize;
 
 /// Which implementation the engine runs.
@@ -28,7 +31,7 @@ pub enum KernelSet {
 /// The context input of a 1x1 layer for the pixels of one output row from `x0`: the
 /// context row that row reads (`[ceil(in_w / 2^shift), channels]`; empty without one).
 #[derive(Debug, Clone, Copy, Default)]
-pub struct ContextRow<'c> {
+pub(crate) struct ContextRow<'c> {
     /// The context row.
     pub data: &'c [i8],
     /// Column of the first output pixel.
@@ -47,9 +50,10 @@ pub const fn scratch_len_of(spec: &LayerSpec) -> usize {
 
 /// Run one layer: `input` is `[in_h, in_w, main_c]`, `context` the whole context
 /// tensor of a 1x1 with one (else empty), `output` is `[out_h, out_w, out_c]`, `scratch`
-/// at least [`scratch_len`] for the optimised kernels. Shapes were validated when the
-/// model was parsed and the engine sizes the slices; a slice too small is refused here,
-/// once, rather than computed wrong.
+/// at least [`scratch_len`] for the optimised kernels. The engine runs parsed layers on
+/// slices its plan sized; a layer the parser would refuse (its shapes, stride, dilation or
+/// input zero point changed by hand) or a slice too small is refused here, once, rather
+/// than computed wrong.
 pub fn run_layer(
     set: KernelSet,
     layer: &Layer,
@@ -58,6 +62,11 @@ pub fn run_layer(
     output: &mut [i8],
     scratch: &mut [i16],
 ) -> Result<(), EngineError> {
+    if !shape_ok(&layer.spec, (layer.in_h, layer.in_w), (layer.out_h, layer.out_w))
+        || !(-128..=127).contains(&layer.in_zp)
+    {
+        return Err(EngineError::LayerShape);
+    }
     let scratch_need = if set == KernelSet::Optimized { scratch_len(layer) } else { 0 };
     for (what, need, have) in [
         ("input", layer.input_bytes(), input.len()),
@@ -101,7 +110,7 @@ pub fn run_layer(
 /// (`None`: the zero padding). Row `oy` covers virtual rows `oy · stride + (ky − 1) · d`
 /// at dilation `d`; with the fused upsample, virtual row `v` is stored row `v / 2`. A 1x1
 /// layer reads row `oy` as its middle entry.
-pub fn source_rows(layer: &Layer, oy: usize) -> [Option<usize>; 3] {
+pub(crate) fn source_rows(layer: &Layer, oy: usize) -> [Option<usize>; 3] {
     let spec = &layer.spec;
     if spec.kind == LayerKind::Conv1x1 {
         return [None, Some(oy).filter(|&r| r < layer.in_h), None];

@@ -5,7 +5,8 @@ use crate::kernels::requant_channel;
 /// pixel's input vector is its `main_c` channels of `input` followed by the context
 /// pixel `(y >> shift, x >> shift)` of `context` (the whole context tensor). (Slices are
 /// read with `get`, an element out of range as 0: the parser proved the shapes, and the
-/// core has no panic path.)
+/// core has no panic path. A file's bias may be any i32: the sum wraps, as the optimised
+/// kernels' does.)
 pub fn conv2d_1x1_s8(layer: &Layer, p: &LayerParams<'_>, input: &[i8], context: &[i8], output: &mut [i8]) {
     let at = |s: &[i8], i: usize| s.get(i).map_or(0, |&v| v as i32);
     let spec = &layer.spec;
@@ -23,7 +24,7 @@ pub fn conv2d_1x1_s8(layer: &Layer, p: &LayerParams<'_>, input: &[i8], context: 
                 } else {
                     at(context, ctx_px * ctx_c + ic - main_c)
                 };
-                acc += (q - layer.in_zp) * at(p.weights, oc * spec.in_c + ic);
+                acc = acc.wrapping_add((q - layer.in_zp) * at(p.weights, oc * spec.in_c + ic));
             }
             if let Some(o) = output.get_mut(px * spec.out_c + oc) {
                 *o = requant_channel(layer, p, oc, acc);

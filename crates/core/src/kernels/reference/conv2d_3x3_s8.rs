@@ -5,7 +5,8 @@ use crate::kernels::requant_channel;
 /// padding `d`), optional fused ReLU. With `upsample` the input is read as if
 /// nearest-upsampled x2 (input pixel `(y/2, x/2)` for virtual pixel `(y, x)`). (Slices
 /// are read with `get`, an element out of range as 0: the parser proved the shapes, and
-/// the core has no panic path.)
+/// the core has no panic path. A file's bias may be any i32: the sum wraps, as the
+/// optimised kernels' does.)
 pub fn conv2d_3x3_s8(layer: &Layer, p: &LayerParams<'_>, input: &[i8], output: &mut [i8]) {
     let at = |s: &[i8], i: usize| s.get(i).map_or(0, |&v| v as i32);
     let spec = &layer.spec;
@@ -28,7 +29,7 @@ pub fn conv2d_3x3_s8(layer: &Layer, p: &LayerParams<'_>, input: &[i8], output: &
                             let x = at(input, (sy * layer.in_w + sx) * spec.in_c + ic);
                             let w =
                                 at(p.weights, ((oc * 3 + ky as usize) * 3 + kx as usize) * spec.in_c + ic);
-                            acc += (x - layer.in_zp) * w;
+                            acc = acc.wrapping_add((x - layer.in_zp) * w);
                         }
                     }
                 }
