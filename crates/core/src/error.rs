@@ -121,9 +121,10 @@ pub enum EngineError {
     /// A layer's input, output or scratch buffer is smaller than the layer needs (the
     /// plans size them, so this is a bug reported rather than a wrong result).
     LayerBuffer { what: &'static str, need: usize, have: usize },
-    /// A layer given to [`crate::kernels::run_layer`] that no model file holds: its shapes,
-    /// stride, dilation or input zero point are outside what the parser accepts.
-    LayerShape,
+    /// A layer or parameters given to [`crate::kernels::run_layer`] that no model file
+    /// holds: shapes, stride, dilation, zero points or multipliers outside what the parser
+    /// accepts, or parameter arrays shorter than the layer's channels.
+    InvalidLayer,
 }
 
 impl fmt::Display for EngineError {
@@ -146,9 +147,7 @@ impl fmt::Display for EngineError {
             EngineError::LayerBuffer { what, need, have } => {
                 write!(f, "layer {what} buffer of {have} elements, the layer needs {need}")
             }
-            EngineError::LayerShape => {
-                write!(f, "layer shapes, stride, dilation or zero point outside what a model file holds")
-            }
+            EngineError::InvalidLayer => write!(f, "a layer or parameters that no valid model file holds"),
         }
     }
 }

@@ -136,4 +136,10 @@ fn layer_descriptions_of_any_size_plan_without_a_panic() {
     layer.spec = layer.spec.with_context(0, 0, usize::MAX);
     assert_eq!((layer.input_bytes(), layer.output_bytes()), (usize::MAX, usize::MAX));
     assert_eq!((layer.context_bytes(), layer.macs()), (usize::MAX, u64::MAX));
+    // Its per-channel arrays, were they that long, would pass the file's end: they are
+    // empty (run_layer then refuses them).
+    layer.spec.out_c = usize::MAX;
+    let p = model.params(&layer);
+    assert!(p.bias.is_empty() && p.multiplier.is_empty() && p.shift.is_empty() && p.weight_scale.is_empty());
+    assert_eq!(p.out_zp(0), 0);
 }

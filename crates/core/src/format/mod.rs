@@ -165,6 +165,20 @@ impl<'a> LayerParams<'a> {
     pub(crate) fn out_q_bytes(&self) -> &'a [u8] {
         self.out_q
     }
+    /// Whether these parameters serve `layer` as the parser proved a layer's own do: an
+    /// entry of every array for each output channel, valid multipliers and output zero
+    /// points in range. `kernels::run_layer`'s check: the fields are public, so arrays of
+    /// another layer, or swapped between fields, can reach it.
+    pub(crate) fn fits(&self, layer: &Layer) -> bool {
+        let n = layer.spec.out_c;
+        let arrays = [self.bias.len(), self.multiplier.len(), self.shift.len(), self.weight_scale.len()];
+        self.weights.len() >= n.saturating_mul(layer.spec.weights_per_channel())
+            && arrays.iter().all(|&len| len >= n)
+            && self.out_q.len() / 8 >= n
+            && (0..n).all(|c| {
+                multiplier_is_valid(self.multiplier.get(c), self.shift.get(c)) && zp_ok(self.out_zp(c))
+            })
+    }
 }
 
 /// A parsed, validated `.milsd` model. Borrows the file bytes; copies nothing large.
@@ -677,17 +691,18 @@ pub(crate) fn shape_ok(
 }
 
 fn layer_params_of<'a>(b: &'a [u8], l: &Layer) -> LayerParams<'a> {
-    let n = l.spec.out_c * 4;
+    let n = l.spec.out_c.saturating_mul(4);
     // Ranges were checked against the file length in `parse_layer`; `get` keeps this
-    // function panic-free even if called with a layer of another model.
-    let slice = |o: usize, len: usize| b.get(o..o + len).unwrap_or(&[]);
+    // function panic-free even if called with a layer of another model, or one whose
+    // public fields were changed.
+    let slice = |o: usize, len: usize| b.get(o..).and_then(|s| s.get(..len)).unwrap_or(&[]);
     LayerParams {
         weights: bytemuck::cast_slice(slice(l.weights.0, l.weights.1)),
         bias: LeI32s::new(slice(l.bias, n)),
         multiplier: LeI32s::new(slice(l.mult, n)),
         shift: LeI32s::new(slice(l.shift, n)),
         weight_scale: LeF32s::new(slice(l.wscale, n)),
-        out_q: slice(l.outq, l.spec.out_c * 8),
+        out_q: slice(l.outq, l.spec.out_c.saturating_mul(8)),
     }
 }
 

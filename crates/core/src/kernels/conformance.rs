@@ -218,35 +218,70 @@ fn run_layer_refuses_buffers_smaller_than_the_layer() {
     );
 }
 
-/// A layer whose public fields were changed beyond what the parser accepts is refused,
-/// by either kernel set, before any size is computed from its fields (such sizes could
-/// overflow) and before anything is written.
+/// A layer or parameters whose public fields were changed beyond what the parser
+/// accepts are refused, by either kernel set, before any size is computed from the
+/// layer's fields (such sizes could overflow) and before anything is written.
 #[test]
 fn run_layer_refuses_layers_no_model_file_holds() {
     let spec = LayerSpec::conv3x3(3, 4, 1, true);
-    let l = OwnedLayer::new(spec, (5, 6), 0, &[1; 4 * 27], (&[0; 4], &[1 << 30; 4], &[0; 4], &[0; 4]));
-    let edits: [fn(&mut Layer); 12] = [
-        |l| l.in_h = usize::MAX,
-        |l| l.in_w = 0,
-        |l| l.out_w = usize::MAX / 2,
-        |l| l.out_h = 4, // stride 1 gives 5
-        |l| l.spec.stride = 0,
-        |l| l.spec.stride = usize::MAX,
-        |l| l.spec.dilation = usize::MAX,
-        |l| l.spec.in_c = usize::MAX,
-        |l| l.spec.out_c = 0,
-        |l| l.in_zp = i32::MIN,
-        |l| l.spec = l.spec.with_context(0, 1, 2), // only a 1x1 reads a context
-        |l| l.spec = LayerSpec { kind: LayerKind::Conv1x1, stride: 2, ..l.spec },
+    let l = OwnedLayer::new(spec, (5, 6), 0, &[1; 4 * 27], (&[0; 4], &[1 << 30; 4], &[1; 4], &[0; 4]));
+    // A 1x1 of the same input, its output of the same size (so only the 1x1 rules refuse).
+    let one = OwnedLayer::new(
+        LayerSpec::conv1x1(3, 4, true),
+        (5, 6),
+        0,
+        &[1; 12],
+        (&[0; 4], &[1 << 30; 4], &[0; 4], &[0; 4]),
+    );
+    type Edit<'l> = (&'l OwnedLayer, fn(&mut Layer));
+    let edits: [Edit<'_>; 20] = [
+        (&l, |l| l.in_h = usize::MAX),
+        (&l, |l| (l.in_h, l.out_h) = (1025, 1025)),
+        (&l, |l| l.in_w = 0),
+        (&l, |l| l.out_w = usize::MAX / 2),
+        (&l, |l| l.out_h = 4), // stride 1 gives 5
+        (&l, |l| l.spec.stride = 0),
+        (&l, |l| l.spec.stride = usize::MAX),
+        (&l, |l| l.spec.dilation = 9),
+        (&l, |l| l.spec.dilation = usize::MAX),
+        (&l, |l| l.spec.in_c = 513),
+        (&l, |l| l.spec.in_c = usize::MAX),
+        (&l, |l| l.spec.out_c = 0),
+        (&l, |l| l.in_zp = 128),
+        (&l, |l| l.in_zp = i32::MIN),
+        (&l, |l| l.spec = l.spec.with_context(0, 1, 2)), // only a 1x1 reads a context
+        (&one, |l| (l.spec.stride, l.out_h, l.out_w) = (2, 3, 3)),
+        (&one, |l| l.spec.dilation = 2),
+        (&one, |l| (l.spec.upsample, l.out_h, l.out_w) = (true, 10, 12)),
+        // More channels than the parameters hold.
+        (&one, |l| l.spec.out_c = 5),
+        (&one, |l| l.spec.in_c = 4),
     ];
-    let (input, mut out, mut scratch) = (vec![1i8; 5 * 6 * 3], vec![7i8; 5 * 6 * 4], vec![0i16; 27]);
-    for (i, edit) in edits.iter().enumerate() {
-        let mut layer = l.layer;
+    let (input, mut out, mut scratch) = (vec![1i8; 5 * 6 * 3], vec![7i8; 10 * 12 * 5], vec![0i16; 27]);
+    for (i, (owned, edit)) in edits.iter().enumerate() {
+        let mut layer = owned.layer;
         edit(&mut layer);
         for set in [KernelSet::Reference, KernelSet::Optimized] {
-            let got = run_layer(set, &layer, &l.params(), (&input, &[]), &mut out, &mut scratch);
-            assert_eq!(got, Err(EngineError::LayerShape), "edit {i}");
+            let got = run_layer(set, &layer, &owned.params(), (&input, &[]), &mut out, &mut scratch);
+            assert_eq!(got, Err(EngineError::InvalidLayer), "edit {i}");
         }
     }
+    // Parameter arrays swapped between fields (shifts of 1 as multipliers, multipliers of
+    // 2^30 as shifts), and weights one short.
+    let mut swapped = l.params();
+    swapped.multiplier = swapped.shift;
+    let mut shifted = l.params();
+    shifted.shift = shifted.multiplier;
+    for p in [swapped, shifted] {
+        let got = run_layer(KernelSet::Optimized, &l.layer, &p, (&input, &[]), &mut out, &mut scratch);
+        assert_eq!(got, Err(EngineError::InvalidLayer));
+    }
+    let mut short = l.params();
+    short.weights = &short.weights[1..];
+    let got = run_layer(KernelSet::Reference, &l.layer, &short, (&input, &[]), &mut out, &mut scratch);
+    assert_eq!(got, Err(EngineError::InvalidLayer));
     assert!(out.iter().all(|&v| v == 7));
+    assert!(
+        run_layer(KernelSet::Reference, &l.layer, &l.params(), (&input, &[]), &mut out, &mut scratch).is_ok()
+    );
 }

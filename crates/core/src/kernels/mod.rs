@@ -5,8 +5,8 @@
 //! Layouts: activations `[H, W, C]` int8, weights `[out_c][ky][kx][in_c]` int8.
 //! Padding is with the input zero point, i.e. real zero, as in TFLite.
 //!
-//! [`run_layer`] is the one public entry: it checks the layer it is given (a [`Layer`]'s
-//! fields are public) before the kernels, which trust their shapes, run.
+//! [`run_layer`] is the one public entry: it checks the layer and parameters it is given
+//! (their fields are public) before the kernels, which trust them, run.
 
 pub(crate) mod optimized;
 pub(crate) mod reference;
@@ -51,8 +51,8 @@ pub const fn scratch_len_of(spec: &LayerSpec) -> usize {
 /// Run one layer: `input` is `[in_h, in_w, main_c]`, `context` the whole context
 /// tensor of a 1x1 with one (else empty), `output` is `[out_h, out_w, out_c]`, `scratch`
 /// at least [`scratch_len`] for the optimised kernels. The engine runs parsed layers on
-/// slices its plan sized; a layer the parser would refuse (its shapes, stride, dilation or
-/// input zero point changed by hand) or a slice too small is refused here, once, rather
+/// slices its plan sized; a layer or parameters the parser would refuse (fields changed
+/// by hand, arrays of another layer) or a slice too small is refused here, once, rather
 /// than computed wrong.
 pub fn run_layer(
     set: KernelSet,
@@ -64,8 +64,9 @@ pub fn run_layer(
 ) -> Result<(), EngineError> {
     if !shape_ok(&layer.spec, (layer.in_h, layer.in_w), (layer.out_h, layer.out_w))
         || !(-128..=127).contains(&layer.in_zp)
+        || !params.fits(layer)
     {
-        return Err(EngineError::LayerShape);
+        return Err(EngineError::InvalidLayer);
     }
     let scratch_need = if set == KernelSet::Optimized { scratch_len(layer) } else { 0 };
     for (what, need, have) in [
