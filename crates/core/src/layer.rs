@@ -40,10 +40,13 @@ impl Context {
     /// The output of layer `layer` (below [`crate::format::MAX_LAYERS`]), upsampled by
     /// `2^shift` (at most [`MAX_CONTEXT_SHIFT`]; a larger shift is taken as that, so
     /// that no shift by it overflows), of `channels` channels (at most
-    /// [`crate::format::MAX_CHANNELS`]).
+    /// [`crate::format::MAX_CHANNELS`]). Values past the stored widths are kept at the
+    /// widths' largest (no model holds them), never wrapped to small valid ones.
     pub const fn new(layer: usize, shift: usize, channels: usize) -> Self {
         let shift = if shift > MAX_CONTEXT_SHIFT { MAX_CONTEXT_SHIFT } else { shift };
-        Context { layer: layer as u8, shift: shift as u8, channels: channels as u16 }
+        let layer = if layer > u8::MAX as usize { u8::MAX } else { layer as u8 };
+        let channels = if channels > u16::MAX as usize { u16::MAX } else { channels as u16 };
+        Context { layer, shift: shift as u8, channels }
     }
     /// The layer whose output is read.
     pub const fn layer(&self) -> usize {

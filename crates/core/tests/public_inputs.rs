@@ -101,10 +101,13 @@ fn the_verifier_pools_any_grid_and_scores_any_verifier_without_a_panic() {
 }
 
 #[test]
-fn a_context_shift_past_the_largest_is_the_largest() {
+fn a_context_past_the_largest_is_the_largest() {
     let c = Context::new(0, 64, 1);
     assert_eq!(c.shift(), milsd_core::layer::MAX_CONTEXT_SHIFT);
     assert_eq!(c.coarse(17), 3);
+    // A layer or channel count past the stored widths is not wrapped to a small one.
+    let far = Context::new(256, 0, 65_536 + 3);
+    assert_eq!((far.layer(), far.channels()), (255, 65_535));
 }
 
 #[test]
