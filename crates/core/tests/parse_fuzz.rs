@@ -208,9 +208,13 @@ fn branches_are_versioned_and_checked() {
 
 #[test]
 fn the_shipped_models_load() {
-    for name in ["milsd-w1-v6.milsd", "milsd-w4-v6.milsd"] {
+    for (name, pieces) in
+        [("milsd-w1-v6.milsd", false), ("milsd-w4-v6.milsd", false), ("milsd-w1-v6-long.milsd", true)]
+    {
         let bytes = std::fs::read(format!("{}/../../models/{name}", env!("CARGO_MANIFEST_DIR"))).unwrap();
         let model = Model::parse(&bytes).unwrap();
         assert!(model.layers().all(|l| l.spec.dilation >= 1), "{name}");
+        assert_eq!(model.links_pieces(), pieces, "{name}");
+        assert!(model.verifier().is_some(), "{name}");
     }
 }

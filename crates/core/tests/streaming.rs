@@ -187,10 +187,11 @@ fn streamed_equals_plain_default_model() {
 
 #[test]
 fn streamed_equals_plain_shipped_models_with_the_verifier() {
-    for name in ["milsd-w1-v6.milsd", "milsd-w4-v6.milsd"] {
+    // Each with its own decoding (the long-lines model links its pieces).
+    for name in ["milsd-w1-v6.milsd", "milsd-w4-v6.milsd", "milsd-w1-v6-long.milsd"] {
         let path = format!("{}/../../models/{name}", env!("CARGO_MANIFEST_DIR"));
         let bytes = std::fs::read(&path).unwrap();
-        let opts = DecodeOptions { verify: true, ..Default::default() };
+        let opts = DecodeOptions { verify: true, ..DecodeOptions::for_model(&Model::parse(&bytes).unwrap()) };
         assert!(check(&bytes, &[1, 3], false, &opts) > 10, "{name}");
         assert!(check(&bytes, &[1], true, &opts) > 10, "{name} with TTA");
     }
