@@ -32,13 +32,21 @@ if [ -z "$bin" ]; then
     bin="$here/../target/release/milsd"
 fi
 mkdir -p "$here/target"
-"$bin" frame "$image" --out "$here/target/frame.raw" --force
-
 cd "$here"
 if [ -n "$band" ]; then export MILSD_BAND=$band; else unset MILSD_BAND; fi
-MILSD_MODEL="$model" MILSD_FRAME="$here/target/frame.raw" MILSD_PROFILE="$profile" \
-    cargo build --release -q
-elf=target/thumbv7em-none-eabihf/release/milsd-firmware
+# Runs may go on side by side (firmware/ci.sh runs two at a time): the frame and the
+# build, whose paths every run shares, are made under a lock, and each run keeps its
+# own copy of the ELF for QEMU.
+run=$(mktemp -d "$here/target/run.XXXXXX")
+trap 'rm -rf "$run"' EXIT
+elf=$run/milsd-firmware
+(
+    flock 9
+    "$bin" frame "$image" --out "$here/target/frame.raw" --force
+    MILSD_MODEL="$model" MILSD_FRAME="$here/target/frame.raw" MILSD_PROFILE="$profile" \
+        cargo build --release -q
+    cp target/thumbv7em-none-eabihf/release/milsd-firmware "$elf"
+) 9>"$here/target/build.lock"
 echo "== sections (bytes)"
 size -A "$elf" | awk '$1 ~ /^\.(vector_table|text|rodata|data|bss|uninit|stack_reserve)$/ {print "  " $1, $2}'
 set +e
