@@ -9,6 +9,8 @@ cd "$(dirname "$0")/.."
 logs=firmware/target/ci
 rm -rf "$logs"
 mkdir -p "$logs"
+# A CI run stopped here stops its QEMU runs too.
+trap 'kill $(jobs -p) 2>/dev/null || true' EXIT
 image=../shared/data/photos/home.jpg
 
 # start NAME MODEL [VAR=VALUE…] -- [run.sh options…]: one run in the background, once
@@ -55,7 +57,7 @@ check() {
     while [ $# -gt 0 ]; do
         local value
         value=$(figure "$name" "$1")
-        awk -v v="$value" -v b="$2" 'BEGIN { exit !(v != "" && v + 0 <= b + 0) }' ||
+        awk -v v="$value" -v b="$2" 'BEGIN { exit !(v ~ /^[0-9]+(\.[0-9]+)?$/ && v + 0 <= b + 0) }' ||
             fail "$name: $3 ($1=$value, at most $2)"
         shift 3
     done
@@ -79,5 +81,6 @@ grep -q '^kernel_conformance=yes' "$logs/long.log" || fail "long: DSP kernels di
 check long-streamed "the long-lines model streamed with the LoI verifier in 128 KB" \
     peak_sram_bytes $((128 * 1024)) "exceeds 128 KB" instr_per_mac 2.1 "regressed"
 echo "== the plain plan in the 128 KB profile is rejected at link time"
-[ "$(cat "$logs/tiny.rc")" != 0 ] || fail "the 128 KB profile linked; it must not"
+tiny_rc=$(cat "$logs/tiny.rc")
+[ "$tiny_rc" != 0 ] || fail "the 128 KB profile linked; it must not"
 grep -m1 "overflowed by" "$logs/tiny.log" || fail "tiny: failed, but not at link time"
