@@ -177,6 +177,23 @@ fn streamed_arena_equals_hand_count_dilated() {
 }
 
 #[test]
+fn streamed_arena_equals_hand_count_dilated_w4() {
+    // The W=4 long-lines network (d321), one head row per step. Rings, rows × row bytes:
+    // the frame 3 × 256, L0 out (128·32) 3 × 4096, L1 out (64·64) read at dilation 3
+    // 7 × 4096, L2 out (64·128) at dilation 2 5 × 8192, L3 out 3 × 8192, L4 fused with
+    // the 1x1 (one chunk of 8 pixels · 128), the 1x1 out (64·32) 2 × 2048, the head
+    // 3 × 512; ranking keys 300 × 4; im2col patch 9·128 i16.
+    let bytes = random_model_of(4, Representation::FClip, Arch::D321, 7);
+    let model = Model::parse(&bytes).unwrap();
+    let plan = StreamPlan::new(&model, StreamConfig::default());
+    let rows: Vec<usize> = (0..plan.ring_count()).map(|i| plan.ring_rows(i)).collect();
+    assert_eq!(rows, [3, 3, 7, 5, 3, 0, 2, 3]);
+    let rings = 768 + 3 * 4096 + 7 * 4096 + 5 * 8192 + 3 * 8192 + 1024 + 2 * 2048 + 3 * 512;
+    assert_eq!(plan.arena_bytes(), rings + 1200 + 2304);
+    assert_eq!(plan.arena_bytes(), 117_424);
+}
+
+#[test]
 fn streamed_equals_plain_default_model() {
     let bytes =
         std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/milsd-w1-v6.milsd")).unwrap();
