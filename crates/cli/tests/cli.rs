@@ -283,6 +283,25 @@ fn memory_json_reports_plain_and_streamed_peaks() {
 }
 
 #[test]
+fn memory_json_of_the_w4_long_lines_model_fits_the_f746_one_view_and_the_h7_with_tta() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/milsd-w4-v6-long.milsd");
+    let out = milsd().arg("memory").arg(&path).arg("--json").output().unwrap();
+    assert!(out.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["arena_bytes"], 1_050_880);
+    assert_eq!(v["fits_h7"], false);
+    // The rings of crates/core/tests/streaming.rs's W=4 d321 hand count (117424) + the
+    // caller's 256² frame + decode state: the F746 one view.
+    assert_eq!(v["streamed_arena_bytes"], 117_424);
+    assert_eq!(v["streamed_peak_bytes"], 117_424 + 65_536 + 6_000);
+    // TTA: the accumulator replaces the decoder's rows and ranking keys (as at W=1).
+    assert_eq!(v["streamed_peak_tta_bytes"], 117_424 - 1_536 + 512 - 1_200 + 131_072 + 65_536 + 6_000);
+    // With the verifier's buffers: 318320, which leaves the F746 (327680) less than a
+    // stack; firmware/ci.sh runs it on the H7.
+    assert_eq!(v["streamed_peak_tta_verify_bytes"], 318_320);
+}
+
+#[test]
 fn every_subcommand_has_help_with_examples() {
     let training: &[&str] =
         if cfg!(feature = "train") { &["train", "train-verifier", "score-run", "study"] } else { &[] };

@@ -208,9 +208,12 @@ fn branches_are_versioned_and_checked() {
 
 #[test]
 fn the_shipped_models_load() {
-    for (name, pieces) in
-        [("milsd-w1-v6.milsd", false), ("milsd-w4-v6.milsd", false), ("milsd-w1-v6-long.milsd", true)]
-    {
+    for (name, pieces) in [
+        ("milsd-w1-v6.milsd", false),
+        ("milsd-w4-v6.milsd", false),
+        ("milsd-w1-v6-long.milsd", true),
+        ("milsd-w4-v6-long.milsd", true),
+    ] {
         let bytes = std::fs::read(format!("{}/../../models/{name}", env!("CARGO_MANIFEST_DIR"))).unwrap();
         let model = Model::parse(&bytes).unwrap();
         assert!(model.layers().all(|l| l.spec.dilation >= 1), "{name}");

@@ -205,7 +205,8 @@ fn streamed_equals_plain_default_model() {
 #[test]
 fn streamed_equals_plain_shipped_models_with_the_verifier() {
     // Each with its own decoding (the long-lines model links its pieces).
-    for name in ["milsd-w1-v6.milsd", "milsd-w4-v6.milsd", "milsd-w1-v6-long.milsd"] {
+    for name in ["milsd-w1-v6.milsd", "milsd-w4-v6.milsd", "milsd-w1-v6-long.milsd", "milsd-w4-v6-long.milsd"]
+    {
         let path = format!("{}/../../models/{name}", env!("CARGO_MANIFEST_DIR"));
         let bytes = std::fs::read(&path).unwrap();
         let opts = DecodeOptions { verify: true, ..DecodeOptions::for_model(&Model::parse(&bytes).unwrap()) };
