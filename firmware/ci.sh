@@ -32,12 +32,14 @@ start() {
 # The slowest first, so that the two lanes end together.
 start w4 milsd-w4-v6.milsd MILSD_TTA=1 MILSD_VERIFY=1 -- --profile f746 --band 1
 start w4p milsd-w4-v6.milsd -- --profile large
+start w4long-tta milsd-w4-v6-long.milsd MILSD_TTA=1 MILSD_VERIFY=1 -- --profile h7 --band 1
 start plain milsd-w1-v6.milsd -- --profile f746
 start tta milsd-w1-v6.milsd MILSD_TTA=1 -- --profile h7
 start streamed milsd-w1-v6.milsd MILSD_VERIFY=1 -- --profile tiny --band 1
 start streamed-tta milsd-w1-v6.milsd MILSD_TTA=1 -- --profile f746 --band 1
 start long milsd-w1-v6-long.milsd -- --profile f746
 start long-streamed milsd-w1-v6-long.milsd MILSD_VERIFY=1 -- --profile tiny --band 1
+start w4long milsd-w4-v6-long.milsd -- --profile f746 --band 1
 start tiny milsd-w1-v6.milsd -- --profile tiny
 wait
 
@@ -76,6 +78,10 @@ check streamed-tta "W=1 streamed four-view TTA on the F746 profile"
 check w4 "W=4: the whole pipeline (TTA + LoI verifier) streamed on the F746 profile, goal <= 288 KB" \
     peak_sram_bytes $((288 * 1024)) "exceeds 288 KB"
 check w4p "W=4 plain plan (1 MB arena: the large profile)" instr_per_mac 1.6 "regressed"
+check w4long "the W=4 long-lines model streamed, one view, F746" \
+    peak_sram_bytes $((320 * 1024)) "does not fit the F746" instr_per_mac 1.6 "regressed"
+check w4long-tta "the W=4 long-lines model: TTA + LoI verifier streamed on the H7" \
+    peak_sram_bytes $((1024 * 1024)) "does not fit the H7"
 check long "the long-lines model (dilated, piece-linking), plain, F746" instr_per_mac 2.1 "above the 2.1 goal"
 grep -q '^kernel_conformance=yes' "$logs/long.log" || fail "long: DSP kernels differ from the reference"
 check long-streamed "the long-lines model streamed with the LoI verifier in 128 KB" \
