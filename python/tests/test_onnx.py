@@ -33,6 +33,7 @@ MODELS = {
     "default": None,
     "long-lines": os.path.join(ROOT, "models", "milsd-w1-v6-long.milsd"),
     "w4": os.path.join(ROOT, "models", "milsd-w4-v6.milsd"),
+    "w4-long-lines": os.path.join(ROOT, "models", "milsd-w4-v6-long.milsd"),
 }
 PHOTOS = [os.path.join(SHARED, "photos", n) for n in ["home.jpg", "building.jpg"]]
 
