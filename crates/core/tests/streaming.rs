@@ -114,6 +114,11 @@ fn streamed_equals_plain_context() {
     assert!(check(&ctx(2, Representation::CenterDisplacement, 8), &[1, 7], false, &wide) > 50);
 }
 
+/// The rows each of a plan's rings holds, in ring order, for the hand counts below.
+fn ring_rows(plan: &StreamPlan) -> Vec<usize> {
+    (0..plan.ring_count()).map(|i| plan.ring_rows(i)).collect()
+}
+
 #[test]
 fn streamed_arena_equals_hand_count_context() {
     // The context model at W=1 (layers: L0, L1, the context C0–C3, L2–L4, the 1x1, the
@@ -131,7 +136,7 @@ fn streamed_arena_equals_hand_count_context() {
     let bytes = random_model_of(1, Representation::FClip, Arch::Context, 7);
     let model = Model::parse(&bytes).unwrap();
     let plan = StreamPlan::new(&model, StreamConfig::default());
-    let rows: Vec<usize> = (0..plan.ring_count()).map(|i| plan.ring_rows(i)).collect();
+    let rows = ring_rows(&plan);
     assert_eq!(rows, [3, 3, 16, 3, 3, 5, 1, 3, 3, 0, 2, 3]);
     let rings = 3840 + 16_384 + 4608 + 2560 + 512 + 12_288 + 256 + 1024 + 1536;
     assert_eq!(plan.arena_bytes(), rings + 1200 + 576);
@@ -170,7 +175,7 @@ fn streamed_arena_equals_hand_count_dilated() {
         let bytes = random_model_of(1, Representation::FClip, arch, 7);
         let model = Model::parse(&bytes).unwrap();
         let plan = StreamPlan::new(&model, StreamConfig::default());
-        let got: Vec<usize> = (0..plan.ring_count()).map(|i| plan.ring_rows(i)).collect();
+        let got = ring_rows(&plan);
         assert_eq!(got, rows, "{arch:?}");
         assert_eq!(plan.arena_bytes(), common + inner, "{arch:?}");
     }
@@ -186,7 +191,7 @@ fn streamed_arena_equals_hand_count_dilated_w4() {
     let bytes = random_model_of(4, Representation::FClip, Arch::D321, 7);
     let model = Model::parse(&bytes).unwrap();
     let plan = StreamPlan::new(&model, StreamConfig::default());
-    let rows: Vec<usize> = (0..plan.ring_count()).map(|i| plan.ring_rows(i)).collect();
+    let rows = ring_rows(&plan);
     assert_eq!(rows, [3, 3, 7, 5, 3, 0, 2, 3]);
     let rings = 768 + 3 * 4096 + 7 * 4096 + 5 * 8192 + 3 * 8192 + 1024 + 2 * 2048 + 3 * 512;
     assert_eq!(plan.arena_bytes(), rings + 1200 + 2304);
@@ -229,7 +234,7 @@ fn streamed_arena_equals_hand_count_w1() {
     //   reduce out (64·8), read by the upsampling head: 2 × 512 = 1024
     //   head out (128·4), rows y−1..y+1 for the decoder: 3 × 512 = 1536
     // Ranking keys 300 × 4 = 1200; im2col patch 9·32 i16 = 576.
-    let rows: Vec<usize> = (0..plan.ring_count()).map(|i| plan.ring_rows(i)).collect();
+    let rows = ring_rows(&plan);
     assert_eq!(rows, [3, 3, 3, 3, 3, 0, 2, 3]);
     assert_eq!(plan.arena_bytes(), 768 + 3072 + 3072 + 12_288 + 256 + 1024 + 1536 + 1200 + 576);
     assert_eq!(plan.arena_bytes(), 23_792);
@@ -239,7 +244,7 @@ fn streamed_arena_equals_hand_count_w1() {
     // fused chunk has no rows (0); head rows 2k, 2k+1 read reduce rows
     // k−1..k+1 (3); the decoder holds the band and a row either side (4).
     let band2 = StreamPlan::new(&model, StreamConfig { band_rows: 2, ..Default::default() });
-    let rows2: Vec<usize> = (0..band2.ring_count()).map(|i| band2.ring_rows(i)).collect();
+    let rows2 = ring_rows(&band2);
     assert_eq!(rows2, [5, 4, 3, 3, 3, 0, 3, 4]);
     // TTA: the head ring holds one band, the accumulator 128²·4 i16, no ranking keys.
     let tta = StreamPlan::new(&model, StreamConfig { tta: true, ..Default::default() });
