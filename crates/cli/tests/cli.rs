@@ -158,6 +158,41 @@ fn milsd_cli_default_model(d: &Path) -> PathBuf {
 }
 
 #[test]
+fn export_name_renames_a_model_and_keeps_everything_else() {
+    let d = tmp("rename");
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/milsd-w1-v6-long.milsd");
+    let photo = shared().join("photos/home.jpg");
+    let detect = |model: &Path| {
+        let out = milsd().arg("detect").arg(&photo).arg("--model").arg(model).output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
+    };
+    let renamed = d.join("kitchen.milsd");
+    let export = |name: &str, out: &Path| {
+        let mut c = milsd();
+        c.args(["export", "--model"]).arg(&src).args(["--name", name, "--out"]).arg(out);
+        c
+    };
+    export("kitchen-w1", &renamed).assert().success();
+    let (before, after) = (detect(&src), detect(&renamed));
+    assert_eq!(after["model"], "kitchen-w1");
+    assert_eq!(before["segments"], after["segments"]);
+    assert!(!before["segments"].as_array().unwrap().is_empty());
+    // Renamed back, the copy is the original file byte for byte.
+    let back = d.join("back.milsd");
+    let original = before["model"].as_str().unwrap().to_string();
+    export(&original, &back).assert().success();
+    assert_eq!(std::fs::read(&back).unwrap(), std::fs::read(&src).unwrap());
+
+    let fresh = d.join("never.milsd");
+    assert_one_line_error(export("a-name-of-twenty-four-by", &fresh), "1 to 23 bytes");
+    assert_one_line_error(export("", &fresh), "1 to 23 bytes");
+    assert_one_line_error(export("other", &renamed), "already exists");
+    assert!(!fresh.exists(), "a refused export wrote nothing");
+    assert_eq!(detect(&renamed)["model"], "kitchen-w1");
+}
+
+#[test]
 fn export_onnx_writes_a_graph_and_its_reference_maps_and_refuses_bad_input() {
     let d = tmp("onnx");
     let photo = shared().join("photos/home.jpg");

@@ -109,6 +109,20 @@ impl NetConfig {
         NetConfig { width, repr, arch: Arch::Paper, pieces: false, input: paper_input() }
     }
 
+    /// The name a trained model of this network gets in its file: width and head, then
+    /// the architecture and "pieces" where they are not the paper's, so that two models
+    /// of one width and head but different networks do not share a name.
+    pub fn model_name(&self) -> String {
+        let mut name = format!("milsd-w{}-{}", self.width, self.repr.repr().name());
+        if self.arch != Arch::Paper {
+            name = format!("{name}-{}", self.arch.name());
+        }
+        if self.pieces {
+            name.push_str("-pieces");
+        }
+        name
+    }
+
     /// The layers, head included, in order.
     pub fn layers(&self) -> Vec<LayerSpec> {
         milsd_topology(self.width, self.repr.repr(), self.arch)
@@ -234,4 +248,34 @@ pub fn fold_bn(l: &ConvBn) -> (Tensor<4>, Tensor<1>) {
     let w = w * inv.clone().reshape([o, 1, 1, 1]);
     let b = beta - mean.to_device(&device) * inv;
     (w, b)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use milsd_core::format::layout::header::NAME_LEN;
+
+    #[test]
+    fn model_names_tell_the_networks_apart_and_fit_the_header() {
+        let long = NetConfig { arch: Arch::D321, pieces: true, ..NetConfig::paper(4, ReprName::V6) };
+        assert_eq!(NetConfig::paper(1, ReprName::V6).model_name(), "milsd-w1-v6");
+        assert_eq!(long.model_name(), "milsd-w4-v6-d321-pieces");
+        let mut names = Vec::new();
+        for width in 1..=9 {
+            for repr in [ReprName::V1, ReprName::V2, ReprName::V6] {
+                for arch in Arch::ALL {
+                    for pieces in [false, true] {
+                        let name = NetConfig { arch, pieces, ..NetConfig::paper(width, repr) }.model_name();
+                        // The writer keeps at most NAME_LEN − 1 bytes.
+                        assert!(name.len() < NAME_LEN, "{name}");
+                        names.push(name);
+                    }
+                }
+            }
+        }
+        let count = names.len();
+        names.sort();
+        names.dedup();
+        assert_eq!(names.len(), count, "two networks share a name");
+    }
 }

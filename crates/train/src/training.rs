@@ -386,6 +386,5 @@ pub fn export_checkpoint(dir: &Path, config: &TrainConfig) -> Result<Vec<u8>, Tr
             calibrate_model(&model, &config.net, &frames)?
         }
     };
-    let name = format!("milsd-w{}-{}", config.net.width, config.net.repr.repr().name());
-    export_model(&model, &config.net, &fq, &name)
+    export_model(&model, &config.net, &fq, &config.net.model_name())
 }

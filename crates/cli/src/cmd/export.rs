@@ -12,6 +12,7 @@ use std::path::{Path, PathBuf};
 /// Examples:
 ///   milsd export --run runs/w1 --out my-model.milsd          PTQ/QAT export of the last checkpoint
 ///   milsd export --model my-model.milsd --c-header model.h   const array + arena size
+///   milsd export --model my-model.milsd --name kitchen-w1 --out kitchen.milsd
 ///   milsd export --c-header default_model.h                   the embedded default model
 ///   milsd export --onnx milsd-qdq.onnx                        the embedded model as QDQ int8 ONNX
 ///   milsd export --run runs/w1 --onnx w1-float.onnx          the trained float network
@@ -25,7 +26,7 @@ pub struct Args {
     /// A .milsd model (default: the embedded model) to turn into a C header.
     #[arg(long)]
     model: Option<PathBuf>,
-    /// Write the .milsd file here (with --run).
+    /// Write the .milsd file here (with --run, or with --model and --name).
     #[arg(long)]
     out: Option<PathBuf>,
     /// Write a C header here.
@@ -45,6 +46,11 @@ pub struct Args {
     /// Where --reference writes its maps: a .npy array, f32 [1, maps, H/2, W/2].
     #[arg(long, requires = "reference")]
     reference_out: Option<PathBuf>,
+    /// Name the written model (the .milsd file or C header) NAME, at most 23 bytes: with
+    /// --run instead of the name made of its network (width, head, architecture), with
+    /// --model for a renamed copy. `detect` reports it in its JSON and HTML.
+    #[arg(long)]
+    name: Option<String>,
     /// C symbol of the array.
     #[arg(long, default_value = "milsd_model")]
     symbol: String,
@@ -67,6 +73,10 @@ pub fn run(a: Args) -> Result<()> {
         Some(dir) if a.out.is_some() || a.c_header.is_some() => Some(export_run(dir)?),
         Some(_) => None,
         None => Some(model_bytes(a.model.as_deref())?),
+    };
+    let bytes = match (bytes, &a.name) {
+        (Some(b), Some(name)) => Some(renamed(&b, name, a.model.as_deref())?),
+        (b, _) => b,
     };
     let model = bytes.as_deref().map(|b| parse_model(b, a.model.as_deref())).transpose()?;
     // The ONNX graph and the reference maps: a run's float network, or the model as QDQ.
@@ -102,6 +112,17 @@ pub fn run(a: Args) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// `bytes` rewritten with the model name `name`; every other value is kept exactly.
+fn renamed(bytes: &[u8], name: &str, path: Option<&Path>) -> Result<Vec<u8>> {
+    let longest = milsd_core::format::layout::header::NAME_LEN - 1;
+    if name.is_empty() || name.len() > longest || name.contains('\0') {
+        bail!("--name {name:?}: a model name has 1 to {longest} bytes and no NUL");
+    }
+    let mut q = milsd_export::QuantizedModel::from_model(&parse_model(bytes, path)?);
+    q.name = name.to_string();
+    Ok(milsd_export::write_model(&q)?)
 }
 
 /// Head maps with their `[1, maps, h, w]` shape.

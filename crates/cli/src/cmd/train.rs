@@ -458,7 +458,7 @@ pub fn run(a: Args) -> Result<()> {
         );
         return Ok(());
     }
-    let name = format!("milsd-w{}-{}", run.config.net.width, run.config.net.repr.repr().name());
+    let name = run.config.net.model_name();
     if run.config.scheme != QuantScheme::DEPLOYED {
         eprintln!(
             "trained with a study scheme ({}-bit); the engine runs int8 per-channel models only, nothing exported",
