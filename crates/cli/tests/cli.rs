@@ -188,6 +188,9 @@ fn export_name_renames_a_model_and_keeps_everything_else() {
     assert_one_line_error(export("a-name-of-twenty-four-by", &fresh), "1 to 23 bytes");
     assert_one_line_error(export("", &fresh), "1 to 23 bytes");
     assert_one_line_error(export("other", &renamed), "already exists");
+    let mut onnx_only = milsd();
+    onnx_only.args(["export", "--model"]).arg(&src).args(["--name", "x", "--onnx"]).arg(d.join("m.onnx"));
+    assert_one_line_error(onnx_only, "give --out or --c-header");
     assert!(!fresh.exists(), "a refused export wrote nothing");
     assert_eq!(detect(&renamed)["model"], "kitchen-w1");
 }

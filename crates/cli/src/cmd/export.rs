@@ -64,6 +64,9 @@ pub fn run(a: Args) -> Result<()> {
     if a.out.is_none() && a.c_header.is_none() && a.onnx.is_none() {
         bail!("nothing to write: give --out, --c-header and/or --onnx");
     }
+    if a.name.is_some() && a.out.is_none() && a.c_header.is_none() {
+        bail!("--name names a written .milsd file or C header: give --out or --c-header");
+    }
     for p in a.out.iter().chain(&a.c_header).chain(&a.onnx).chain(&a.reference_out) {
         check_writable(p, a.force)?;
     }
