@@ -39,6 +39,7 @@ start streamed milsd-w1-v6.milsd MILSD_VERIFY=1 -- --profile tiny --band 1
 start streamed-tta milsd-w1-v6.milsd MILSD_TTA=1 -- --profile f746 --band 1
 start long milsd-w1-v6-long.milsd -- --profile f746
 start long-streamed milsd-w1-v6-long.milsd MILSD_VERIFY=1 -- --profile tiny --band 1
+start long-tta milsd-w1-v6-long.milsd MILSD_TTA=1 MILSD_VERIFY=1 -- --profile f746 --band 1
 start w4long milsd-w4-v6-long.milsd -- --profile f746 --band 1
 start tiny milsd-w1-v6.milsd -- --profile tiny
 wait
@@ -86,6 +87,8 @@ check long "the long-lines model (dilated, piece-linking), plain, F746" instr_pe
 grep -q '^kernel_conformance=yes' "$logs/long.log" || fail "long: DSP kernels differ from the reference"
 check long-streamed "the long-lines model streamed with the LoI verifier in 128 KB" \
     peak_sram_bytes $((128 * 1024)) "exceeds 128 KB" instr_per_mac 2.1 "regressed"
+check long-tta "the long-lines model: TTA + LoI verifier streamed on the F746" \
+    peak_sram_bytes $((320 * 1024)) "does not fit the F746" instr_per_mac 2.1 "regressed"
 echo "== the plain plan in the 128 KB profile is rejected at link time"
 tiny_rc=$(cat "$logs/tiny.rc")
 [ "$tiny_rc" != 0 ] || fail "the 128 KB profile linked; it must not"
