@@ -23,7 +23,8 @@ pub struct Args {
     /// A training run directory (config.json + checkpoint/).
     #[arg(long, conflicts_with = "model")]
     run: Option<PathBuf>,
-    /// A .milsd model (default: the embedded model) to turn into a C header.
+    /// A .milsd model (default: the embedded model) to turn into a C header, ONNX, or a
+    /// renamed copy (--name).
     #[arg(long)]
     model: Option<PathBuf>,
     /// Write the .milsd file here (with --run, or with --model and --name).
