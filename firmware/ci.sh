@@ -36,7 +36,7 @@ start w4long-tta milsd-w4-v6-long.milsd MILSD_TTA=1 MILSD_VERIFY=1 -- --profile 
 start plain milsd-w1-v6.milsd -- --profile f746
 start tta milsd-w1-v6.milsd MILSD_TTA=1 -- --profile h7
 start streamed milsd-w1-v6.milsd MILSD_VERIFY=1 -- --profile tiny --band 1
-start streamed-tta milsd-w1-v6.milsd MILSD_TTA=1 -- --profile f746 --band 1
+start streamed-tta milsd-w1-v6.milsd MILSD_TTA=1 MILSD_VERIFY=1 -- --profile f746 --band 1
 start long milsd-w1-v6-long.milsd -- --profile f746
 start long-streamed milsd-w1-v6-long.milsd MILSD_VERIFY=1 -- --profile tiny --band 1
 start long-tta milsd-w1-v6-long.milsd MILSD_TTA=1 MILSD_VERIFY=1 -- --profile f746 --band 1
@@ -75,7 +75,8 @@ grep -E '^  layer|^instr_(parse|load_frame|inference|decode) ' "$logs/plain.log"
 check tta "W=1 with four-view TTA (H7 profile: the accumulator does not fit beside the F746 arena)"
 check streamed "W=1 row-band streamed with the LoI verifier in 128 KB" \
     peak_sram_bytes $((128 * 1024)) "exceeds 128 KB" instr_per_mac 2.1 "regressed"
-check streamed-tta "W=1 streamed four-view TTA on the F746 profile"
+check streamed-tta "W=1 streamed four-view TTA with the LoI verifier on the F746 profile" \
+    peak_sram_bytes $((320 * 1024)) "does not fit the F746"
 check w4 "W=4: the whole pipeline (TTA + LoI verifier) streamed on the F746 profile, goal <= 288 KB" \
     peak_sram_bytes $((288 * 1024)) "exceeds 288 KB"
 check w4p "W=4 plain plan (1 MB arena: the large profile)" instr_per_mac 1.6 "regressed"
