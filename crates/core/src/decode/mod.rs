@@ -17,6 +17,7 @@ mod rows;
 mod tta;
 
 pub use heatmap::decode_heatmap;
+use nms::drop_points;
 pub use nms::suppress_duplicates;
 pub use rows::RowDecoder;
 pub use tta::{TtaAccumulator, View};
@@ -172,11 +173,15 @@ fn peak_segment<M: MapSource>(maps: &M, peak: peaks::Peak, opts: &DecodeOptions)
     }
 }
 
-/// The optional piece linking and segment NMS over the `n` best segments; returns the
-/// count kept.
+/// Over the `n` best segments: the points dropped, then the optional piece linking and
+/// segment NMS; returns the count kept.
 fn finish(out: &mut [Segment], n: usize, opts: &DecodeOptions) -> usize {
     let Some(out) = out.get_mut(..n) else { return 0 };
-    let n = if opts.link { link::link_pieces(out) } else { n };
+    let n = drop_points(out);
+    let n = match out.get_mut(..n) {
+        Some(lines) if opts.link => link::link_pieces(lines),
+        _ => n,
+    };
     match (opts.segment_nms, out.get_mut(..n)) {
         (Some(d2), Some(kept)) => suppress_duplicates(kept, d2),
         _ => n,

@@ -9,6 +9,23 @@ fn endpoint_distance(a: &Segment, b: &Segment) -> f32 {
     same.min(swapped)
 }
 
+/// Keep, in order, the segments whose endpoints differ: a peak whose predicted length is
+/// zero (v6) or whose two endpoints coincide (v2) marks a point, not a line. Compacts in
+/// place; returns the new length.
+pub fn drop_points(segs: &mut [Segment]) -> usize {
+    let mut kept = 0;
+    for i in 0..segs.len() {
+        let Some(&s) = segs.get(i) else { break };
+        if s.x1 != s.x2 || s.y1 != s.y2 {
+            if let Some(slot) = segs.get_mut(kept) {
+                *slot = s;
+            }
+            kept += 1;
+        }
+    }
+    kept
+}
+
 /// Keep, in order, each segment whose summed squared endpoint distance (smaller over
 /// both endpoint orderings) to every kept, earlier (higher-scored) segment is at
 /// least `d2`. Compacts in place; returns the new length.

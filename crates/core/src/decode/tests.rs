@@ -26,18 +26,29 @@ fn set(d: &mut [i8], repr: Representation, y: usize, x: usize, m: usize, v: i8) 
     d[(y * W + x) * repr.maps() + m] = v;
 }
 
+/// A center value `v` at `(y, x)` with a length of 0.8 cells (v6: horizontal), so that
+/// its peak decodes to a line, not a point.
+fn peak(d: &mut [i8], repr: Representation, y: usize, x: usize, v: i8) {
+    set(d, repr, y, x, 0, v);
+    set(d, repr, y, x, 1, 1);
+}
+
+fn centre(s: &Segment) -> (f32, f32) {
+    ((s.x1 + s.x2) / 2.0, (s.y1 + s.y2) / 2.0)
+}
+
 #[test]
 fn plateau_of_equal_values_gives_one_peak() {
     let r = Representation::FClip;
     let mut d = blank(r);
     for (y, x) in [(5, 5), (5, 6), (6, 5), (6, 6)] {
-        set(&mut d, r, y, x, 0, 30);
+        peak(&mut d, r, y, x, 30);
     }
     let mut out = [Segment::default(); 10];
     let n = decode(&maps(&d, r), &DecodeOptions { subpixel: false, ..Default::default() }, &mut out);
     assert_eq!(n, 1);
-    // The first cell in raster order wins: (5, 5), centre (5.5, 5.5), zero length.
-    assert_eq!((out[0].x1, out[0].y1), (5.5, 5.5));
+    // The first cell in raster order wins: (5, 5), centre (5.5, 5.5).
+    assert_eq!(centre(&out[0]), (5.5, 5.5));
     assert_eq!(out[0].score, sigmoid(3.0));
 }
 
@@ -51,7 +62,7 @@ fn fclip_geometry_and_threshold() {
     set(&mut d, r, 8, 4, 1, 5); // 5 · 0.05 = 0.25
     set(&mut d, r, 8, 4, 3, 20); // 20 · 0.05 = 1.0
     // A weak peak (p = sigmoid(−3) = 0.047) below the 0.06 threshold.
-    set(&mut d, r, 2, 12, 0, -30);
+    peak(&mut d, r, 2, 12, -30);
     let mut out = [Segment::default(); 10];
     let n = decode(&maps(&d, r), &DecodeOptions { subpixel: false, ..Default::default() }, &mut out);
     assert_eq!(n, 1);
@@ -71,13 +82,35 @@ fn top_k_keeps_the_best_and_raster_order_among_ties() {
     let mut d = blank(r);
     // Isolated peaks: values 10, 40, 40, 20 in raster order.
     for (y, x, v) in [(1, 1, 10), (1, 8, 40), (6, 3, 40), (12, 12, 20)] {
-        set(&mut d, r, y, x, 0, v);
+        peak(&mut d, r, y, x, v);
     }
     let mut out = [Segment::default(); 3];
     let n = decode(&maps(&d, r), &DecodeOptions { subpixel: false, ..Default::default() }, &mut out);
     assert_eq!(n, 3);
-    let centres: Vec<(f32, f32)> = out.iter().map(|s| (s.x1, s.y1)).collect();
+    let centres: Vec<(f32, f32)> = out.iter().map(centre).collect();
     assert_eq!(centres, vec![(8.5, 1.5), (3.5, 6.5), (12.5, 12.5)]);
+}
+
+#[test]
+fn a_peak_of_zero_length_is_no_segment_in_either_decoder() {
+    let r = Representation::FClip;
+    let mut d = blank(r);
+    // The strongest peak predicts length 0 (the length map at its zero point); the two
+    // weaker ones are lines.
+    set(&mut d, r, 3, 3, 0, 50);
+    peak(&mut d, r, 8, 8, 40);
+    peak(&mut d, r, 12, 4, 30);
+    let opts = DecodeOptions { subpixel: false, ..Default::default() };
+    let mut out = [Segment::default(); 10];
+    let n = decode(&maps(&d, r), &opts, &mut out);
+    let centres: Vec<(f32, f32)> = out[..n].iter().map(centre).collect();
+    assert_eq!(centres, vec![(8.5, 8.5), (4.5, 12.5)]);
+    // The streamed row decoder drops it too.
+    let (mut rows_out, mut ranks) = ([Segment::default(); 10], [0i32; 10]);
+    let mut rows = RowDecoder::new(&maps(&d, r), &opts, &mut rows_out, &mut ranks);
+    rows.rows(&maps(&d, r), H);
+    assert_eq!(rows.finish(), n);
+    assert_eq!(rows_out[..n], out[..n]);
 }
 
 #[test]

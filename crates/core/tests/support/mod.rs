@@ -24,7 +24,14 @@ pub fn random_model(width: u8, repr: Representation, seed: u64) -> Vec<u8> {
 
 /// [`random_model`] of backbone variant `arch`.
 pub fn random_model_of(width: u8, repr: Representation, arch: Arch, seed: u64) -> Vec<u8> {
-    let net = FloatNetwork::milsd_random(width, repr, arch, seed);
+    let mut net = FloatNetwork::milsd_random(width, repr, arch, seed);
+    // A random v6 head predicts lengths about zero, and a peak of zero length is no
+    // segment: a positive length bias keeps its peaks lines.
+    if repr == Representation::FClip
+        && let Some(head) = net.layers.last_mut()
+    {
+        head.bias[1] += 1.0;
+    }
     write_model(&quantize(&net, &[frame(0), frame(5)], "random").expect("quantize")).expect("write")
 }
 
