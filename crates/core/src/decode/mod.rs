@@ -17,7 +17,7 @@ mod rows;
 mod tta;
 
 pub use heatmap::decode_heatmap;
-use nms::drop_points;
+use nms::is_point;
 pub use nms::suppress_duplicates;
 pub use rows::RowDecoder;
 pub use tta::{TtaAccumulator, View};
@@ -158,7 +158,7 @@ pub fn decode<M: MapSource>(maps: &M, opts: &DecodeOptions, out: &mut [Segment])
     }
     let cap = out.len().min(opts.top_k);
     let Some(out) = out.get_mut(..cap) else { return 0 };
-    let n = peaks::top_peaks(maps, opts.threshold, out);
+    let n = peaks::top_peaks(maps, opts.threshold, out, |p| !is_point(&peak_segment(maps, p, opts)));
     for seg in out.iter_mut().take(n) {
         *seg = peak_segment(maps, peaks::Peak::unpack(seg), opts);
     }
@@ -173,11 +173,9 @@ fn peak_segment<M: MapSource>(maps: &M, peak: peaks::Peak, opts: &DecodeOptions)
     }
 }
 
-/// Over the `n` best segments: the points dropped, then the optional piece linking and
-/// segment NMS; returns the count kept.
+/// Over the `n` best segments: the optional piece linking and segment NMS; returns the
+/// count kept.
 fn finish(out: &mut [Segment], n: usize, opts: &DecodeOptions) -> usize {
-    let Some(out) = out.get_mut(..n) else { return 0 };
-    let n = drop_points(out);
     let n = match out.get_mut(..n) {
         Some(lines) if opts.link => link::link_pieces(lines),
         _ => n,

@@ -60,9 +60,15 @@ pub(crate) fn is_peak<M: MapSource>(maps: &M, y: usize, x: usize, v: i32) -> boo
     true
 }
 
-/// Fill `out` with the best peaks (value descending, raster order among equals) and
-/// return their count.
-pub(crate) fn top_peaks<M: MapSource>(maps: &M, threshold: f32, out: &mut [Segment]) -> usize {
+/// Fill `out` with the best peaks that `accept` takes (value descending, raster order
+/// among equals) and return their count. `accept` is asked only about a peak that would
+/// enter the list, so a rejected one leaves its place to the next best.
+pub(crate) fn top_peaks<M: MapSource>(
+    maps: &M,
+    threshold: f32,
+    out: &mut [Segment],
+    accept: impl Fn(Peak) -> bool,
+) -> usize {
     if out.is_empty() {
         return 0;
     }
@@ -78,7 +84,10 @@ pub(crate) fn top_peaks<M: MapSource>(maps: &M, threshold: f32, out: &mut [Segme
             else {
                 continue;
             };
-            n = insert_at(out, n, at, Peak { y, x, value: v }.pack());
+            let peak = Peak { y, x, value: v };
+            if accept(peak) {
+                n = insert_at(out, n, at, peak.pack());
+            }
         }
     }
     n

@@ -4,7 +4,7 @@
 //! the rule of the whole-map decoder, so both give the same segments in the same order.
 
 use super::peaks::{Peak, insert_at, is_peak, min_value, rank_slot};
-use super::{DecodeOptions, MapSource, Segment, finish, peak_segment};
+use super::{DecodeOptions, MapSource, Segment, finish, is_point, peak_segment};
 use crate::format::Representation;
 
 /// A v6/v2 decoder fed rows in order. The caller's segment buffer holds the list; a
@@ -52,6 +52,9 @@ impl<'o> RowDecoder<'o> {
                     continue;
                 };
                 let seg = peak_segment(maps, Peak { y, x, value: v }, &self.opts);
+                if is_point(&seg) {
+                    continue;
+                }
                 insert_at(self.ranks, self.n, at, v);
                 self.n = insert_at(self.out, self.n, at, seg);
             }

@@ -92,20 +92,21 @@ fn top_k_keeps_the_best_and_raster_order_among_ties() {
 }
 
 #[test]
-fn a_peak_of_zero_length_is_no_segment_in_either_decoder() {
+fn a_peak_of_zero_length_is_no_segment_and_leaves_its_place_in_either_decoder() {
     let r = Representation::FClip;
     let mut d = blank(r);
-    // The strongest peak predicts length 0 (the length map at its zero point); the two
-    // weaker ones are lines.
+    // The strongest peak predicts length 0 (the length map at its zero point); the
+    // three weaker ones are lines, and the best two of them fill a list of two.
     set(&mut d, r, 3, 3, 0, 50);
     peak(&mut d, r, 8, 8, 40);
     peak(&mut d, r, 12, 4, 30);
-    let opts = DecodeOptions { subpixel: false, ..Default::default() };
+    peak(&mut d, r, 14, 12, 20);
+    let opts = DecodeOptions { subpixel: false, top_k: 2, ..Default::default() };
     let mut out = [Segment::default(); 10];
     let n = decode(&maps(&d, r), &opts, &mut out);
     let centres: Vec<(f32, f32)> = out[..n].iter().map(centre).collect();
     assert_eq!(centres, vec![(8.5, 8.5), (4.5, 12.5)]);
-    // The streamed row decoder drops it too.
+    // The streamed row decoder passes it over too.
     let (mut rows_out, mut ranks) = ([Segment::default(); 10], [0i32; 10]);
     let mut rows = RowDecoder::new(&maps(&d, r), &opts, &mut rows_out, &mut ranks);
     rows.rows(&maps(&d, r), H);
