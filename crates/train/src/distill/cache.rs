@@ -3,17 +3,17 @@
 //! keeps them in its directory and reads them back when nothing they depend on changed.
 //!
 //! The file: a magic, the key (a text naming the teacher, TTA, the input size and every
-//! photo's path, size and modification time), the photos in order, each a frame with
+//! photo's path, size and CRC-32), the photos in order, each a frame with
 //! its maps or the reason it could not be read, and a CRC-32 of all that. A file whose
 //! key differs, or that is short or damaged, is not used: the maps are computed again.
 
 use super::{SoftMaps, teacher_crc};
 use crate::data::Frame;
 use milsd_core::format::Representation;
+use milsd_core::format::crc32;
 use milsd_data::labels::Skipped;
 use std::io::{self, Read, Write};
 use std::path::{Path, PathBuf};
-use std::time::UNIX_EPOCH;
 
 /// The file's name in a run directory.
 pub const FILE: &str = "teacher-maps.bin";
@@ -22,15 +22,14 @@ pub const FILE: &str = "teacher-maps.bin";
 /// another build are then not read.
 const MAGIC: &[u8; 8] = b"MILSDTM1";
 
-/// What the maps depend on: the teacher's bytes, TTA, the frames' side and each photo.
+/// What the maps depend on: the teacher's bytes, TTA, the frames' side and each photo's
+/// bytes. A photo is named by its contents, not its modification time, so that a copy
+/// of the same photos (a fresh checkout of the data, `cp` without `-p`) keeps the maps.
 pub fn key(teacher: &[u8], tta: bool, input: usize, photos: &[PathBuf]) -> String {
     let mut key =
         format!("teacher {:08x} {}\ntta {tta}\ninput {input}\n", teacher_crc(teacher), teacher.len());
     for p in photos {
-        let stamp = std::fs::metadata(p).ok().map(|m| {
-            let nanos = m.modified().ok().and_then(|t| t.duration_since(UNIX_EPOCH).ok());
-            format!("{} {}", m.len(), nanos.map_or(0, |d| d.as_nanos()))
-        });
+        let stamp = std::fs::read(p).ok().map(|b| format!("{} {:08x}", b.len(), crc32(&b)));
         key.push_str(&format!("{}\t{}\n", p.display(), stamp.as_deref().unwrap_or("-")));
     }
     key
@@ -181,7 +180,7 @@ mod tests {
     use super::super::{Teacher, teacher_frames};
     use super::*;
     use crate::model::{NetConfig, ReprName};
-    use std::time::Duration;
+    use std::time::{Duration, UNIX_EPOCH};
 
     fn scratch(name: &str) -> PathBuf {
         let d = std::env::temp_dir().join(format!("milsd-maps-{}-{name}", std::process::id()));
@@ -256,6 +255,12 @@ mod tests {
         assert_ne!(key1, key(&w1, true, 256, &[a.clone(), b.clone()]));
         std::fs::write(&a, b"ab").unwrap();
         assert_ne!(key1, key(&w1, true, 256, std::slice::from_ref(&a)), "a photo of another size");
+        std::fs::write(&a, b"b").unwrap();
+        assert_ne!(key1, key(&w1, true, 256, std::slice::from_ref(&a)), "other bytes of the same size");
+        std::fs::write(&a, b"a").unwrap();
+        let later = UNIX_EPOCH + Duration::from_secs(2_000_000_000);
+        std::fs::File::options().write(true).open(&a).unwrap().set_modified(later).unwrap();
+        assert_eq!(key1, key(&w1, true, 256, std::slice::from_ref(&a)), "the same bytes written again");
         std::fs::remove_dir_all(dir).unwrap();
     }
 
@@ -295,6 +300,9 @@ mod tests {
         assert_eq!(read[0].soft, one.maps(&frame()).ok(), "one view's maps, as stored");
         assert_eq!(read[1].soft, computed[1].as_ref().unwrap().soft, "the retried photo, with TTA");
         assert!(load(&cache, &key).unwrap()[1].is_ok());
+        // The same photo written again later (a fresh copy of the data): still read back.
+        save_photo(&photos[0], &frame(), 3_000_000);
+        run(&mut vec![], true);
         // A changed photo: all maps are computed again.
         save_photo(&photos[0], &reversed, 2_000_000);
         let again = run(&mut vec![], false);
