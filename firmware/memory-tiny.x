@@ -8,9 +8,9 @@ MEMORY
 
 /* Reserve the stack inside RAM, after .bss/.uninit: a program whose static data and
    stack do not fit fails to link with "region RAM overflowed by N bytes". */
-/* The stack's measured high-water mark (firmware/run.sh prints it) is under 9 KB for the
-   streamed pipeline with the verifier; 12 KB leaves a third more. */
-_stack_reserve = 12K;
+/* The stack's measured high-water mark (firmware/run.sh prints it) is 8,040 bytes for the
+   streamed pipeline with the verifier; 10 KB leaves a quarter more. */
+_stack_reserve = 10K;
 SECTIONS
 {
   .stack_reserve (NOLOAD) : ALIGN(8)

@@ -266,7 +266,8 @@ fn plain(
         }
     };
     let t3 = instructions();
-    let mut n = decode_maps(&maps, &DecodeOptions::for_model(model), &mut [], segments);
+    let opts = DecodeOptions { top_k: config::TOP_K, ..DecodeOptions::for_model(model) };
+    let mut n = decode_maps(&maps, &opts, &mut [], segments);
     let single = match &maps {
         Maps::Single(m) => Some(fnv1a(m.data)),
         Maps::Tta(_) => None,
@@ -312,7 +313,7 @@ fn streamed(
     let t1 = instructions();
     let mut decode = 0;
     let mut last = t1;
-    let opts = DecodeOptions { verify: config::VERIFY, ..DecodeOptions::for_model(model) };
+    let opts = DecodeOptions { verify: config::VERIFY, top_k: config::TOP_K, ..DecodeOptions::for_model(model) };
     let n = engine.detect_observed(frame, &opts, &mut [], segments, |stage| {
         let now = instructions();
         match stage {

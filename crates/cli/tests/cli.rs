@@ -334,9 +334,10 @@ fn memory_json_of_the_w4_long_lines_model_fits_the_f746_one_view_and_the_h7_with
     assert_eq!(v["streamed_peak_bytes"], 117_424 + 65_536 + 6_000);
     // TTA: the accumulator replaces the decoder's rows and ranking keys (as at W=1).
     assert_eq!(v["streamed_peak_tta_bytes"], 117_424 - 1_536 + 512 - 1_200 + 131_072 + 65_536 + 6_000);
-    // With the verifier's buffers: 318320, which leaves the F746 (327680) less than a
-    // stack; firmware/ci.sh runs it on the H7.
-    assert_eq!(v["streamed_peak_tta_verify_bytes"], 318_320);
+    // With the verifier's buffers and a segment buffer for the 400 peaks it takes (a
+    // third more than its 300 candidates: the model links pieces), 320320, which leaves
+    // the F746 (327680) less than a stack; firmware/ci.sh runs it on the H7.
+    assert_eq!(v["streamed_peak_tta_verify_bytes"], 318_320 + 100 * 20);
 }
 
 #[test]

@@ -12,10 +12,10 @@ use milsd_core::{DecodeOptions, Engine, EngineError, HeadMaps, Model, Plan, Segm
 use std::time::Instant;
 
 /// The decoder's options on top of `base` for a final `threshold` and `top_k`: without
-/// the verifier those two; with it, the verifier's own candidate count at the decoder's
-/// threshold (at most the final one), the final threshold then applying to the
-/// re-scored segments (see [`Detector::keep`]). `None` when `verify` is asked of a model
-/// without a verifier section.
+/// the verifier those two; with it, as many peaks as the verifier takes
+/// ([`milsd_core::verify::peaks`]) at the decoder's threshold (at most the final one),
+/// the final threshold then applying to the re-scored segments (see [`Detector::keep`]).
+/// `None` when `verify` is asked of a model without a verifier section.
 pub fn decode_options(
     model: &Model<'_>,
     base: DecodeOptions,
@@ -28,7 +28,7 @@ pub fn decode_options(
         (true, None) => None,
         (true, Some(v)) => Some(DecodeOptions {
             threshold: base.threshold.min(threshold),
-            top_k: v.candidates,
+            top_k: milsd_core::verify::peaks(model, v),
             verify: true,
             ..base
         }),

@@ -79,3 +79,27 @@ fn a_model_of_another_input_size_detects_in_image_pixels() {
         assert!(f[..4].iter().all(|v| (-1.0..=401.0).contains(v)), "{f:?}");
     }
 }
+
+/// With the verifier, a model that links pieces decodes a third more peaks than the
+/// verifier's candidates: linked, they leave the verifier more lines to re-score than
+/// the candidates' count of peaks would, and it keeps at most its candidates. A model
+/// that does not link decodes exactly its candidates.
+#[test]
+fn the_verifier_of_a_piece_linking_model_sees_the_lines_of_more_peaks() {
+    let frame = photo_frame();
+    let kept = |bytes: &[u8], peaks: Option<usize>| {
+        let model = Model::parse(bytes).unwrap();
+        let mut opts =
+            milsd_data::detector::decode_options(&model, DecodeOptions::for_model(&model), true, 0.01, 300)
+                .unwrap();
+        let wanted = opts.top_k;
+        opts.top_k = peaks.unwrap_or(wanted);
+        let n = Detector::new(model, false, opts).keep(0.0, 1000).run(&frame).unwrap().segments.len();
+        (wanted, n)
+    };
+    assert_eq!(kept(MODELS[0], None), (300, 300));
+    let (peaks, with) = kept(MODELS[1], None);
+    assert_eq!(peaks, 400);
+    let (_, without) = kept(MODELS[1], Some(300));
+    assert!(without < 300 && with > without && with <= 300, "{without} lines of 300 peaks, {with} of 400");
+}

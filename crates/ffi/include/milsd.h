@@ -59,6 +59,9 @@ typedef struct {
   float threshold;
   /**
    * Most segments returned (default 300; 1 to 16,384, else `MILSD_STATUS_INVALID_CONFIG`).
+   * With `verify`, the peaks decoded before the verifier keeps its candidates: `milsd
+   * detect --verify` decodes 400 for a model that links pieces (a verifier of 300
+   * candidates), 300 for the others.
    */
   uint32_t top_k;
   /**

@@ -43,6 +43,9 @@ pub struct MilsdConfig {
     /// Minimum center probability (default 0.06).
     pub threshold: f32,
     /// Most segments returned (default 300; 1 to 16,384, else `MILSD_STATUS_INVALID_CONFIG`).
+    /// With `verify`, the peaks decoded before the verifier keeps its candidates: `milsd
+    /// detect --verify` decodes 400 for a model that links pieces (a verifier of 300
+    /// candidates), 300 for the others.
     pub top_k: u32,
     /// Non-zero: re-score the best candidates with the model's LoI verifier when the
     /// model has one (a second streamed pass; at most its candidate count returned).

@@ -95,10 +95,14 @@ pub fn report(model: &Model<'_>, top_k: usize, band: usize) -> Report {
     let config = StreamConfig { band_rows: band, tta: false, top_k, verify: false };
     let streamed = StreamPlan::new(model, config);
     let streamed_tta = StreamPlan::new(model, StreamConfig { tta: true, ..config });
+    // With the verifier the decoder ranks the peaks it takes, whatever `top_k` keeps:
+    // the arena and segment buffer for that many (what the firmware links).
     let verified = |tta: bool| {
-        model
-            .verifier()
-            .map(|_| StreamPlan::new(model, StreamConfig { tta, verify: true, ..config }).arena_bytes())
+        model.verifier().map(|v| {
+            let top_k = milsd_core::verify::peaks(model, v);
+            StreamPlan::new(model, StreamConfig { tta, verify: true, top_k, ..config }).arena_bytes()
+                + top_k * std::mem::size_of::<Segment>()
+        })
     };
     let layers: Vec<LayerRow> = model
         .layers()
@@ -154,8 +158,8 @@ pub fn report(model: &Model<'_>, top_k: usize, band: usize) -> Report {
         streamed_arena_bytes: streamed.arena_bytes(),
         streamed_peak_bytes: streamed_peak,
         streamed_peak_tta_bytes: streamed_tta.arena_bytes() + frame + decode_state,
-        streamed_peak_verify_bytes: verified(false).map(|b| b + frame + decode_state),
-        streamed_peak_tta_verify_bytes: verified(true).map(|b| b + frame + decode_state),
+        streamed_peak_verify_bytes: verified(false).map(|b| b + frame + decode_state - segments),
+        streamed_peak_tta_verify_bytes: verified(true).map(|b| b + frame + decode_state - segments),
         fits_f746: plain_peak <= F746,
         fits_h7: plain_peak <= H7,
         streamed_fits_f746: streamed_peak <= F746,
