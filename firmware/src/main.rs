@@ -33,8 +33,8 @@ static mut TTA: [i16; config::TTA_LEN] = [0; config::TTA_LEN];
 /// (streamed runs and TTA); empty otherwise.
 static mut FRAME_BUF: [u8; config::FRAME_SRAM] = [0; config::FRAME_SRAM];
 /// Decoder output.
-static mut SEGMENTS: [Segment; config::TOP_K] =
-    [Segment { x1: 0.0, y1: 0.0, x2: 0.0, y2: 0.0, score: 0.0 }; config::TOP_K];
+static mut SEGMENTS: [Segment; config::PEAKS] =
+    [Segment { x1: 0.0, y1: 0.0, x2: 0.0, y2: 0.0, score: 0.0 }; config::PEAKS];
 
 /// FPGAIO free-running 25 MHz counter of the MPS2 board. Under `-icount shift=0` QEMU
 /// retires one instruction per virtual nanosecond: one tick is 40 instructions.

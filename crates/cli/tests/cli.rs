@@ -328,16 +328,18 @@ fn memory_json_of_the_w4_long_lines_model_fits_the_f746_one_view_and_the_h7_with
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["arena_bytes"], 1_050_880);
     assert_eq!(v["fits_h7"], false);
-    // The rings of crates/core/tests/streaming.rs's W=4 d321 hand count (117424) + the
-    // caller's 256² frame + decode state: the F746 one view.
-    assert_eq!(v["streamed_arena_bytes"], 117_424);
-    assert_eq!(v["streamed_peak_bytes"], 117_424 + 65_536 + 6_000);
+    // The rings of crates/core/tests/streaming.rs's W=4 d321 hand count (117424, with 300
+    // ranking keys) and 100 keys more: the model links pieces, so the decoder ranks 400
+    // peaks for 300 segments; + the caller's 256² frame + a segment buffer of 400: the
+    // F746 one view.
+    assert_eq!(v["decode_state_bytes"], 400 * 20);
+    assert_eq!(v["streamed_arena_bytes"], 117_424 + 100 * 4);
+    assert_eq!(v["streamed_peak_bytes"], 117_824 + 65_536 + 8_000);
     // TTA: the accumulator replaces the decoder's rows and ranking keys (as at W=1).
-    assert_eq!(v["streamed_peak_tta_bytes"], 117_424 - 1_536 + 512 - 1_200 + 131_072 + 65_536 + 6_000);
-    // With the verifier's buffers and a segment buffer for the 400 peaks it takes (a
-    // third more than its 300 candidates: the model links pieces), 320320, which leaves
-    // the F746 (327680) less than a stack; firmware/ci.sh runs it on the H7.
-    assert_eq!(v["streamed_peak_tta_verify_bytes"], 318_320 + 100 * 20);
+    assert_eq!(v["streamed_peak_tta_bytes"], 117_824 - 1_536 + 512 - 1_600 + 131_072 + 65_536 + 8_000);
+    // With the verifier's buffers: 320320, which leaves the F746 (327680) less than a
+    // stack; firmware/ci.sh runs it on the H7.
+    assert_eq!(v["streamed_peak_tta_verify_bytes"], 320_320);
 }
 
 #[test]

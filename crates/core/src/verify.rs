@@ -170,14 +170,6 @@ pub fn features_f32(s: Sampling, seg: &Segment, grids: [&Grid<'_>; 2], out: &mut
     }
 }
 
-/// How many peaks the decoder ranks when `v` re-scores them: its candidates, and a third
-/// more for a model that links pieces. Linking merges about a quarter of such a list into
-/// the lines the pieces extend, so without the extra peaks the verifier would see a
-/// quarter fewer lines than it re-scores; it still keeps at most its candidates.
-pub fn peaks(model: &Model<'_>, v: &Verifier) -> usize {
-    if model.links_pieces() { v.candidates + v.candidates / 3 } else { v.candidates }
-}
-
 /// Candidates shorter than this share of the head grid's width are ranked down by
 /// [`length_prior`]; longer ones keep their score.
 pub const PRIOR_LENGTH: f32 = 1.0 / 8.0;

@@ -12,9 +12,9 @@ use milsd_core::{DecodeOptions, Engine, EngineError, HeadMaps, Model, Plan, Segm
 use std::time::Instant;
 
 /// The decoder's options on top of `base` for a final `threshold` and `top_k`: without
-/// the verifier those two; with it, as many peaks as the verifier takes
-/// ([`milsd_core::verify::peaks`]) at the decoder's threshold (at most the final one),
-/// the final threshold then applying to the re-scored segments (see [`Detector::keep`]).
+/// the verifier those two; with it, the verifier's own candidate count at the decoder's
+/// threshold (at most the final one), the final threshold then applying to the
+/// re-scored segments (see [`Detector::keep`]).
 /// `None` when `verify` is asked of a model without a verifier section.
 pub fn decode_options(
     model: &Model<'_>,
@@ -28,7 +28,7 @@ pub fn decode_options(
         (true, None) => None,
         (true, Some(v)) => Some(DecodeOptions {
             threshold: base.threshold.min(threshold),
-            top_k: milsd_core::verify::peaks(model, v),
+            top_k: v.candidates,
             verify: true,
             ..base
         }),
@@ -120,7 +120,7 @@ impl<'m> Detector<'m> {
         let t0 = Instant::now();
         let maps = infer(&mut engine, frame, &mut self.tta)?;
         let t1 = Instant::now();
-        let mut out = vec![Segment::default(); self.opts.top_k];
+        let mut out = vec![Segment::default(); self.opts.peaks()];
         let mut n = decode_maps(&maps, &self.opts, &mut self.linker, &mut out);
         if self.opts.verify {
             n = engine.verify(&mut out, n);
@@ -204,7 +204,7 @@ impl<'m> Detector<'m> {
             }
         }
         let maps = HeadMaps { data: &data, rows: height, ..probe };
-        let mut out = vec![Segment::default(); self.opts.top_k];
+        let mut out = vec![Segment::default(); self.opts.peaks()];
         let n = decode_maps(&Maps::Single(maps), &self.opts, &mut self.linker, &mut out);
         self.keep_best(&mut out, n);
         Ok(out)

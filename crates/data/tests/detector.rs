@@ -80,26 +80,34 @@ fn a_model_of_another_input_size_detects_in_image_pixels() {
     }
 }
 
-/// With the verifier, a model that links pieces decodes a third more peaks than the
-/// verifier's candidates: linked, they leave the verifier more lines to re-score than
-/// the candidates' count of peaks would, and it keeps at most its candidates. A model
-/// that does not link decodes exactly its candidates.
+/// The host detector gives the decoder room for every peak it ranks: for a model that
+/// links pieces, a third more than the segments kept, so its list of linked lines is
+/// fuller than the one a buffer of `top_k` gives; a model that does not link ranks
+/// `top_k` peaks. With the verifier too, which keeps at most its candidates.
 #[test]
-fn the_verifier_of_a_piece_linking_model_sees_the_lines_of_more_peaks() {
+fn a_piece_linking_model_fills_its_list_from_more_peaks() {
+    use milsd_core::pipeline::detect;
+    use milsd_core::{Engine, Plan, Segment};
     let frame = photo_frame();
-    let kept = |bytes: &[u8], peaks: Option<usize>| {
-        let model = Model::parse(bytes).unwrap();
-        let mut opts =
-            milsd_data::detector::decode_options(&model, DecodeOptions::for_model(&model), true, 0.01, 300)
-                .unwrap();
-        let wanted = opts.top_k;
-        opts.top_k = peaks.unwrap_or(wanted);
-        let n = Detector::new(model, false, opts).keep(0.0, 1000).run(&frame).unwrap().segments.len();
-        (wanted, n)
-    };
-    assert_eq!(kept(MODELS[0], None), (300, 300));
-    let (peaks, with) = kept(MODELS[1], None);
-    assert_eq!(peaks, 400);
-    let (_, without) = kept(MODELS[1], Some(300));
-    assert!(without < 300 && with > without && with <= 300, "{without} lines of 300 peaks, {with} of 400");
+    for verify in [false, true] {
+        for (bytes, linking) in MODELS.into_iter().zip([false, true]) {
+            let model = Model::parse(bytes).unwrap();
+            let base = DecodeOptions::for_model(&model);
+            let opts = milsd_data::detector::decode_options(&model, base, verify, 0.01, 300).unwrap();
+            assert_eq!(opts.peaks(), if linking { 400 } else { 300 });
+            let found =
+                Detector::new(model.clone(), false, opts).keep(0.0, 300).run(&frame).unwrap().segments;
+            // The same pipeline with a buffer of only 300 segments.
+            let mut arena = vec![0u32; Plan::plain(&model).arena_bytes().div_ceil(4)];
+            let mut engine = Engine::new(&model, bytemuck::cast_slice_mut(&mut arena)).unwrap();
+            let mut short = vec![Segment::default(); 300];
+            let n = detect(&mut engine, &frame, &opts, &mut [], &mut [], &mut short).unwrap();
+            assert!(found.len() <= 300);
+            if linking {
+                assert!(found.len() > n, "{} lines from 400 peaks, {n} from 300", found.len());
+            } else {
+                assert_eq!(found, short[..n], "verify {verify}");
+            }
+        }
+    }
 }

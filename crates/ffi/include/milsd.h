@@ -59,9 +59,6 @@ typedef struct {
   float threshold;
   /**
    * Most segments returned (default 300; 1 to 16,384, else `MILSD_STATUS_INVALID_CONFIG`).
-   * With `verify`, the peaks decoded before the verifier keeps its candidates: `milsd
-   * detect --verify` decodes 400 for a model that links pieces (a verifier of 300
-   * candidates), 300 for the others.
    */
   uint32_t top_k;
   /**
@@ -123,7 +120,9 @@ MilsdStatus milsd_init(const uint8_t *model,
 /**
  * Detect line segments in a grayscale frame (`frame_len` bytes, row-major, the
  * model's input size) into `out` (room for `out_cap`), best first. Returns the count
- * (≥ 0) or a negative `MilsdStatus`. The model is validated on every call (a CRC-32
+ * (≥ 0, at most `top_k`) or a negative `MilsdStatus`. For a model that links pieces the
+ * decoder ranks a third more peaks than `top_k` before linking them, as many as `out`
+ * has room for: give it `top_k + top_k / 3` to get the segments `milsd detect` finds. The model is validated on every call (a CRC-32
  * of the file and a walk of its layer table: small beside the inference).
  *
  * # Safety

@@ -43,9 +43,6 @@ pub struct MilsdConfig {
     /// Minimum center probability (default 0.06).
     pub threshold: f32,
     /// Most segments returned (default 300; 1 to 16,384, else `MILSD_STATUS_INVALID_CONFIG`).
-    /// With `verify`, the peaks decoded before the verifier keeps its candidates: `milsd
-    /// detect --verify` decodes 400 for a model that links pieces (a verifier of 300
-    /// candidates), 300 for the others.
     pub top_k: u32,
     /// Non-zero: re-score the best candidates with the model's LoI verifier when the
     /// model has one (a second streamed pass; at most its candidate count returned).
@@ -141,7 +138,9 @@ pub unsafe extern "C" fn milsd_init(
 
 /// Detect line segments in a grayscale frame (`frame_len` bytes, row-major, the
 /// model's input size) into `out` (room for `out_cap`), best first. Returns the count
-/// (≥ 0) or a negative `MilsdStatus`. The model is validated on every call (a CRC-32
+/// (≥ 0, at most `top_k`) or a negative `MilsdStatus`. For a model that links pieces the
+/// decoder ranks a third more peaks than `top_k` before linking them, as many as `out`
+/// has room for: give it `top_k + top_k / 3` to get the segments `milsd detect` finds. The model is validated on every call (a CRC-32
 /// of the file and a walk of its layer table: small beside the inference).
 ///
 /// # Safety

@@ -11,7 +11,7 @@ use milsd_eval::{ImageEval, Summary, summary};
 
 /// Decode one image's maps (any representation) into segments on the grid.
 pub fn decode_maps(maps: &FloatMaps<'_>, opts: &DecodeOptions) -> Vec<Segment> {
-    let mut out = vec![Segment::default(); opts.top_k];
+    let mut out = vec![Segment::default(); opts.peaks()];
     let mut linker =
         if maps.repr == Representation::Heatmap { vec![0u16; 2 * maps.size * maps.size] } else { vec![] };
     let n = decode_any(maps, opts, &mut linker, &mut out);

@@ -52,7 +52,7 @@ pub fn run(a: Args) -> Result<()> {
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     let head = model.head();
     let mut linker = vec![0u16; 2 * head.out_h * head.out_w];
-    let mut segs = vec![Segment::default(); opts.top_k];
+    let mut segs = vec![Segment::default(); opts.peaks()];
     let (mut pre, mut inf, mut dec, mut lsd, mut stream, mut n) = (0.0, 0.0, 0.0, 0.0, 0.0, 0usize);
     let mut file = 0.0;
     for p in &images {

@@ -47,7 +47,8 @@ pub struct Args {
     /// the segments below the score it is set to).
     #[arg(long)]
     threshold: Option<f32>,
-    /// Most segments per image (best first), 1 to 16384 (the cells of the 128² grid).
+    /// Most segments per image (best first), 1 to 16384 (the cells of the 128² grid). A
+    /// model that links pieces ranks a third more peaks to fill them.
     #[arg(long, default_value_t = 300, value_parser = super::parse_top_k)]
     top_k: usize,
     /// Output: json (JSON Lines, one object per image), lcnn (prediction file for

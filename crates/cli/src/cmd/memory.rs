@@ -2,7 +2,7 @@
 
 use super::{emit, model_bytes, outln, parse_model};
 use anyhow::Result;
-use milsd_core::decode::TtaAccumulator;
+use milsd_core::decode::{TtaAccumulator, peaks};
 use milsd_core::stream::{StreamConfig, StreamPlan};
 use milsd_core::{Model, Plan, Representation, Segment};
 use serde::Serialize;
@@ -95,14 +95,10 @@ pub fn report(model: &Model<'_>, top_k: usize, band: usize) -> Report {
     let config = StreamConfig { band_rows: band, tta: false, top_k, verify: false };
     let streamed = StreamPlan::new(model, config);
     let streamed_tta = StreamPlan::new(model, StreamConfig { tta: true, ..config });
-    // With the verifier the decoder ranks the peaks it takes, whatever `top_k` keeps:
-    // the arena and segment buffer for that many (what the firmware links).
     let verified = |tta: bool| {
-        model.verifier().map(|v| {
-            let top_k = milsd_core::verify::peaks(model, v);
-            StreamPlan::new(model, StreamConfig { tta, verify: true, top_k, ..config }).arena_bytes()
-                + top_k * std::mem::size_of::<Segment>()
-        })
+        model
+            .verifier()
+            .map(|_| StreamPlan::new(model, StreamConfig { tta, verify: true, ..config }).arena_bytes())
     };
     let layers: Vec<LayerRow> = model
         .layers()
@@ -132,7 +128,9 @@ pub fn report(model: &Model<'_>, top_k: usize, band: usize) -> Report {
         })
         .collect();
     let head = model.head();
-    let segments = top_k * std::mem::size_of::<Segment>();
+    // The segment buffer holds every peak the decoder ranks (a third more than `top_k`
+    // for a model that links pieces).
+    let segments = peaks(top_k, model.links_pieces()) * std::mem::size_of::<Segment>();
     let decode_state = segments
         + if model.representation() == Representation::Heatmap { 4 * head.out_h * head.out_w } else { 0 };
     let tta = TtaAccumulator::len_for(head.out_h, head.out_w, head.spec.out_c) * 2;
@@ -158,8 +156,8 @@ pub fn report(model: &Model<'_>, top_k: usize, band: usize) -> Report {
         streamed_arena_bytes: streamed.arena_bytes(),
         streamed_peak_bytes: streamed_peak,
         streamed_peak_tta_bytes: streamed_tta.arena_bytes() + frame + decode_state,
-        streamed_peak_verify_bytes: verified(false).map(|b| b + frame + decode_state - segments),
-        streamed_peak_tta_verify_bytes: verified(true).map(|b| b + frame + decode_state - segments),
+        streamed_peak_verify_bytes: verified(false).map(|b| b + frame + decode_state),
+        streamed_peak_tta_verify_bytes: verified(true).map(|b| b + frame + decode_state),
         fits_f746: plain_peak <= F746,
         fits_h7: plain_peak <= H7,
         streamed_fits_f746: streamed_peak <= F746,

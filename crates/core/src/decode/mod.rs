@@ -80,6 +80,20 @@ impl DecodeOptions {
     pub fn for_model(model: &crate::format::Model<'_>) -> Self {
         DecodeOptions { link: model.links_pieces(), ..Default::default() }
     }
+
+    /// The peaks ranked before linking, for at most `top_k` segments: [`peaks`].
+    pub fn peaks(&self) -> usize {
+        peaks(self.top_k, self.link)
+    }
+}
+
+/// How many peaks the decoder ranks to return at most `top_k` segments: `top_k`, and a
+/// third more when pieces are linked. Linking merges about a quarter of a list of pieces
+/// into the lines they extend, so the extra peaks refill the list to about `top_k` lines
+/// (docs/long-lines.md measures it). A caller's segment buffer of this many entries lets
+/// the decoder rank them all; a shorter one ranks fewer.
+pub fn peaks(top_k: usize, link: bool) -> usize {
+    if link { top_k.saturating_add(top_k / 3).min(MAX_TOP_K) } else { top_k }
 }
 
 impl Default for DecodeOptions {
@@ -156,7 +170,7 @@ pub fn decode<M: MapSource>(maps: &M, opts: &DecodeOptions, out: &mut [Segment])
     if repr == Representation::Heatmap || maps.maps() < repr.maps() {
         return 0;
     }
-    let cap = out.len().min(opts.top_k);
+    let cap = out.len().min(opts.peaks());
     let Some(out) = out.get_mut(..cap) else { return 0 };
     let n = peaks::top_peaks(maps, opts.threshold, out, |p| !is_point(&peak_segment(maps, p, opts)));
     for seg in out.iter_mut().take(n) {
@@ -173,17 +187,18 @@ fn peak_segment<M: MapSource>(maps: &M, peak: peaks::Peak, opts: &DecodeOptions)
     }
 }
 
-/// Over the `n` best segments: the optional piece linking and segment NMS; returns the
-/// count kept.
+/// Over the `n` best segments: the optional piece linking and segment NMS, then at most
+/// `top_k` of them; returns the count kept.
 fn finish(out: &mut [Segment], n: usize, opts: &DecodeOptions) -> usize {
     let n = match out.get_mut(..n) {
         Some(lines) if opts.link => link::link_pieces(lines),
         _ => n,
     };
-    match (opts.segment_nms, out.get_mut(..n)) {
+    let n = match (opts.segment_nms, out.get_mut(..n)) {
         (Some(d2), Some(kept)) => suppress_duplicates(kept, d2),
         _ => n,
-    }
+    };
+    n.min(opts.top_k)
 }
 
 /// Decode maps of any representation: [`decode`] for v6/v2, [`decode_heatmap`] for v1

@@ -21,14 +21,15 @@ pub struct RowDecoder<'o> {
 
 impl<'o> RowDecoder<'o> {
     /// A decoder for maps quantized like `maps` (only map 0's quantization is read
-    /// here), keeping at most `min(opts.top_k, out.len(), ranks.len())` segments.
+    /// here), ranking at most `min(opts.peaks(), out.len(), ranks.len())` peaks and
+    /// keeping at most `opts.top_k` segments.
     pub fn new<M: MapSource>(
         maps: &M,
         opts: &DecodeOptions,
         out: &'o mut [Segment],
         ranks: &'o mut [i32],
     ) -> Self {
-        let cap = opts.top_k.min(out.len()).min(ranks.len());
+        let cap = opts.peaks().min(out.len()).min(ranks.len());
         let vmin = min_value(maps, opts.threshold, -(1 << 20), 1 << 20);
         RowDecoder { out: &mut out[..cap], ranks: &mut ranks[..cap], n: 0, vmin, next_row: 0, opts: *opts }
     }

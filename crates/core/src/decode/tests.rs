@@ -115,6 +115,38 @@ fn a_peak_of_zero_length_is_no_segment_and_leaves_its_place_in_either_decoder() 
 }
 
 #[test]
+fn a_model_that_links_pieces_ranks_a_third_more_peaks_and_returns_at_most_top_k() {
+    let r = Representation::FClip;
+    let mut d = blank(r);
+    // Two collinear, overlapping pieces of 12.8 cells (horizontal) link into one line,
+    // so the list of three holds the two short lines after them, not one.
+    for (x, v) in [(6, 50), (9, 45)] {
+        set(&mut d, r, 4, x, 0, v);
+        set(&mut d, r, 4, x, 1, 16);
+    }
+    peak(&mut d, r, 10, 3, 40);
+    peak(&mut d, r, 12, 12, 30);
+    let opts = DecodeOptions { subpixel: false, top_k: 3, link: true, ..Default::default() };
+    assert_eq!(opts.peaks(), 4);
+    assert_eq!(DecodeOptions { link: false, ..opts }.peaks(), 3);
+    let mut out = [Segment::default(); 10];
+    let n = decode(&maps(&d, r), &opts, &mut out);
+    let centres: Vec<(f32, f32)> = out[..n].iter().map(centre).collect();
+    assert_eq!(n, 3, "{:?}", &out[..n]);
+    assert_eq!(centres[1..], [(3.5, 10.5), (12.5, 12.5)]);
+    assert!(out[0].x1 < 0.5 && out[0].x2 > 15.5, "the linked line {:?}", out[0]);
+    // A buffer of top_k segments ranks only that many peaks: the last short line is lost.
+    let mut three = [Segment::default(); 3];
+    assert_eq!(decode(&maps(&d, r), &opts, &mut three), 2);
+    // The streamed row decoder ranks as many, given the room.
+    let (mut rows_out, mut ranks) = ([Segment::default(); 10], [0i32; 10]);
+    let mut rows = RowDecoder::new(&maps(&d, r), &opts, &mut rows_out, &mut ranks);
+    rows.rows(&maps(&d, r), H);
+    assert_eq!(rows.finish(), n);
+    assert_eq!(rows_out[..n], out[..n]);
+}
+
+#[test]
 fn parabolic_refinement() {
     // Samples of −(x − 0.3)² at −1, 0, 1 → the vertex is at +0.3.
     let f = |x: f32| -(x - 0.3) * (x - 0.3);

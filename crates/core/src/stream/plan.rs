@@ -16,7 +16,8 @@ pub struct StreamConfig {
     pub band_rows: usize,
     /// Four-view test-time augmentation (needs a whole-grid accumulator).
     pub tta: bool,
-    /// Segments the row decoder keeps (its ranking keys live in the arena).
+    /// Segments the row decoder keeps (its ranking keys live in the arena: one per peak it
+    /// ranks, [`crate::decode::peaks`]).
     pub top_k: usize,
     /// Re-score candidates with the model's LoI verifier (when it has one): a second
     /// streamed pass over the original view pools their features.
@@ -120,7 +121,10 @@ impl StreamPlan {
             let row = if fused { FUSED_CHUNK.min(layer.out_w) } else { rows * layer.out_w };
             *ring = take(row * layer.spec.out_c);
         }
-        let ranks = take(if sink == Sink::Rows { 4 * config.top_k } else { 0 });
+        // One ranking key per peak the row decoder ranks (a third more than the segments
+        // kept for a model that links pieces: `decode::peaks`).
+        let peaks = crate::decode::peaks(config.top_k, model.links_pieces()).min(head.out_h * head.out_w);
+        let ranks = take(if sink == Sink::Rows { 4 * peaks } else { 0 });
         let tta_len = TtaAccumulator::len_for(head.out_h, head.out_w, head.spec.out_c);
         let tta = take(if sink == Sink::Tta { 2 * tta_len } else { 0 });
         // The verifier's pooled features and vectors: inside the TTA accumulator when
@@ -158,7 +162,7 @@ impl StreamPlan {
     pub fn ring_count(&self) -> usize {
         self.n_buffers
     }
-    /// The row decoder's ranking keys (`top_k` i32; empty under TTA and for v1).
+    /// The row decoder's ranking keys (an i32 per peak ranked; empty under TTA and for v1).
     pub fn ranks(&self) -> Span {
         self.ranks
     }
