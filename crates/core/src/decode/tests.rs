@@ -33,6 +33,16 @@ fn peak(d: &mut [i8], repr: Representation, y: usize, x: usize, v: i8) {
     set(d, repr, y, x, 1, 1);
 }
 
+/// What the streamed row decoder makes of the maps `d`, fed all rows at once, with room
+/// for ten entries.
+fn row_decoded(d: &[i8], r: Representation, opts: &DecodeOptions) -> Vec<Segment> {
+    let (mut out, mut ranks) = ([Segment::default(); 10], [0i32; 10]);
+    let mut rows = RowDecoder::new(&maps(d, r), opts, &mut out, &mut ranks);
+    rows.rows(&maps(d, r), H);
+    let n = rows.finish();
+    out[..n].to_vec()
+}
+
 fn centre(s: &Segment) -> (f32, f32) {
     ((s.x1 + s.x2) / 2.0, (s.y1 + s.y2) / 2.0)
 }
@@ -107,11 +117,7 @@ fn a_peak_of_zero_length_is_no_segment_and_leaves_its_place_in_either_decoder() 
     let centres: Vec<(f32, f32)> = out[..n].iter().map(centre).collect();
     assert_eq!(centres, vec![(8.5, 8.5), (4.5, 12.5)]);
     // The streamed row decoder passes it over too.
-    let (mut rows_out, mut ranks) = ([Segment::default(); 10], [0i32; 10]);
-    let mut rows = RowDecoder::new(&maps(&d, r), &opts, &mut rows_out, &mut ranks);
-    rows.rows(&maps(&d, r), H);
-    assert_eq!(rows.finish(), n);
-    assert_eq!(rows_out[..n], out[..n]);
+    assert_eq!(row_decoded(&d, r, &opts), out[..n]);
 }
 
 #[test]
@@ -139,11 +145,7 @@ fn a_model_that_links_pieces_ranks_a_third_more_peaks_and_returns_at_most_top_k(
     let mut three = [Segment::default(); 3];
     assert_eq!(decode(&maps(&d, r), &opts, &mut three), 2);
     // The streamed row decoder ranks as many, given the room.
-    let (mut rows_out, mut ranks) = ([Segment::default(); 10], [0i32; 10]);
-    let mut rows = RowDecoder::new(&maps(&d, r), &opts, &mut rows_out, &mut ranks);
-    rows.rows(&maps(&d, r), H);
-    assert_eq!(rows.finish(), n);
-    assert_eq!(rows_out[..n], out[..n]);
+    assert_eq!(row_decoded(&d, r, &opts), out[..n]);
 }
 
 #[test]
