@@ -18,8 +18,9 @@ use milsd_core::{DecodeOptions, Engine, Model, Plan, Segment};
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
-/// Segments the firmware returns; its buffer holds the peaks ranked for them
-/// (`milsd_core::decode::peaks`: a third more for a model that links pieces).
+/// Segments the firmware returns without the verifier (with it, the verifier's
+/// candidates, as `milsd detect --verify` decodes); its buffer holds the peaks ranked for
+/// them (`milsd_core::decode::peaks`: a third more for a model that links pieces).
 const TOP_K: usize = 300;
 
 fn fnv1a(bytes: &[u8]) -> u64 {
@@ -65,11 +66,15 @@ fn main() {
     if verify && model.verifier().is_none() {
         panic!("MILSD_VERIFY=1: {model_path} has no LoI verifier section");
     }
-    let opts = DecodeOptions { top_k: TOP_K, ..DecodeOptions::for_model(&model) };
+    let top_k = match (verify, model.verifier()) {
+        (true, Some(v)) => v.candidates,
+        _ => TOP_K,
+    };
+    let opts = DecodeOptions { top_k, ..DecodeOptions::for_model(&model) };
     let plain_bytes = Plan::plain(&model).arena_bytes();
     let arena_bytes = match band {
         0 => plain_bytes,
-        b => StreamPlan::new(&model, StreamConfig { band_rows: b, tta, top_k: TOP_K, verify }).arena_bytes(),
+        b => StreamPlan::new(&model, StreamConfig { band_rows: b, tta, top_k, verify }).arena_bytes(),
     };
     let mut arena = vec![0u32; plain_bytes.div_ceil(4)];
     let mut tta_buf = vec![0i16; tta_len];
@@ -95,7 +100,7 @@ fn main() {
     // streamed run reads it a row at a time, and TTA reads it once per view.
     let frame_sram = if band > 0 || tta { frame.len() } else { 0 };
     writeln!(rs, "/// Bytes of the SRAM frame buffer (0: the frame is loaded into the arena).\npub const FRAME_SRAM: usize = {frame_sram};").unwrap();
-    writeln!(rs, "/// Segments returned.\npub const TOP_K: usize = {TOP_K};").unwrap();
+    writeln!(rs, "/// Segments returned.\npub const TOP_K: usize = {top_k};").unwrap();
     writeln!(rs, "/// Capacity of the segment buffer: the peaks ranked.\npub const PEAKS: usize = {};", opts.peaks())
         .unwrap();
     writeln!(rs, "/// Memory profile.\npub const PROFILE: &str = {profile:?};").unwrap();

@@ -20,6 +20,9 @@ use std::sync::atomic::{AtomicU64, Ordering};
 /// narrow seed run, the larger W=1 seeds are only parsed.
 const MAX_MACS: u64 = 120_000;
 const TOP_K: usize = 30;
+/// Room for every peak the decoder ranks for `TOP_K` segments (a model that links pieces
+/// ranks a third more).
+const PEAKS: usize = TOP_K + TOP_K / 3;
 
 static INPUTS: AtomicU64 = AtomicU64::new(0);
 static ACCEPTED: AtomicU64 = AtomicU64::new(0);
@@ -46,9 +49,9 @@ fn run_plain(model: &Model<'_>, pixels: &[u8]) {
     let cells = head.out_h * head.out_w;
     let mut tta = vec![0i16; milsd_core::decode::TtaAccumulator::len_for(head.out_h, head.out_w, head.spec.out_c)];
     let mut linker = vec![0u16; 2 * cells];
-    let mut out = [Segment::default(); TOP_K];
+    let mut out = [Segment::default(); PEAKS];
     for (verify, with_tta) in [(false, false), (true, true)] {
-        let opts = DecodeOptions { threshold: 0.0, top_k: TOP_K, verify, ..Default::default() };
+        let opts = DecodeOptions { threshold: 0.0, top_k: TOP_K, verify, ..DecodeOptions::for_model(model) };
         let tta: &mut [i16] = if with_tta { &mut tta } else { &mut [] };
         let n = detect(&mut engine, pixels, &opts, tta, &mut linker, &mut out);
         assert!(n.is_ok_and(|n| n <= TOP_K));
@@ -59,7 +62,7 @@ fn run_plain(model: &Model<'_>, pixels: &[u8]) {
 fn run_streamed(model: &Model<'_>, pixels: &[u8]) {
     let head = model.head();
     let mut linker = vec![0u16; 2 * head.out_h * head.out_w];
-    let mut out = [Segment::default(); TOP_K];
+    let mut out = [Segment::default(); PEAKS];
     for (band_rows, tta, verify) in [(1, true, true), (2, false, false)] {
         let config = StreamConfig { band_rows, tta, top_k: TOP_K, verify };
         let need = StreamPlan::new(model, config).arena_bytes();
@@ -67,7 +70,7 @@ fn run_streamed(model: &Model<'_>, pixels: &[u8]) {
         let Ok(mut engine) = StreamEngine::new(model, bytemuck::cast_slice_mut(&mut arena), config) else {
             continue;
         };
-        let opts = DecodeOptions { threshold: 0.0, top_k: TOP_K, verify, ..Default::default() };
+        let opts = DecodeOptions { threshold: 0.0, top_k: TOP_K, verify, ..DecodeOptions::for_model(model) };
         let n = engine.detect(pixels, &opts, &mut linker, &mut out);
         assert!(n.is_ok_and(|n| n <= TOP_K));
     }

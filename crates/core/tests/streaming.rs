@@ -7,7 +7,7 @@ use milsd_core::pipeline::detect;
 use milsd_core::stream::{StreamConfig, StreamEngine, StreamPlan};
 use milsd_core::{DecodeOptions, Engine, EngineError, Model, Plan, Representation, Segment};
 use milsd_export::network::Arch;
-use milsd_export::{FloatNetwork, quantize, write_model};
+use milsd_export::{FloatNetwork, QuantizedModel, quantize, write_model};
 use support::{frame, random_model, random_model_of};
 
 mod support;
@@ -23,7 +23,7 @@ fn plain(model: &Model<'_>, pixels: &[u8], opts: &DecodeOptions, tta: bool) -> V
     let mut acc =
         vec![0i16; if tta { TtaAccumulator::len_for(head.out_h, head.out_w, head.spec.out_c) } else { 0 }];
     let mut linker = vec![0u16; 2 * head.out_h * head.out_w];
-    let mut out = vec![Segment::default(); opts.top_k];
+    let mut out = vec![Segment::default(); opts.peaks()];
     let n = detect(&mut engine, pixels, opts, &mut acc, &mut linker, &mut out).unwrap();
     bits(&out[..n])
 }
@@ -33,7 +33,7 @@ fn streamed(model: &Model<'_>, pixels: &[u8], opts: &DecodeOptions, config: Stre
     let mut engine = StreamEngine::new(model, bytemuck::cast_slice_mut(&mut arena), config).unwrap();
     let head = model.head();
     let mut linker = vec![0u16; 2 * head.out_h * head.out_w];
-    let mut out = vec![Segment::default(); opts.top_k];
+    let mut out = vec![Segment::default(); opts.peaks()];
     let n = engine.detect(pixels, opts, &mut linker, &mut out).unwrap();
     bits(&out[..n])
 }
@@ -63,10 +63,15 @@ fn streamed_equals_plain_v6_w1() {
     assert_eq!(check(&bytes, BANDS, false, &short), 17);
     let nms = DecodeOptions { threshold: 0.0, segment_nms: Some(4.0), ..Default::default() };
     check(&bytes, &[1, 4], false, &nms);
-    // Piece linking runs after both decoders alike.
-    let link = DecodeOptions { threshold: 0.0, link: true, ..Default::default() };
-    check(&bytes, &[1, 4], false, &link);
-    check(&bytes, &[1], true, &link);
+    // Piece linking runs after both decoders alike, over a third more peaks, for a model
+    // marked as trained on pieces.
+    let mut pieces = QuantizedModel::from_model(&Model::parse(&bytes).unwrap());
+    pieces.pieces = true;
+    let pieces = write_model(&pieces).unwrap();
+    let link = DecodeOptions { threshold: 0.0, ..DecodeOptions::for_model(&Model::parse(&pieces).unwrap()) };
+    assert_eq!(link.peaks(), 400);
+    assert_eq!(check(&pieces, &[1, 4], false, &link), 300, "a list refilled to top_k");
+    check(&pieces, &[1], true, &link);
 }
 
 #[test]

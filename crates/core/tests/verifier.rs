@@ -80,7 +80,7 @@ fn plain(model: &Model<'_>, pixels: &[u8], opts: &DecodeOptions, tta: bool) -> V
     let mut arena = vec![0u32; Plan::plain(model).arena_bytes().div_ceil(4)];
     let mut engine = Engine::new(model, bytemuck::cast_slice_mut(&mut arena)).unwrap();
     let mut acc = vec![0i16; if tta { TtaAccumulator::len_for(128, 128, 4) } else { 0 }];
-    let mut out = vec![Segment::default(); opts.top_k];
+    let mut out = vec![Segment::default(); opts.peaks()];
     let n = detect(&mut engine, pixels, opts, &mut acc, &mut [], &mut out).unwrap();
     out.truncate(n);
     out
@@ -90,7 +90,7 @@ fn streamed(model: &Model<'_>, pixels: &[u8], opts: &DecodeOptions, band: usize,
     let config = StreamConfig { band_rows: band, tta, top_k: opts.top_k, verify: true };
     let mut arena = vec![0u32; StreamPlan::new(model, config).arena_bytes().div_ceil(4)];
     let mut engine = StreamEngine::new(model, bytemuck::cast_slice_mut(&mut arena), config).unwrap();
-    let mut out = vec![Segment::default(); opts.top_k];
+    let mut out = vec![Segment::default(); opts.peaks()];
     let n = engine.detect(pixels, opts, &mut [], &mut out).unwrap();
     out.truncate(n);
     out

@@ -96,7 +96,7 @@ fn a_piece_linking_model_fills_its_list_from_more_peaks() {
             let opts = milsd_data::detector::decode_options(&model, base, verify, 0.01, 300).unwrap();
             assert_eq!(opts.peaks(), if linking { 400 } else { 300 });
             let found =
-                Detector::new(model.clone(), false, opts).keep(0.0, 300).run(&frame).unwrap().segments;
+                Detector::new(model.clone(), false, opts).keep(0.0, 1000).run(&frame).unwrap().segments;
             // The same pipeline with a buffer of only 300 segments.
             let mut arena = vec![0u32; Plan::plain(&model).arena_bytes().div_ceil(4)];
             let mut engine = Engine::new(&model, bytemuck::cast_slice_mut(&mut arena)).unwrap();

@@ -138,9 +138,10 @@ pub unsafe extern "C" fn milsd_init(
 
 /// Detect line segments in a grayscale frame (`frame_len` bytes, row-major, the
 /// model's input size) into `out` (room for `out_cap`), best first. Returns the count
-/// (≥ 0, at most `top_k`) or a negative `MilsdStatus`. For a model that links pieces the
-/// decoder ranks a third more peaks than `top_k` before linking them, as many as `out`
-/// has room for: give it `top_k + top_k / 3` to get the segments `milsd detect` finds. The model is validated on every call (a CRC-32
+/// (≥ 0, at most `top_k`) or a negative `MilsdStatus`. The decoder ranks as many peaks
+/// as `out` has room for, up to `top_k + top_k / 3` (a model that links pieces ranks that
+/// many before linking them): with room for `top_k + top_k / 3`, `out` receives the
+/// segments `milsd detect` finds. The model is validated on every call (a CRC-32
 /// of the file and a walk of its layer table: small beside the inference).
 ///
 /// # Safety

@@ -105,7 +105,9 @@ pub fn collect(
         .map_err(|e| TrainError::Config(e.to_string()))?;
     let opts = DecodeOptions { top_k: cfg.candidates, ..DecodeOptions::for_model(model) };
     let mut set = CandidateSet { features, ..Default::default() };
-    let mut segs = vec![Segment::default(); cfg.candidates];
+    // Room for every peak ranked, as `milsd detect --verify` decodes (a model that links
+    // pieces ranks a third more than the candidates).
+    let mut segs = vec![Segment::default(); opts.peaks()];
     let mut row = vec![0f32; features];
     for f in frames {
         let k = detect(&mut engine, &f.pixels, &opts, &mut [], &mut [], &mut segs)

@@ -61,7 +61,8 @@ pub const MAX_TOP_K: usize = 128 * 128;
 pub struct DecodeOptions {
     /// Minimum center probability of a peak (0.06 in the public MiLSD code).
     pub threshold: f32,
-    /// Most segments returned (also bounded by the output buffer).
+    /// Most segments returned. The output buffer bounds the peaks ranked for them
+    /// ([`DecodeOptions::peaks`] gives its size for all of them).
     pub top_k: usize,
     /// Parabolic sub-pixel refinement of the peak position (v6).
     pub subpixel: bool,
@@ -93,7 +94,7 @@ impl DecodeOptions {
 /// (docs/long-lines.md measures it). A caller's segment buffer of this many entries lets
 /// the decoder rank them all; a shorter one ranks fewer.
 pub fn peaks(top_k: usize, link: bool) -> usize {
-    if link { top_k.saturating_add(top_k / 3).min(MAX_TOP_K) } else { top_k }
+    if link { top_k.saturating_add(top_k / 3).min(MAX_TOP_K).max(top_k) } else { top_k }
 }
 
 impl Default for DecodeOptions {

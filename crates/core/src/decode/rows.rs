@@ -68,7 +68,8 @@ impl<'o> RowDecoder<'o> {
         self.next_row
     }
 
-    /// Finish: the optional segment NMS; returns the count of segments, best first.
+    /// Finish: the optional linking and segment NMS, at most `top_k` segments; returns
+    /// their count, best first.
     pub fn finish(self) -> usize {
         finish(self.out, self.n, &self.opts)
     }

@@ -141,6 +141,12 @@ fn a_model_that_links_pieces_ranks_a_third_more_peaks_and_returns_at_most_top_k(
     assert_eq!(n, 3, "{:?}", &out[..n]);
     assert_eq!(centres[1..], [(3.5, 10.5), (12.5, 12.5)]);
     assert!(out[0].x1 < 0.5 && out[0].x2 > 15.5, "the linked line {:?}", out[0]);
+    // Four short lines, none a piece: four peaks ranked, three returned.
+    let mut short = blank(r);
+    for (y, x, v) in [(2, 2, 50), (6, 8, 40), (10, 3, 30), (13, 13, 20)] {
+        peak(&mut short, r, y, x, v);
+    }
+    assert_eq!(decode(&maps(&short, r), &opts, &mut [Segment::default(); 10]), 3);
     // A buffer of top_k segments ranks only that many peaks: the last short line is lost.
     let mut three = [Segment::default(); 3];
     assert_eq!(decode(&maps(&d, r), &opts, &mut three), 2);

@@ -16,8 +16,10 @@ pub struct StreamConfig {
     pub band_rows: usize,
     /// Four-view test-time augmentation (needs a whole-grid accumulator).
     pub tta: bool,
-    /// Segments the row decoder keeps (its ranking keys live in the arena: one per peak it
-    /// ranks, [`crate::decode::peaks`]).
+    /// Segments the row decoder keeps. Its ranking keys live in the arena, one per peak it
+    /// ranks: [`crate::decode::peaks`] for whether the model links pieces, as
+    /// [`crate::DecodeOptions::for_model`] decodes it (linking a model not trained on
+    /// pieces ranks only `top_k` peaks here).
     pub top_k: usize,
     /// Re-score candidates with the model's LoI verifier (when it has one): a second
     /// streamed pass over the original view pools their features.

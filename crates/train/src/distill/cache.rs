@@ -23,8 +23,9 @@ pub const FILE: &str = "teacher-maps.bin";
 const MAGIC: &[u8; 8] = b"MILSDTM1";
 
 /// What the maps depend on: the teacher's bytes, TTA, the frames' side and each photo's
-/// bytes. A photo is named by its contents, not its modification time, so that a copy
-/// of the same photos (a fresh checkout of the data, `cp` without `-p`) keeps the maps.
+/// path and bytes. A photo is named by its contents, not its modification time, so that
+/// a copy of the same photos at the same path (a fresh checkout of the data, `cp`
+/// without `-p`) keeps the maps.
 pub fn key(teacher: &[u8], tta: bool, input: usize, photos: &[PathBuf]) -> String {
     let mut key =
         format!("teacher {:08x} {}\ntta {tta}\ninput {input}\n", teacher_crc(teacher), teacher.len());
