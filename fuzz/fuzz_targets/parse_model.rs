@@ -10,6 +10,7 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
+use milsd_core::decode::peaks;
 use milsd_core::pipeline::detect;
 use milsd_core::stream::{StreamConfig, StreamEngine, StreamPlan};
 use milsd_core::{DecodeOptions, Engine, Model, Plan, Segment};
@@ -20,9 +21,6 @@ use std::sync::atomic::{AtomicU64, Ordering};
 /// narrow seed run, the larger W=1 seeds are only parsed.
 const MAX_MACS: u64 = 120_000;
 const TOP_K: usize = 30;
-/// Room for every peak the decoder ranks for `TOP_K` segments (a model that links pieces
-/// ranks a third more).
-const PEAKS: usize = TOP_K + TOP_K / 3;
 
 static INPUTS: AtomicU64 = AtomicU64::new(0);
 static ACCEPTED: AtomicU64 = AtomicU64::new(0);
@@ -49,7 +47,8 @@ fn run_plain(model: &Model<'_>, pixels: &[u8]) {
     let cells = head.out_h * head.out_w;
     let mut tta = vec![0i16; milsd_core::decode::TtaAccumulator::len_for(head.out_h, head.out_w, head.spec.out_c)];
     let mut linker = vec![0u16; 2 * cells];
-    let mut out = [Segment::default(); PEAKS];
+    // Room for every peak the decoder ranks (a model that links pieces ranks more).
+    let mut out = vec![Segment::default(); peaks(TOP_K, true)];
     for (verify, with_tta) in [(false, false), (true, true)] {
         let opts = DecodeOptions { threshold: 0.0, top_k: TOP_K, verify, ..DecodeOptions::for_model(model) };
         let tta: &mut [i16] = if with_tta { &mut tta } else { &mut [] };
@@ -62,7 +61,7 @@ fn run_plain(model: &Model<'_>, pixels: &[u8]) {
 fn run_streamed(model: &Model<'_>, pixels: &[u8]) {
     let head = model.head();
     let mut linker = vec![0u16; 2 * head.out_h * head.out_w];
-    let mut out = [Segment::default(); PEAKS];
+    let mut out = vec![Segment::default(); peaks(TOP_K, true)];
     for (band_rows, tta, verify) in [(1, true, true), (2, false, false)] {
         let config = StreamConfig { band_rows, tta, top_k: TOP_K, verify };
         let need = StreamPlan::new(model, config).arena_bytes();

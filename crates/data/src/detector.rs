@@ -14,8 +14,8 @@ use std::time::Instant;
 /// The decoder's options on top of `base` for a final `threshold` and `top_k`: without
 /// the verifier those two; with it, the verifier's own candidate count at the decoder's
 /// threshold (at most the final one), the final threshold then applying to the
-/// re-scored segments (see [`Detector::keep`]).
-/// `None` when `verify` is asked of a model without a verifier section.
+/// re-scored segments (see [`Detector::keep`]). `None` when `verify` is asked of a model
+/// without a verifier section.
 pub fn decode_options(
     model: &Model<'_>,
     base: DecodeOptions,
